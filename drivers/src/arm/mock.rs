@@ -1,0 +1,139 @@
+//! An ideal arm for unit tests: validates like a controller, then arrives at once.
+
+use super::{Arm, ArmError, ArmModel, ArmState, Joints, MotionLimits, MotionStatus, RejectCode};
+use nalgebra::Isometry3;
+
+/// Every accepted move settles immediately at its target; commands are recorded for assertions.
+#[derive(Debug)]
+pub struct MockArm {
+    model: ArmModel,
+    joints: Joints,
+    motion: MotionStatus,
+    protective_stop: bool,
+    /// Accepted move targets, in order.
+    pub moves: Vec<Joints>,
+}
+
+impl MockArm {
+    pub fn new(model: ArmModel) -> Self {
+        let joints = model.home;
+        Self {
+            model,
+            joints,
+            motion: MotionStatus::Idle,
+            protective_stop: false,
+            moves: Vec::new(),
+        }
+    }
+
+    fn accept(&mut self, q: Joints, limits: MotionLimits) -> Result<(), ArmError> {
+        if self.protective_stop {
+            return Err(ArmError::rejected(RejectCode::ProtectiveStop, "reset first"));
+        }
+        if !limits.is_valid() {
+            return Err(ArmError::rejected(
+                RejectCode::InvalidArgument,
+                format!("limits {limits:?}"),
+            ));
+        }
+        if let Some(j) = self.model.joint_violation(&q) {
+            return Err(ArmError::rejected(
+                RejectCode::OutsideJointLimits,
+                format!("J{} = {:.4} rad", j + 1, q[j]),
+            ));
+        }
+        self.joints = q;
+        self.motion = MotionStatus::Settled;
+        self.moves.push(q);
+        Ok(())
+    }
+}
+
+impl Arm for MockArm {
+    fn model(&self) -> &ArmModel {
+        &self.model
+    }
+
+    fn state(&mut self) -> Result<ArmState, ArmError> {
+        let flange = self.model.forward_flange(&self.joints);
+        Ok(ArmState {
+            stamp_s: 0.0,
+            joints: self.joints,
+            joint_velocities: [0.0; 6],
+            flange,
+            tcp: flange * self.model.tool,
+            motion: self.motion,
+            fault: None,
+            estop: false,
+            protective_stop: self.protective_stop,
+        })
+    }
+
+    fn move_joints(&mut self, target: &Joints, limits: MotionLimits) -> Result<(), ArmError> {
+        self.accept(*target, limits)
+    }
+
+    fn move_linear(
+        &mut self,
+        target: &Isometry3<f64>,
+        limits: MotionLimits,
+    ) -> Result<(), ArmError> {
+        let q = self
+            .model
+            .inverse(target, &self.joints)
+            .map_err(|e| ArmError::rejected(e.into(), e.to_string()))?;
+        self.accept(q, limits)
+    }
+
+    fn stop(&mut self) -> Result<(), ArmError> {
+        self.motion = MotionStatus::Stopped;
+        Ok(())
+    }
+
+    fn protective_stop(&mut self) -> Result<(), ArmError> {
+        self.protective_stop = true;
+        self.motion = MotionStatus::Stopped;
+        Ok(())
+    }
+
+    fn reset(&mut self) -> Result<(), ArmError> {
+        self.protective_stop = false;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LIMITS: MotionLimits = MotionLimits {
+        velocity: 1.0,
+        acceleration: 2.0,
+    };
+
+    #[test]
+    fn rejects_out_of_limit_targets_and_keeps_position() {
+        let mut arm = MockArm::new(ArmModel::default_700mm());
+        let before = arm.state().unwrap().joints;
+        let err = arm.move_joints(&[0.0, 0.0, 3.0, 0.0, 0.0, 0.0], LIMITS);
+        assert!(matches!(
+            err,
+            Err(ArmError::Rejected {
+                code: RejectCode::OutsideJointLimits,
+                ..
+            })
+        ));
+        assert_eq!(arm.state().unwrap().joints, before);
+    }
+
+    #[test]
+    fn protective_stop_latches_until_reset() {
+        let mut arm = MockArm::new(ArmModel::default_700mm());
+        arm.protective_stop().unwrap();
+        let home = arm.model().home;
+        assert!(arm.move_joints(&home, LIMITS).is_err());
+        arm.reset().unwrap();
+        arm.move_joints(&home, LIMITS).unwrap();
+        assert_eq!(arm.state().unwrap().motion, MotionStatus::Settled);
+    }
+}

@@ -1,0 +1,17 @@
+//! Hardware behind traits.
+//!
+//! Everything the rest of the harvester is written against lives here: the [`camera::StereoCamera`],
+//! [`arm::Arm`] and [`effector::EndEffector`] traits with their data types, the calibration types shared by
+//! perception and the emulators, the one arm model ([`arm::model::ArmModel`]) that the controller, the
+//! firmware emulators and the tests all use, and an injected [`clock::Clock`] so that simulations are
+//! reproducible. Every trait has an in-process mock for unit tests.
+//!
+//! Units are SI throughout: metres, radians, seconds. Reports convert to millimetres at the edge.
+
+pub mod arm;
+pub mod camera;
+pub mod clock;
+pub mod crop;
+pub mod effector;
+
+pub use image::RgbImage;

@@ -1,0 +1,11 @@
+//! The hardware's far end, emulated.
+//!
+//! - [`world`]: the virtual crop row (targets of four crops, leaves, background, light) with ground truth;
+//! - [`render`]: a ray-casting stereo renderer of that row, with lens distortion, supersampling, sun and
+//!   shade, specular highlights and sensor noise;
+//! - [`arm`]: the virtual arm controller: the shared arm model moving in simulated time;
+//! - [`effector`]: the virtual gripper and cutter, which succeed only when the tool is really at a target;
+//! - [`rig`]: the three wired together over one simulated clock, behind the `drivers` traits.
+
+pub mod render;
+pub mod world;
