@@ -7,5 +7,8 @@
 //! - [`effector`]: the virtual gripper and cutter, which succeed only when the tool is really at a target;
 //! - [`rig`]: the three wired together over one simulated clock, behind the `drivers` traits.
 
+pub mod arm;
+pub mod effector;
 pub mod render;
+pub mod rig;
 pub mod world;

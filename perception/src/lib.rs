@@ -1,1 +1,23 @@
-//! placeholder
+//! From stereo pixels to targets in the camera frame.
+//!
+//! The first localisation path ([`localize::RegionStereo`]) closes the harvest loop: rectify the pair
+//! ([`rectify`]), segment the targets by colour ([`segment`]), match every target pixel along its
+//! rectified row with zero-mean normalised cross-correlation and sub-pixel refinement ([`zncc`]),
+//! triangulate ([`rectify::Rectification::triangulate`]), and fit a sphere to the target's surface points
+//! ([`sphere_fit`]), which gives the centre of a fruit, of a berry cluster's envelope and of a stalk at a
+//! node ring. The reference papers' pipelines come behind the same [`localize::Localizer`] seam.
+//!
+//! Perception never talks to hardware: it takes images and calibrations from `drivers` and returns
+//! points in the (left, unrectified) camera frame, for `handeye` to convert.
+
+pub mod components;
+pub mod localize;
+pub mod rectify;
+pub mod segment;
+pub mod sphere_fit;
+pub mod target;
+pub mod zncc;
+
+pub use localize::{Localizer, RegionStereo};
+pub use rectify::Rectification;
+pub use target::{QualityFlag, Target3d};

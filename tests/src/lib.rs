@@ -1,1 +1,1 @@
-//! Cross-crate tests live in `tests/`; this library is empty.
+//! Cross-crate tests live in this crate's `tests/` folder; the library itself is empty.

@@ -1,0 +1,79 @@
+//! The `harvester` command line.
+
+use crate::config::Config;
+use crate::sim;
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Parser, Debug)]
+#[command(name = "harvester", version, about = "Fruit- and stalk-picking robot controller")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Cmd {
+    /// Run a simulated harvest on the virtual crop row and score it against ground truth.
+    Sim(SimArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SimArgs {
+    /// Configuration file (TOML); default: the embedded default.toml.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// tomato | sugarcane | goji | camellia
+    #[arg(long)]
+    pub crop: Option<String>,
+    /// Number of targets in the row.
+    #[arg(long)]
+    pub targets: Option<usize>,
+    /// Seed of the row, the renderer's noise and everything random.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Write the JSON report here.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Print the JSON report instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs a parsed command line; the error is one line for the user.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Cmd::Sim(args) => run_sim(args),
+    }
+}
+
+fn run_sim(args: SimArgs) -> anyhow::Result<()> {
+    let mut cfg = match &args.config {
+        Some(path) => Config::load(path)?,
+        None => Config::embedded(),
+    };
+    if let Some(c) = args.crop {
+        cfg.sim.crop = c;
+        cfg.source = format!("{} with --crop", cfg.source);
+    }
+    if let Some(n) = args.targets {
+        cfg.sim.targets = n;
+        cfg.source = format!("{} with --targets", cfg.source);
+    }
+    if let Some(s) = args.seed {
+        cfg.sim.seed = s;
+    }
+    cfg.validate()?;
+    let report = sim::run(&cfg)?;
+    let json = serde_json::to_string_pretty(&report)?;
+    if let Some(path) = &args.report {
+        std::fs::write(path, format!("{json}\n"))
+            .map_err(|e| anyhow::anyhow!("{}: cannot write report: {e}", path.display()))?;
+    }
+    if args.json {
+        println!("{json}");
+    } else {
+        print!("{}", report.table());
+    }
+    Ok(())
+}

@@ -1,0 +1,317 @@
+//! Configuration: one TOML file (the embedded `default.toml` unless `--config` names another), checked
+//! field by field, with errors that name the file, the field and the value.
+
+use drivers::arm::MotionLimits;
+use drivers::crop::Crop;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use serde::Deserialize;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// The embedded default configuration.
+pub const DEFAULT_TOML: &str = include_str!("../default.toml");
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{file}: cannot read: {source}")]
+    Read {
+        file: String,
+        source: std::io::Error,
+    },
+    #[error("{file}: {message}")]
+    Parse { file: String, message: String },
+    #[error("{file}: field `{field}` = {value}: {why}")]
+    Invalid {
+        file: String,
+        field: String,
+        value: String,
+        why: String,
+    },
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub sim: SimConfig,
+    pub camera: CameraConfig,
+    pub sequence: SequenceConfig,
+    pub crops: BTreeMap<String, CropConfig>,
+    /// Where the configuration came from, for error messages.
+    #[serde(skip)]
+    pub source: String,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LightSetting {
+    Sun,
+    Shade,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimConfig {
+    pub crop: String,
+    pub targets: usize,
+    pub seed: u64,
+    pub light: LightSetting,
+    pub supersample: u32,
+    pub noise_sigma: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MountKind {
+    EyeInHand,
+    EyeToHand,
+}
+
+/// A rigid transform as written by people: millimetres and roll-pitch-yaw degrees
+/// (R = Rz(yaw) Ry(pitch) Rx(roll)).
+#[derive(Clone, Copy, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseMmDeg {
+    pub xyz_mm: [f64; 3],
+    pub rpy_deg: [f64; 3],
+}
+
+impl PoseMmDeg {
+    pub fn isometry(&self) -> Isometry3<f64> {
+        let [x, y, z] = self.xyz_mm.map(|v| v * 1e-3);
+        let [r, p, w] = self.rpy_deg.map(f64::to_radians);
+        Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_euler_angles(r, p, w),
+        )
+    }
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    pub mount: MountKind,
+    pub true_mount: PoseMmDeg,
+    pub hand_eye: Option<PoseMmDeg>,
+}
+
+#[derive(Clone, Copy, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PhaseNumbers {
+    #[serde(rename = "move")]
+    pub motion: f64,
+    pub tool: f64,
+    pub capture: f64,
+}
+
+#[derive(Clone, Copy, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RetryBudget {
+    #[serde(rename = "move")]
+    pub motion: u32,
+    pub tool: u32,
+    pub capture: u32,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SequenceConfig {
+    pub standoff_mm: f64,
+    pub approach_direction: [f64; 3],
+    pub scan_tcp_mm: [f64; 3],
+    pub place_tcp_mm: [f64; 3],
+    pub joint_motion: MotionLimits,
+    pub linear_motion: MotionLimits,
+    pub approach_motion: MotionLimits,
+    pub control_period_s: f64,
+    pub timeouts_s: PhaseNumbers,
+    pub retries: RetryBudget,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionKind {
+    Grasp,
+    Cut,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Order {
+    /// Greedy nearest neighbour from the tool's position.
+    NearestFirst,
+    /// Highest first, so nothing falls onto a target still to be picked.
+    TopDown,
+}
+
+#[derive(Clone, Copy, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CropConfig {
+    pub action: ActionKind,
+    pub order: Order,
+    /// Carry the target to the place position and release it (false for cutting a stalk).
+    pub place: bool,
+}
+
+impl Config {
+    pub fn embedded() -> Self {
+        // The embedded file is checked by a test; failing here is a build defect, not bad input.
+        Self::parse(DEFAULT_TOML, "<embedded default.toml>").expect("embedded default.toml is valid")
+    }
+
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            file: file.clone(),
+            source,
+        })?;
+        Self::parse(&text, &file)
+    }
+
+    pub fn parse(text: &str, file: &str) -> Result<Self, ConfigError> {
+        let mut cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            file: file.to_string(),
+            message: e.to_string().replace('\n', " ").trim().to_string(),
+        })?;
+        cfg.source = file.to_string();
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    fn invalid(&self, field: &str, value: impl std::fmt::Debug, why: &str) -> ConfigError {
+        ConfigError::Invalid {
+            file: self.source.clone(),
+            field: field.to_string(),
+            value: format!("{value:?}"),
+            why: why.to_string(),
+        }
+    }
+
+    /// Checks every field a run depends on. Called by [`Config::parse`] and again after command-line
+    /// overrides.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let crop = self.crop()?;
+        if self.sim.targets == 0 {
+            return Err(self.invalid("sim.targets", self.sim.targets, "must be at least 1"));
+        }
+        if !(1..=4).contains(&self.sim.supersample) {
+            return Err(self.invalid("sim.supersample", self.sim.supersample, "must be 1 to 4"));
+        }
+        if !(self.sim.noise_sigma.is_finite() && (0.0..=20.0).contains(&self.sim.noise_sigma)) {
+            return Err(self.invalid("sim.noise_sigma", self.sim.noise_sigma, "must be 0 to 20"));
+        }
+        let s = &self.sequence;
+        if !(s.standoff_mm.is_finite() && (10.0..=300.0).contains(&s.standoff_mm)) {
+            return Err(self.invalid(
+                "sequence.standoff_mm",
+                s.standoff_mm,
+                "must be 10 to 300",
+            ));
+        }
+        let dir = Vector3::from(s.approach_direction);
+        if !(dir.iter().all(|v| v.is_finite()) && dir.norm() > 1e-6) {
+            return Err(self.invalid(
+                "sequence.approach_direction",
+                s.approach_direction,
+                "must be a non-zero finite vector",
+            ));
+        }
+        for (field, v) in [
+            ("sequence.scan_tcp_mm", s.scan_tcp_mm),
+            ("sequence.place_tcp_mm", s.place_tcp_mm),
+            ("camera.true_mount.xyz_mm", self.camera.true_mount.xyz_mm),
+            ("camera.true_mount.rpy_deg", self.camera.true_mount.rpy_deg),
+        ] {
+            if !v.iter().all(|x| x.is_finite()) {
+                return Err(self.invalid(field, v, "must be finite"));
+            }
+        }
+        if let Some(h) = &self.camera.hand_eye
+            && !h.xyz_mm.iter().chain(&h.rpy_deg).all(|x| x.is_finite())
+        {
+            return Err(self.invalid("camera.hand_eye", h, "must be finite"));
+        }
+        for (field, m) in [
+            ("sequence.joint_motion", s.joint_motion),
+            ("sequence.linear_motion", s.linear_motion),
+            ("sequence.approach_motion", s.approach_motion),
+        ] {
+            if !m.is_valid() {
+                return Err(self.invalid(field, m, "velocity and acceleration must be positive"));
+            }
+        }
+        if !(s.control_period_s.is_finite() && (1e-4..=0.1).contains(&s.control_period_s)) {
+            return Err(self.invalid(
+                "sequence.control_period_s",
+                s.control_period_s,
+                "must be 0.0001 to 0.1",
+            ));
+        }
+        let t = &s.timeouts_s;
+        for (field, v) in [
+            ("sequence.timeouts_s.move", t.motion),
+            ("sequence.timeouts_s.tool", t.tool),
+            ("sequence.timeouts_s.capture", t.capture),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(self.invalid(field, v, "must be positive"));
+            }
+        }
+        for name in self.crops.keys() {
+            name.parse::<Crop>()
+                .map_err(|e| self.invalid(&format!("crops.{name}"), name, &e.to_string()))?;
+        }
+        if !self.crops.contains_key(crop.name()) {
+            return Err(self.invalid(
+                &format!("crops.{}", crop.name()),
+                "missing",
+                "the crop being harvested needs its [crops.<name>] section",
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn crop(&self) -> Result<Crop, ConfigError> {
+        self.sim
+            .crop
+            .parse::<Crop>()
+            .map_err(|e| self.invalid("sim.crop", &self.sim.crop, &e.to_string()))
+    }
+
+    /// The `[crops.<crop>]` section (present: checked by [`Config::validate`]).
+    pub fn crop_config(&self, crop: Crop) -> Option<&CropConfig> {
+        self.crops.get(crop.name())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_embedded_default_is_valid() {
+        let c = Config::embedded();
+        assert_eq!(c.crop().unwrap(), Crop::Tomato);
+        assert_eq!(c.sim.targets, 12);
+    }
+
+    #[test]
+    fn errors_name_the_file_the_field_and_the_value() {
+        let bad = DEFAULT_TOML.replace("targets = 12", "targets = 0");
+        let e = Config::parse(&bad, "my.toml").unwrap_err().to_string();
+        assert!(e.contains("my.toml") && e.contains("sim.targets") && e.contains('0'), "{e}");
+        let bad = DEFAULT_TOML.replace("crop = \"tomato\"", "crop = \"potato\"");
+        let e = Config::parse(&bad, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("sim.crop") && e.contains("potato"), "{e}");
+        let bad = DEFAULT_TOML.replace("standoff_mm = 80.0", "standoff_mm = -5.0");
+        let e = Config::parse(&bad, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("sequence.standoff_mm"), "{e}");
+        let e = Config::parse("[sim]\ncrop = 3", "y.toml").unwrap_err().to_string();
+        assert!(e.starts_with("y.toml:") && !e.contains('\n'), "{e}");
+    }
+
+    #[test]
+    fn unknown_fields_are_refused() {
+        let bad = DEFAULT_TOML.replace("[sim]\n", "[sim]\nspeed = 3\n");
+        assert!(Config::parse(&bad, "z.toml").is_err());
+    }
+}

@@ -1,0 +1,91 @@
+//! The harvest report: one row a true target, scored against the simulator's ground truth.
+
+use serde::Serialize;
+use std::fmt::Write;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct TargetRow {
+    pub id: usize,
+    pub truth_base_mm: [f64; 3],
+    /// The measurement the arm acted on (or the one it skipped), base frame.
+    pub measured_base_mm: Option<[f64; 3]>,
+    pub error_mm: Option<f64>,
+    /// `picked`, `missed`, `not found`, or `skipped: <reason>`.
+    pub outcome: String,
+    pub cycle_s: Option<f64>,
+    pub truth_radius_mm: f64,
+    pub measured_radius_mm: Option<f64>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub crop: String,
+    pub seed: u64,
+    pub targets: usize,
+    pub attempted: usize,
+    pub picked: usize,
+    pub found: usize,
+    /// Measurements that matched no true target.
+    pub false_detections: usize,
+    pub mean_error_mm: Option<f64>,
+    pub max_error_mm: Option<f64>,
+    pub sim_seconds: f64,
+    pub sim_seconds_per_target: f64,
+    pub wall_seconds: f64,
+    pub localizer: String,
+    pub mount: String,
+    pub light: String,
+    /// How the run ended: `done` or `safe stop: <reason>`.
+    pub ended: String,
+    pub per_target: Vec<TargetRow>,
+}
+
+fn mm3(v: &Option<[f64; 3]>) -> String {
+    match v {
+        Some([x, y, z]) => format!("{x:7.1} {y:7.1} {z:7.1}"),
+        None => format!("{:>23}", "-"),
+    }
+}
+
+impl Report {
+    /// The table printed after a run.
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "{:>3}  {:>23}  {:>23}  {:>8}  {:>7}  outcome",
+            "id", "truth base XYZ (mm)", "measured base XYZ (mm)", "err (mm)", "cycle s"
+        );
+        for r in &self.per_target {
+            let err = r.error_mm.map_or("-".to_string(), |e| format!("{e:.2}"));
+            let cyc = r.cycle_s.map_or("-".to_string(), |c| format!("{c:.2}"));
+            let _ = writeln!(
+                s,
+                "{:>3}  {}  {}  {:>8}  {:>7}  {}",
+                r.id,
+                mm3(&Some(r.truth_base_mm)),
+                mm3(&r.measured_base_mm),
+                err,
+                cyc,
+                r.outcome
+            );
+        }
+        let f = |v: Option<f64>| v.map_or("-".to_string(), |e| format!("{e:.2}"));
+        let _ = writeln!(
+            s,
+            "{}: {} targets, {} found, {} attempted, {} picked; error mean {} mm, max {} mm; \
+             {:.2} sim s a target, {:.1} s wall; {}",
+            self.crop,
+            self.targets,
+            self.found,
+            self.attempted,
+            self.picked,
+            f(self.mean_error_mm),
+            f(self.max_error_mm),
+            self.sim_seconds_per_target,
+            self.wall_seconds,
+            self.ended
+        );
+        s
+    }
+}

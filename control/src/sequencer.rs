@@ -1,0 +1,645 @@
+//! The picking sequence as an explicit state machine.
+//!
+//! [`step`] is pure: `(state, event, now) -> (state, commands)`. It never touches hardware or a clock;
+//! the runner turns driver outputs into [`Event`]s, feeds them in with the time, and executes the
+//! [`Command`]s. Every waiting phase has a deadline and a retry budget, so a silent arm or tool is noticed.
+//!
+//! scan -> capture (detect, localise) -> plan (convert to base, check reach, order) -> for each target:
+//! pre-approach -> approach -> grasp or cut -> retreat -> place -> release -> next; then park.
+//! A rejected approach skips the target with its reason; a failed action is retried, then the target
+//! counts as missed; a fault, an e-stop, or a failure while retreating or carrying goes to a safe stop.
+
+use crate::config::{ActionKind, RetryBudget};
+use crate::planner::{PlannedTarget, Planner, SkippedTarget};
+use drivers::arm::{Joints, MotionLimits, RejectCode};
+use drivers::effector::ToolAction;
+use nalgebra::Isometry3;
+use perception::Target3d;
+
+/// Where the sequence is.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Phase {
+    Start,
+    MoveToScan,
+    Capture,
+    PreApproach,
+    Approach,
+    Act,
+    Retreat,
+    Place,
+    Release,
+    Park,
+    Done,
+    SafeStop(String),
+}
+
+/// What happened to one target.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Outcome {
+    Picked,
+    Missed(String),
+    Skipped(String),
+}
+
+/// What the runner observed.
+#[derive(Clone, Debug)]
+pub enum Event {
+    /// The arm reports settled at the commanded target.
+    ArmSettled,
+    /// The controller refused the last move.
+    ArmRejected(RejectCode, String),
+    /// Fault, e-stop or lost link.
+    ArmFault(String),
+    ToolDone,
+    ToolFailed(String),
+    /// A capture was localised; `flange` and `joints` are the arm's at capture time.
+    Localised {
+        targets: Vec<Target3d>,
+        flange: Isometry3<f64>,
+        joints: Joints,
+    },
+    CaptureFailed(String),
+}
+
+/// What the runner must do.
+#[derive(Clone, Debug)]
+pub enum Command {
+    MoveJoints(Joints, MotionLimits),
+    MoveLinear(Isometry3<f64>, MotionLimits),
+    Stop,
+    ProtectiveStop,
+    Capture,
+    Tool(ToolAction),
+    /// A target's story is over.
+    Record {
+        target: Box<PlannedTarget>,
+        outcome: Outcome,
+        started_s: f64,
+        ended_s: f64,
+    },
+    /// A measurement was not attempted.
+    RecordSkipped(SkippedTarget),
+    Finished,
+}
+
+/// Everything [`step`] needs besides the state: fixed for a run.
+#[derive(Clone, Debug)]
+pub struct Context {
+    pub planner: Planner,
+    pub scan_joints: Joints,
+    pub place_joints: Joints,
+    pub action: ActionKind,
+    pub place: bool,
+    pub joint_motion: MotionLimits,
+    pub linear_motion: MotionLimits,
+    pub approach_motion: MotionLimits,
+    pub move_timeout_s: f64,
+    pub tool_timeout_s: f64,
+    pub capture_timeout_s: f64,
+    pub retries: RetryBudget,
+}
+
+/// The sequence's state.
+#[derive(Clone, Debug)]
+pub struct State {
+    pub phase: Phase,
+    /// When the current phase times out.
+    pub deadline_s: f64,
+    /// Retries used in the current phase.
+    pub retries: u32,
+    pub plan: Vec<PlannedTarget>,
+    pub current: usize,
+    pub target_started_s: f64,
+    /// The current target's outcome once known (the action's result), recorded at the end.
+    pub outcome: Option<Outcome>,
+}
+
+impl State {
+    pub fn new() -> Self {
+        Self {
+            phase: Phase::Start,
+            deadline_s: f64::INFINITY,
+            retries: 0,
+            plan: Vec::new(),
+            current: 0,
+            target_started_s: 0.0,
+            outcome: None,
+        }
+    }
+
+    pub fn is_finished(&self) -> bool {
+        matches!(self.phase, Phase::Done | Phase::SafeStop(_))
+    }
+}
+
+impl Default for State {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Context {
+    fn tool_action(&self) -> ToolAction {
+        match self.action {
+            ActionKind::Grasp => ToolAction::Grasp,
+            ActionKind::Cut => ToolAction::Cut,
+        }
+    }
+
+    /// The command that starts (or retries) a phase, and the phase's timeout.
+    fn phase_command(&self, s: &State) -> Option<(Command, f64)> {
+        let target = s.plan.get(s.current);
+        let mv = self.move_timeout_s;
+        Some(match (&s.phase, target) {
+            (Phase::MoveToScan | Phase::Park, _) => {
+                (Command::MoveJoints(self.scan_joints, self.joint_motion), mv)
+            }
+            (Phase::Capture, _) => (Command::Capture, self.capture_timeout_s),
+            (Phase::PreApproach, Some(t)) => (Command::MoveJoints(t.q_pre, self.joint_motion), mv),
+            (Phase::Approach, Some(t)) => {
+                (Command::MoveLinear(t.target_pose, self.approach_motion), mv)
+            }
+            (Phase::Act, Some(_)) => (Command::Tool(self.tool_action()), self.tool_timeout_s),
+            (Phase::Retreat, Some(t)) => (Command::MoveLinear(t.pre_pose, self.linear_motion), mv),
+            (Phase::Place, _) => (Command::MoveJoints(self.place_joints, self.joint_motion), mv),
+            (Phase::Release, _) => (Command::Tool(ToolAction::Release), self.tool_timeout_s),
+            _ => return None,
+        })
+    }
+
+    fn budget(&self, phase: &Phase) -> u32 {
+        match phase {
+            Phase::Capture => self.retries.capture,
+            Phase::Act | Phase::Release => self.retries.tool,
+            _ => self.retries.motion,
+        }
+    }
+}
+
+/// Enters `phase`: resets its deadline and retries and emits its command.
+fn enter(ctx: &Context, mut s: State, phase: Phase, now: f64, cmds: &mut Vec<Command>) -> State {
+    s.phase = phase;
+    s.retries = 0;
+    match ctx.phase_command(&s) {
+        Some((cmd, timeout)) => {
+            s.deadline_s = now + timeout;
+            cmds.push(cmd);
+        }
+        None => s.deadline_s = f64::INFINITY,
+    }
+    if s.phase == Phase::Done {
+        cmds.push(Command::Finished);
+    }
+    s
+}
+
+/// Records the current target and moves on to the next one (or parks).
+fn finish_target(
+    ctx: &Context,
+    mut s: State,
+    outcome: Outcome,
+    now: f64,
+    cmds: &mut Vec<Command>,
+) -> State {
+    if let Some(t) = s.plan.get(s.current) {
+        cmds.push(Command::Record {
+            target: Box::new(t.clone()),
+            outcome,
+            started_s: s.target_started_s,
+            ended_s: now,
+        });
+    }
+    s.outcome = None;
+    s.current += 1;
+    next_target(ctx, s, now, cmds)
+}
+
+fn next_target(ctx: &Context, mut s: State, now: f64, cmds: &mut Vec<Command>) -> State {
+    if s.current < s.plan.len() {
+        s.target_started_s = now;
+        enter(ctx, s, Phase::PreApproach, now, cmds)
+    } else {
+        enter(ctx, s, Phase::Park, now, cmds)
+    }
+}
+
+/// Halts the arm and closes the books on every target not yet done.
+fn safe_stop(mut s: State, why: String, now: f64, cmds: &mut Vec<Command>) -> State {
+    cmds.push(Command::ProtectiveStop);
+    let first = s.current;
+    for (k, t) in s.plan.iter().enumerate().skip(first) {
+        let outcome = match (&s.outcome, k == first) {
+            (Some(Outcome::Picked), true) => Outcome::Picked,
+            _ => Outcome::Skipped(format!("safe stop: {why}")),
+        };
+        cmds.push(Command::Record {
+            target: Box::new(t.clone()),
+            outcome,
+            started_s: if k == first { s.target_started_s } else { now },
+            ended_s: now,
+        });
+    }
+    s.current = s.plan.len();
+    s.phase = Phase::SafeStop(why);
+    s.deadline_s = f64::INFINITY;
+    cmds.push(Command::Finished);
+    s
+}
+
+/// After the action (done or given up), where the tool goes next.
+fn after_action(ctx: &Context, s: State, now: f64, cmds: &mut Vec<Command>) -> State {
+    enter(ctx, s, Phase::Retreat, now, cmds)
+}
+
+/// Advances the sequence by one event (or none: a tick that only checks the deadline).
+pub fn step(ctx: &Context, s: State, event: Option<Event>, now: f64) -> (State, Vec<Command>) {
+    let mut cmds = Vec::new();
+    if s.is_finished() {
+        return (s, cmds);
+    }
+    if let Some(Event::ArmFault(why)) = &event {
+        let s = safe_stop(s, why.clone(), now, &mut cmds);
+        return (s, cmds);
+    }
+    let Some(event) = event else {
+        let s = match s.phase {
+            Phase::Start => enter(ctx, s, Phase::MoveToScan, now, &mut cmds),
+            _ if now > s.deadline_s => on_timeout(ctx, s, now, &mut cmds),
+            _ => s,
+        };
+        return (s, cmds);
+    };
+    let s = match (s.phase.clone(), event) {
+        (Phase::MoveToScan, Event::ArmSettled) => enter(ctx, s, Phase::Capture, now, &mut cmds),
+        (Phase::Capture, Event::Localised {
+            targets,
+            flange,
+            joints,
+        }) => {
+            let (plan, skipped) = ctx.planner.plan(&targets, &flange, &joints);
+            cmds.extend(skipped.into_iter().map(Command::RecordSkipped));
+            if plan.is_empty() && targets.is_empty() {
+                retry_or(ctx, s, now, &mut cmds, |ctx, s, now, cmds| {
+                    enter(ctx, s, Phase::Park, now, cmds)
+                })
+            } else {
+                let mut s = s;
+                s.plan = plan;
+                s.current = 0;
+                next_target(ctx, s, now, &mut cmds)
+            }
+        }
+        (Phase::Capture, Event::CaptureFailed(why)) => {
+            retry_or(ctx, s, now, &mut cmds, move |_, s, now, cmds| {
+                safe_stop(s, format!("camera: {why}"), now, cmds)
+            })
+        }
+        (Phase::PreApproach, Event::ArmSettled) => enter(ctx, s, Phase::Approach, now, &mut cmds),
+        (Phase::PreApproach, Event::ArmRejected(code, why)) => {
+            // Nothing moved: skip straight to the next target.
+            finish_target(
+                ctx,
+                s,
+                Outcome::Skipped(format!("pre-approach rejected: {code}: {why}")),
+                now,
+                &mut cmds,
+            )
+        }
+        (Phase::Approach, Event::ArmSettled) => enter(ctx, s, Phase::Act, now, &mut cmds),
+        (Phase::Approach, Event::ArmRejected(code, why)) => {
+            let mut s = s;
+            s.outcome = Some(Outcome::Skipped(format!("approach rejected: {code}: {why}")));
+            enter(ctx, s, Phase::Retreat, now, &mut cmds)
+        }
+        (Phase::Act, Event::ToolDone) => {
+            let mut s = s;
+            s.outcome = Some(Outcome::Picked);
+            after_action(ctx, s, now, &mut cmds)
+        }
+        (Phase::Act, Event::ToolFailed(why)) => {
+            retry_or(ctx, s, now, &mut cmds, move |ctx, mut s, now, cmds| {
+                s.outcome = Some(Outcome::Missed(why));
+                after_action(ctx, s, now, cmds)
+            })
+        }
+        (Phase::Retreat, Event::ArmSettled) => {
+            let carrying = s.outcome == Some(Outcome::Picked) && ctx.place;
+            if carrying {
+                enter(ctx, s, Phase::Place, now, &mut cmds)
+            } else {
+                let outcome = s
+                    .outcome
+                    .clone()
+                    .unwrap_or(Outcome::Missed("no action result".into()));
+                finish_target(ctx, s, outcome, now, &mut cmds)
+            }
+        }
+        (Phase::Place, Event::ArmSettled) => enter(ctx, s, Phase::Release, now, &mut cmds),
+        (Phase::Release, Event::ToolDone) => {
+            finish_target(ctx, s, Outcome::Picked, now, &mut cmds)
+        }
+        (Phase::Release, Event::ToolFailed(why)) => {
+            retry_or(ctx, s, now, &mut cmds, move |_, s, now, cmds| {
+                safe_stop(s, format!("release failed: {why}"), now, cmds)
+            })
+        }
+        (Phase::Park, Event::ArmSettled) => enter(ctx, s, Phase::Done, now, &mut cmds),
+        (
+            Phase::MoveToScan | Phase::Retreat | Phase::Place | Phase::Park,
+            Event::ArmRejected(code, why),
+        ) => safe_stop(s, format!("move rejected: {code}: {why}"), now, &mut cmds),
+        // Anything else is stale or out of place (a late settle after a retry, say): ignore it.
+        (_, _) => s,
+    };
+    (s, cmds)
+}
+
+type Fallback = dyn FnOnce(&Context, State, f64, &mut Vec<Command>) -> State;
+
+/// Re-issues the phase's command if its budget allows, otherwise falls back.
+fn retry_or(
+    ctx: &Context,
+    mut s: State,
+    now: f64,
+    cmds: &mut Vec<Command>,
+    fallback: impl FnOnce(&Context, State, f64, &mut Vec<Command>) -> State,
+) -> State {
+    if s.retries < ctx.budget(&s.phase)
+        && let Some((cmd, timeout)) = ctx.phase_command(&s)
+    {
+        s.retries += 1;
+        s.deadline_s = now + timeout;
+        if matches!(cmd, Command::MoveJoints(..) | Command::MoveLinear(..)) {
+            cmds.push(Command::Stop);
+        }
+        cmds.push(cmd);
+        return s;
+    }
+    fallback(ctx, s, now, cmds)
+}
+
+fn on_timeout(ctx: &Context, s: State, now: f64, cmds: &mut Vec<Command>) -> State {
+    let phase = s.phase.clone();
+    let fallback: Box<Fallback> = match phase {
+        Phase::PreApproach | Phase::Approach => Box::new(move |ctx, mut s, now, cmds| {
+            s.outcome = Some(Outcome::Skipped(format!("timeout in {phase:?}")));
+            enter(ctx, s, Phase::Retreat, now, cmds)
+        }),
+        Phase::Act => Box::new(|ctx, mut s, now, cmds| {
+            s.outcome = Some(Outcome::Missed("tool timeout".into()));
+            after_action(ctx, s, now, cmds)
+        }),
+        other => Box::new(move |_, s, now, cmds| {
+            safe_stop(s, format!("timeout in {other:?}"), now, cmds)
+        }),
+    };
+    retry_or(ctx, s, now, cmds, fallback)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Order;
+    use crate::planner::HandEye;
+    use drivers::arm::ArmModel;
+    use handeye::Transform;
+    use nalgebra::{Matrix3, Point3, Vector3};
+
+    fn ctx(place: bool) -> Context {
+        let model = ArmModel::default_700mm();
+        let planner = Planner {
+            model: model.clone(),
+            hand_eye: HandEye::EyeToHand(Transform::identity()),
+            standoff: 0.08,
+            approach: Vector3::x(),
+            order: Order::TopDown,
+        };
+        let scan = planner.tool_pose_at(&Vector3::new(0.3, 0.0, 0.56));
+        let scan_joints = model.inverse(&scan, &model.home).unwrap();
+        let limits = MotionLimits {
+            velocity: 1.0,
+            acceleration: 1.0,
+        };
+        Context {
+            planner,
+            scan_joints,
+            place_joints: model.home,
+            action: ActionKind::Grasp,
+            place,
+            joint_motion: limits,
+            linear_motion: limits,
+            approach_motion: limits,
+            move_timeout_s: 5.0,
+            tool_timeout_s: 2.0,
+            capture_timeout_s: 2.0,
+            retries: RetryBudget {
+                motion: 1,
+                tool: 1,
+                capture: 1,
+            },
+        }
+    }
+
+    fn localised(ctx: &Context, points: &[[f64; 3]]) -> Event {
+        Event::Localised {
+            targets: points
+                .iter()
+                .map(|p| Target3d {
+                    centre: Point3::from(*p),
+                    radius: 0.03,
+                    covariance: Matrix3::zeros(),
+                    confidence: 1.0,
+                    method: "test",
+                    flags: vec![],
+                    points: 100,
+                    bbox: [0; 4],
+                })
+                .collect(),
+            flange: Isometry3::identity(),
+            joints: ctx.scan_joints,
+        }
+    }
+
+    /// Feeds events one by one, returning the final state and every command.
+    fn run(ctx: &Context, events: Vec<(Option<Event>, f64)>) -> (State, Vec<Command>) {
+        let mut s = State::new();
+        let mut all = Vec::new();
+        for (e, t) in events {
+            let (n, c) = step(ctx, s, e, t);
+            s = n;
+            all.extend(c);
+        }
+        (s, all)
+    }
+
+    fn outcomes(cmds: &[Command]) -> Vec<Outcome> {
+        cmds.iter()
+            .filter_map(|c| match c {
+                Command::Record { outcome, .. } => Some(outcome.clone()),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn at_scan(ctx: &Context, points: &[[f64; 3]]) -> Vec<(Option<Event>, f64)> {
+        vec![
+            (None, 0.0),
+            (Some(Event::ArmSettled), 1.0),
+            (Some(localised(ctx, points)), 1.5),
+        ]
+    }
+
+    #[test]
+    fn a_pick_goes_through_every_phase_in_order() {
+        let c = ctx(true);
+        let mut s = State::new();
+        let mut phases = vec![];
+        let script = [
+            None,
+            Some(Event::ArmSettled),
+            Some(localised(&c, &[[0.55, 0.0, 0.4]])),
+            Some(Event::ArmSettled),
+            Some(Event::ArmSettled),
+            Some(Event::ToolDone),
+            Some(Event::ArmSettled),
+            Some(Event::ArmSettled),
+            Some(Event::ToolDone),
+            Some(Event::ArmSettled),
+        ];
+        let mut cmds = vec![];
+        for (i, e) in script.into_iter().enumerate() {
+            let (n, c2) = step(&c, s, e, i as f64);
+            s = n;
+            phases.push(s.phase.clone());
+            cmds.extend(c2);
+        }
+        use Phase::*;
+        assert_eq!(
+            phases,
+            [MoveToScan, Capture, PreApproach, Approach, Act, Retreat, Place, Release, Park, Done]
+        );
+        assert_eq!(outcomes(&cmds), [Outcome::Picked]);
+        assert!(matches!(cmds.last(), Some(Command::Finished)));
+        // The approach is a straight move to the measured point itself.
+        let approach = cmds.iter().find_map(|c| match c {
+            Command::MoveLinear(p, _) => Some(*p),
+            _ => None,
+        });
+        assert!((approach.unwrap().translation.vector - Vector3::new(0.55, 0.0, 0.4)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_cut_without_place_goes_to_the_next_target_after_retreat() {
+        let c = ctx(false);
+        let mut ev = at_scan(&c, &[[0.55, 0.0, 0.5], [0.55, 0.1, 0.4]]);
+        for (e, t) in [
+            (Event::ArmSettled, 2.0),
+            (Event::ArmSettled, 3.0),
+            (Event::ToolDone, 4.0),
+            (Event::ArmSettled, 5.0),
+        ] {
+            ev.push((Some(e), t));
+        }
+        let (s, cmds) = run(&c, ev);
+        assert_eq!(s.phase, Phase::PreApproach);
+        assert_eq!(s.current, 1);
+        assert_eq!(outcomes(&cmds), [Outcome::Picked]);
+    }
+
+    #[test]
+    fn a_move_timeout_is_retried_once_then_the_target_is_skipped() {
+        let c = ctx(true);
+        let mut ev = at_scan(&c, &[[0.55, 0.0, 0.4]]);
+        // Pre-approach started at 1.5 with a 5 s timeout.
+        ev.push((None, 6.0));
+        ev.push((None, 6.6));
+        let (s, cmds) = run(&c, ev.clone());
+        assert_eq!(s.phase, Phase::PreApproach);
+        assert_eq!(s.retries, 1);
+        let stops = cmds.iter().filter(|c| matches!(c, Command::Stop)).count();
+        assert_eq!(stops, 1, "a retried move is preceded by a stop");
+        ev.push((None, 12.0));
+        ev.push((Some(Event::ArmSettled), 13.0));
+        let (s, cmds) = run(&c, ev);
+        assert_eq!(s.phase, Phase::Park);
+        assert!(matches!(&outcomes(&cmds)[..], [Outcome::Skipped(w)] if w.contains("timeout")));
+    }
+
+    #[test]
+    fn a_failed_grasp_is_retried_then_missed_and_nothing_is_placed() {
+        let c = ctx(true);
+        let mut ev = at_scan(&c, &[[0.55, 0.0, 0.4]]);
+        ev.push((Some(Event::ArmSettled), 2.0));
+        ev.push((Some(Event::ArmSettled), 3.0));
+        ev.push((Some(Event::ToolFailed("empty".into())), 4.0));
+        let (s, cmds) = run(&c, ev.clone());
+        assert_eq!(s.phase, Phase::Act);
+        let grasps = cmds
+            .iter()
+            .filter(|c| matches!(c, Command::Tool(ToolAction::Grasp)))
+            .count();
+        assert_eq!(grasps, 2);
+        ev.push((Some(Event::ToolFailed("empty".into())), 5.0));
+        ev.push((Some(Event::ArmSettled), 6.0));
+        let (s, cmds) = run(&c, ev);
+        assert_eq!(s.phase, Phase::Park);
+        assert_eq!(outcomes(&cmds), [Outcome::Missed("empty".into())]);
+    }
+
+    #[test]
+    fn a_rejected_approach_skips_the_target_with_the_code() {
+        let c = ctx(true);
+        let mut ev = at_scan(&c, &[[0.55, 0.0, 0.4], [0.55, 0.1, 0.3]]);
+        ev.push((
+            Some(Event::ArmRejected(RejectCode::OutsideWorkspace, "x".into())),
+            2.0,
+        ));
+        let (s, cmds) = run(&c, ev);
+        assert_eq!(s.phase, Phase::PreApproach);
+        assert_eq!(s.current, 1);
+        assert!(matches!(&outcomes(&cmds)[..], [Outcome::Skipped(w)] if w.contains("outside workspace")));
+    }
+
+    #[test]
+    fn a_fault_stops_safely_and_closes_every_open_target() {
+        let c = ctx(true);
+        let mut ev = at_scan(&c, &[[0.55, 0.0, 0.4], [0.55, 0.1, 0.3]]);
+        ev.push((Some(Event::ArmSettled), 2.0));
+        ev.push((Some(Event::ArmFault("overcurrent J2".into())), 2.5));
+        let (s, cmds) = run(&c, ev.clone());
+        assert!(matches!(s.phase, Phase::SafeStop(ref w) if w.contains("overcurrent")));
+        assert!(cmds.iter().any(|c| matches!(c, Command::ProtectiveStop)));
+        assert_eq!(outcomes(&cmds).len(), 2);
+        // Once stopped, nothing more happens.
+        let (s2, more) = step(&c, s, Some(Event::ArmSettled), 3.0);
+        assert!(more.is_empty() && s2.is_finished());
+    }
+
+    #[test]
+    fn a_camera_that_keeps_failing_ends_in_a_safe_stop_after_its_retries() {
+        let c = ctx(true);
+        let ev = vec![
+            (None, 0.0),
+            (Some(Event::ArmSettled), 1.0),
+            (Some(Event::CaptureFailed("timeout".into())), 1.5),
+            (Some(Event::CaptureFailed("timeout".into())), 2.0),
+        ];
+        let (s, cmds) = run(&c, ev);
+        assert!(matches!(s.phase, Phase::SafeStop(ref w) if w.contains("camera")));
+        assert_eq!(cmds.iter().filter(|c| matches!(c, Command::Capture)).count(), 2);
+    }
+
+    #[test]
+    fn nothing_found_after_rescans_parks() {
+        let c = ctx(true);
+        let ev = vec![
+            (None, 0.0),
+            (Some(Event::ArmSettled), 1.0),
+            (Some(localised(&c, &[])), 1.5),
+            (Some(localised(&c, &[])), 2.0),
+            (Some(Event::ArmSettled), 3.0),
+        ];
+        let (s, _) = run(&c, ev);
+        assert_eq!(s.phase, Phase::Done);
+    }
+}

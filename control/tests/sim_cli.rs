@@ -1,0 +1,101 @@
+//! `harvester sim` end to end, as a user runs it: the binary, its report, its errors.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn harvester(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_harvester"))
+        .args(args)
+        .output()
+        .expect("the harvester binary runs")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("harvester-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn report(args: &[&str], name: &str) -> serde_json::Value {
+    let path = tmp(name);
+    let mut all = vec!["sim"];
+    all.extend_from_slice(args);
+    all.extend_from_slice(&["--report", path.to_str().unwrap()]);
+    let out = harvester(&all);
+    assert!(
+        out.status.success(),
+        "harvester {all:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
+}
+
+#[test]
+fn the_same_seed_gives_the_same_report() {
+    let args = ["--crop", "camellia", "--targets", "4", "--seed", "11"];
+    let mut a = report(&args, "a.json");
+    let mut b = report(&args, "b.json");
+    assert!(a["wall_seconds"].as_f64().unwrap() > 0.0);
+    a["wall_seconds"] = 0.into();
+    b["wall_seconds"] = 0.into();
+    assert_eq!(a, b);
+    assert_eq!(a["targets"], 4);
+    assert_eq!(a["per_target"].as_array().unwrap().len(), 4);
+}
+
+#[test]
+fn a_different_seed_gives_a_different_row() {
+    let a = report(&["--crop", "tomato", "--targets", "3", "--seed", "1"], "c.json");
+    let b = report(&["--crop", "tomato", "--targets", "3", "--seed", "2"], "d.json");
+    assert_ne!(a["per_target"][0]["truth_base_mm"], b["per_target"][0]["truth_base_mm"]);
+}
+
+#[test]
+fn every_crop_meets_its_harvest_bounds() {
+    for (crop, min_picked) in [("tomato", 11), ("sugarcane", 10), ("goji", 10), ("camellia", 10)] {
+        let r = report(
+            &["--crop", crop, "--targets", "12", "--seed", "5"],
+            &format!("{crop}.json"),
+        );
+        let picked = r["picked"].as_u64().unwrap();
+        let mean = r["mean_error_mm"].as_f64().unwrap();
+        let max = r["max_error_mm"].as_f64().unwrap();
+        eprintln!("{crop}: picked {picked}, mean {mean:.2} mm, max {max:.2} mm");
+        assert!(picked >= min_picked, "{crop}: picked {picked}");
+        assert!(mean <= 3.0 && max <= 8.0, "{crop}: mean {mean} max {max}");
+        if crop == "tomato" {
+            assert_eq!(r["attempted"], 12);
+        }
+        // Every row is scored: found targets carry their error, the rest say why not.
+        for row in r["per_target"].as_array().unwrap() {
+            let outcome = row["outcome"].as_str().unwrap();
+            assert!(
+                ["picked", "missed", "not found"].contains(&outcome)
+                    || outcome.starts_with("skipped: "),
+                "{outcome}"
+            );
+            assert_eq!(row["error_mm"].is_null(), outcome == "not found");
+        }
+    }
+}
+
+#[test]
+fn bad_input_gives_one_line_and_a_non_zero_exit() {
+    let bad_config = tmp("bad.toml");
+    std::fs::write(&bad_config, "[sim]\ncrop = \"tomato\"\n").unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["sim", "--crop", "potato"], "potato"),
+        (vec!["sim", "--targets", "0"], "sim.targets"),
+        (vec!["sim", "--targets", "many"], "many"),
+        (vec!["sim", "--config", "/nonexistent/h.toml"], "/nonexistent/h.toml"),
+        (vec!["sim", "--config", bad_config.to_str().unwrap()], "bad.toml"),
+    ];
+    for (args, needle) in cases {
+        let out = harvester(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}

@@ -1,0 +1,117 @@
+//! `firmware_stub`: the emulated hardware as a process.
+//!
+//! `firmware_stub render` writes a stereo pair of the virtual row and its ground truth, the input every
+//! perception test and benchmark starts from.
+
+use anyhow::{Context, bail};
+use clap::{Parser, Subcommand};
+use drivers::camera::StereoCalibration;
+use drivers::crop::Crop;
+use firmware_stub::render::{RenderOptions, StereoRenderer};
+use firmware_stub::world::{Light, RowConfig, World};
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser, Debug)]
+#[command(name = "firmware_stub", version, about = "The harvester's hardware, emulated")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Render a stereo pair of the virtual row from a camera looking along base +x.
+    Render {
+        #[arg(long, default_value = "tomato")]
+        crop: String,
+        #[arg(long, default_value_t = 12)]
+        targets: usize,
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        /// Shade instead of sun.
+        #[arg(long)]
+        shade: bool,
+        /// Camera position in the base frame, mm.
+        #[arg(long, num_args = 3, default_values_t = [80.0, 0.0, 460.0])]
+        camera_mm: Vec<f64>,
+        /// Output folder: left.png, right.png, truth.json.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn looking_forward(p: &[f64]) -> Isometry3<f64> {
+    let r = Rotation3::from_matrix_unchecked(Matrix3::new(
+        0.0, 0.0, 1.0, //
+        -1.0, 0.0, 0.0, //
+        0.0, -1.0, 0.0,
+    ));
+    Isometry3::from_parts(
+        Translation3::new(p[0] * 1e-3, p[1] * 1e-3, p[2] * 1e-3),
+        UnitQuaternion::from_rotation_matrix(&r),
+    )
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Cmd::Render {
+            crop,
+            targets,
+            seed,
+            shade,
+            camera_mm,
+            out,
+        } => {
+            let crop: Crop = crop.parse()?;
+            if !camera_mm.iter().all(|v| v.is_finite()) {
+                bail!("--camera-mm {camera_mm:?}: must be finite");
+            }
+            let mut cfg = RowConfig::new(crop, targets, seed);
+            if shade {
+                cfg.light = Light::Shade;
+            }
+            let world = World::generate(&cfg)?;
+            let cal = StereoCalibration::zed2_hd();
+            let renderer = StereoRenderer::new(cal, RenderOptions::default());
+            let r = renderer.render(&world, &looking_forward(&camera_mm), seed);
+            std::fs::create_dir_all(&out).with_context(|| format!("{}", out.display()))?;
+            r.left.save(out.join("left.png"))?;
+            r.right.save(out.join("right.png"))?;
+            let truth: Vec<_> = world
+                .targets()
+                .iter()
+                .map(|t| {
+                    serde_json::json!({
+                        "id": t.id,
+                        "centre_base_mm": [t.centre.x * 1e3, t.centre.y * 1e3, t.centre.z * 1e3],
+                        "radius_mm": t.radius * 1e3,
+                    })
+                })
+                .collect();
+            let doc = serde_json::json!({ "crop": crop.name(), "seed": seed, "targets": truth,
+                                          "camera_mm": camera_mm });
+            std::fs::write(out.join("truth.json"), serde_json::to_string_pretty(&doc)?)?;
+            println!("wrote {}", out.display());
+            Ok(())
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return ExitCode::from(2);
+        }
+    };
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,111 @@
+//! The virtual harvester: world, arm, tool and stereo camera over one simulated clock.
+//!
+//! The camera renders from where it really is: on the flange at the arm's current pose (eye-in-hand)
+//! or fixed in the cell (eye-to-hand). Capture stamps come from the simulated clock.
+
+use crate::arm::VirtualArm;
+use crate::effector::VirtualTool;
+use crate::render::{RenderOptions, StereoRenderer};
+use crate::world::World;
+use drivers::arm::{Arm, ArmModel};
+use drivers::camera::{CameraError, StereoCalibration, StereoCamera, StereoFrame};
+use drivers::clock::{Clock, SimClock};
+use nalgebra::Isometry3;
+use std::sync::{Arc, Mutex};
+
+/// Where the camera really is.
+#[derive(Clone, Copy, Debug)]
+pub enum Mount {
+    /// Camera -> flange.
+    EyeInHand(Isometry3<f64>),
+    /// Camera -> base.
+    EyeToHand(Isometry3<f64>),
+}
+
+/// The emulated stereo camera.
+pub struct SimStereoCamera {
+    renderer: StereoRenderer,
+    world: Arc<Mutex<World>>,
+    arm: VirtualArm,
+    mount: Mount,
+    clock: Arc<dyn Clock>,
+    frames: u64,
+}
+
+impl SimStereoCamera {
+    /// The left camera's pose in the base frame right now.
+    pub fn camera_in_base(&self) -> Result<Isometry3<f64>, CameraError> {
+        match self.mount {
+            Mount::EyeToHand(t) => Ok(t),
+            Mount::EyeInHand(x) => {
+                let mut arm = self.arm.clone();
+                let s = arm
+                    .state()
+                    .map_err(|e| CameraError::Other(format!("arm state: {e}")))?;
+                Ok(s.flange * x)
+            }
+        }
+    }
+}
+
+impl StereoCamera for SimStereoCamera {
+    fn calibration(&self) -> &StereoCalibration {
+        self.renderer.rig()
+    }
+
+    fn next_pair(&mut self) -> Result<StereoFrame, CameraError> {
+        let pose = self.camera_in_base()?;
+        let world = self.world.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        self.frames += 1;
+        let r = self.renderer.render(&world, &pose, self.frames);
+        let stamp = self.clock.now();
+        Ok(StereoFrame {
+            left: r.left,
+            right: r.right,
+            left_stamp_s: stamp,
+            right_stamp_s: stamp,
+            calibration_id: self.renderer.rig().id.clone(),
+        })
+    }
+}
+
+/// Everything a simulated harvest drives.
+pub struct SimRig {
+    pub clock: SimClock,
+    pub world: Arc<Mutex<World>>,
+    pub arm: VirtualArm,
+    pub tool: VirtualTool,
+    pub camera: SimStereoCamera,
+}
+
+impl SimRig {
+    pub fn new(
+        world: World,
+        model: ArmModel,
+        rig: StereoCalibration,
+        mount: Mount,
+        render: RenderOptions,
+        capture_tolerance: f64,
+    ) -> Self {
+        let clock = SimClock::new();
+        let shared: Arc<dyn Clock> = Arc::new(clock.clone());
+        let world = Arc::new(Mutex::new(world));
+        let arm = VirtualArm::new(model, shared.clone());
+        let tool = VirtualTool::new(arm.clone(), world.clone(), shared.clone(), capture_tolerance);
+        let camera = SimStereoCamera {
+            renderer: StereoRenderer::new(rig, render),
+            world: world.clone(),
+            arm: arm.clone(),
+            mount,
+            clock: shared,
+            frames: 0,
+        };
+        Self {
+            clock,
+            world,
+            arm,
+            tool,
+            camera,
+        }
+    }
+}

@@ -1,0 +1,176 @@
+//! Binary masks: morphology and connected components.
+
+/// A binary image, row-major.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mask {
+    pub width: u32,
+    pub height: u32,
+    pub data: Vec<bool>,
+}
+
+/// One 8-connected region of a mask.
+#[derive(Clone, Debug)]
+pub struct Region {
+    pub pixels: Vec<(u32, u32)>,
+    /// x0, y0, x1, y1, inclusive.
+    pub bbox: [u32; 4],
+}
+
+impl Region {
+    pub fn area(&self) -> usize {
+        self.pixels.len()
+    }
+
+    pub fn touches_border(&self, width: u32, height: u32) -> bool {
+        let [x0, y0, x1, y1] = self.bbox;
+        x0 == 0 || y0 == 0 || x1 + 1 >= width || y1 + 1 >= height
+    }
+}
+
+impl Mask {
+    pub fn new(width: u32, height: u32) -> Self {
+        Self {
+            width,
+            height,
+            data: vec![false; (width * height) as usize],
+        }
+    }
+
+    pub fn get(&self, x: u32, y: u32) -> bool {
+        self.data[(y * self.width + x) as usize]
+    }
+
+    /// Square dilation (`grow = true`) or erosion by a (2r+1) x (2r+1) element, as two separable
+    /// passes of a running count. Outside the image counts as unset.
+    fn morph(&self, r: u32, grow: bool) -> Mask {
+        if r == 0 {
+            return self.clone();
+        }
+        let (w, h) = (self.width as usize, self.height as usize);
+        let r = r as usize;
+        let full = 2 * r + 1;
+        let pass = |src: &[bool], len: usize, stride: usize, lines: usize, line_stride: usize| {
+            let mut out = vec![false; src.len()];
+            for line in 0..lines {
+                let base = line * line_stride;
+                let at = |i: usize| src[base + i * stride];
+                let mut count = (0..=r.min(len - 1)).filter(|&i| at(i)).count();
+                for i in 0..len {
+                    let set = if grow { count > 0 } else { count == full };
+                    out[base + i * stride] = set;
+                    if i + r + 1 < len && at(i + r + 1) {
+                        count += 1;
+                    }
+                    if i >= r && at(i - r) {
+                        count -= 1;
+                    }
+                }
+            }
+            out
+        };
+        let rows = pass(&self.data, w, 1, h, w);
+        let both = pass(&rows, h, w, w, 1);
+        Mask {
+            width: self.width,
+            height: self.height,
+            data: both,
+        }
+    }
+
+    pub fn dilate(&self, r: u32) -> Mask {
+        self.morph(r, true)
+    }
+
+    pub fn erode(&self, r: u32) -> Mask {
+        self.morph(r, false)
+    }
+
+    /// Closing (dilate, then erode) bridges gaps narrower than about 2r.
+    pub fn close(&self, r: u32) -> Mask {
+        self.dilate(r).erode(r)
+    }
+
+    /// Opening (erode, then dilate) removes specks smaller than about 2r.
+    pub fn open(&self, r: u32) -> Mask {
+        self.erode(r).dilate(r)
+    }
+
+    /// 8-connected regions with at least `min_area` pixels.
+    pub fn regions(&self, min_area: usize) -> Vec<Region> {
+        let (w, h) = (self.width as usize, self.height as usize);
+        let mut seen = vec![false; w * h];
+        let mut out = Vec::new();
+        let mut stack = Vec::new();
+        for start in 0..w * h {
+            if !self.data[start] || seen[start] {
+                continue;
+            }
+            seen[start] = true;
+            stack.push(start);
+            let mut pixels = Vec::new();
+            let mut bbox = [u32::MAX, u32::MAX, 0, 0];
+            while let Some(i) = stack.pop() {
+                let (x, y) = ((i % w) as u32, (i / w) as u32);
+                pixels.push((x, y));
+                bbox = [bbox[0].min(x), bbox[1].min(y), bbox[2].max(x), bbox[3].max(y)];
+                for dy in -1i64..=1 {
+                    for dx in -1i64..=1 {
+                        let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                        if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                            continue;
+                        }
+                        let j = ny as usize * w + nx as usize;
+                        if self.data[j] && !seen[j] {
+                            seen[j] = true;
+                            stack.push(j);
+                        }
+                    }
+                }
+            }
+            if pixels.len() >= min_area {
+                out.push(Region { pixels, bbox });
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn square(m: &mut Mask, x0: u32, y0: u32, s: u32) {
+        for y in y0..y0 + s {
+            for x in x0..x0 + s {
+                m.data[(y * m.width + x) as usize] = true;
+            }
+        }
+    }
+
+    #[test]
+    fn erosion_and_dilation_shrink_and_grow_by_the_radius() {
+        let mut m = Mask::new(40, 40);
+        square(&mut m, 10, 10, 10);
+        let e = m.erode(2);
+        assert_eq!(e.data.iter().filter(|v| **v).count(), 36);
+        let d = m.dilate(2);
+        assert_eq!(d.data.iter().filter(|v| **v).count(), 196);
+    }
+
+    #[test]
+    fn regions_are_split_and_small_ones_dropped() {
+        let mut m = Mask::new(40, 40);
+        square(&mut m, 1, 1, 5);
+        square(&mut m, 20, 20, 8);
+        square(&mut m, 35, 1, 1);
+        let r = m.regions(10);
+        assert_eq!(r.len(), 2);
+        assert_eq!(r[1].bbox, [20, 20, 27, 27]);
+        // A one-pixel gap is bridged by closing.
+        let mut g = Mask::new(30, 10);
+        square(&mut g, 2, 2, 5);
+        square(&mut g, 8, 2, 5);
+        assert_eq!(g.regions(1).len(), 2);
+        assert_eq!(g.close(1).regions(1).len(), 1);
+    }
+}

@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Installs what the tests need and runs every test of the workspace (the README's second command;
+# CI runs it through .ci/run). Release profile: the renderer and the simulated harvests in the tests are
+# too slow unoptimised, and the release build is shared with `harvester sim`.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+if ! command -v cargo >/dev/null 2>&1; then
+    echo "cargo not found: install the Rust toolchain (rustup) first" >&2
+    exit 1
+fi
+rustup component add rustfmt clippy >/dev/null 2>&1 || true
+
+cargo fmt --all -- --check
+cargo clippy --workspace --all-targets --release -- -D warnings
+cargo test --workspace --release
