@@ -16,6 +16,8 @@ pub struct Cli {
 pub enum Cmd {
     /// Run a simulated harvest on the virtual crop row and score it against ground truth.
     Sim(SimArgs),
+    /// Talk to the arm controller on a serial port: status, home, move-joints, bench.
+    Arm(crate::arm_cli::ArmArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -44,6 +46,7 @@ pub struct SimArgs {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Cmd::Sim(args) => run_sim(args),
+        Cmd::Arm(args) => crate::arm_cli::run(args),
     }
 }
 

@@ -3,6 +3,7 @@
 //! Layering: `control` uses `perception`, `handeye` and `drivers`, and the `firmware_stub` emulators for
 //! `harvester sim`; nothing depends on `control`.
 
+pub mod arm_cli;
 pub mod cli;
 pub mod config;
 pub mod planner;

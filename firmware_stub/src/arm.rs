@@ -141,6 +141,16 @@ impl VirtualArm {
         core.status = MotionStatus::Stopped;
     }
 
+    /// Latches the emergency stop (as the hardware e-stop chain would): motion halts at once and every
+    /// command is refused until [`Arm::reset`].
+    pub fn trigger_estop(&self) {
+        let mut core = self.lock();
+        self.settle(&mut core);
+        core.estop = true;
+        core.motion = None;
+        core.status = MotionStatus::Stopped;
+    }
+
     /// Brings the core up to the current time: ends a finished move.
     fn settle(&self, core: &mut Core) -> Joints {
         let now = self.clock.now();
@@ -251,8 +261,8 @@ impl Arm for VirtualArm {
         }
         // s runs 0..1 over the move; joint j changes by delta_j, so ds/dt <= v_j / |delta_j|.
         let (mut v, mut a) = (f64::INFINITY, f64::INFINITY);
-        for j in 0..6 {
-            let delta = (target[j] - core.joints[j]).abs();
+        for (j, (t, c)) in target.iter().zip(&core.joints).enumerate() {
+            let delta = (t - c).abs();
             if delta > 1e-12 {
                 v = v.min(limits.velocity.min(self.model.max_joint_velocity[j]) / delta);
                 a = a.min(limits.acceleration.min(self.model.max_joint_acceleration[j]) / delta);
@@ -293,8 +303,8 @@ impl Arm for VirtualArm {
         let (mut v, mut a) = (limits.velocity / length, limits.acceleration / length);
         for w in path.windows(2) {
             let ds = 1.0 / samples as f64;
-            for j in 0..6 {
-                let slope = (w[1][j] - w[0][j]).abs() / ds;
+            for (j, (hi, lo)) in w[1].iter().zip(&w[0]).enumerate() {
+                let slope = (hi - lo).abs() / ds;
                 if slope > 1e-12 {
                     v = v.min(self.model.max_joint_velocity[j] / slope);
                     a = a.min(self.model.max_joint_acceleration[j] / slope);

@@ -40,6 +40,8 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Serve the arm controller's serial protocol on a pty or device until killed.
+    Arm(firmware_stub::controller::ArmServeArgs),
 }
 
 fn looking_forward(p: &[f64]) -> Isometry3<f64> {
@@ -56,6 +58,7 @@ fn looking_forward(p: &[f64]) -> Isometry3<f64> {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Cmd::Arm(args) => firmware_stub::controller::serve(args),
         Cmd::Render {
             crop,
             targets,

@@ -21,6 +21,16 @@ impl Region {
         self.pixels.len()
     }
 
+    /// Mean pixel position.
+    pub fn centroid(&self) -> (f64, f64) {
+        let n = self.pixels.len().max(1) as f64;
+        let (sx, sy) = self
+            .pixels
+            .iter()
+            .fold((0.0, 0.0), |(a, b), &(x, y)| (a + x as f64, b + y as f64));
+        (sx / n, sy / n)
+    }
+
     pub fn touches_border(&self, width: u32, height: u32) -> bool {
         let [x0, y0, x1, y1] = self.bbox;
         x0 == 0 || y0 == 0 || x1 + 1 >= width || y1 + 1 >= height

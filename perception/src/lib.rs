@@ -11,6 +11,7 @@
 //! points in the (left, unrectified) camera frame, for `handeye` to convert.
 
 pub mod components;
+pub mod envelope;
 pub mod localize;
 pub mod rectify;
 pub mod segment;

@@ -3,12 +3,13 @@
 use crate::components::{Mask, Region};
 use crate::rectify::Rectification;
 use crate::segment::target_regions;
-use crate::sphere_fit::fit_sphere;
+use crate::envelope::envelope_centre;
+use crate::sphere_fit::{RadiusPrior, Start, fit_cylinder, fit_sphere};
 use crate::target::{QualityFlag, Target3d};
 use crate::zncc::{Gray, MatchParams, match_pixel};
 use drivers::crop::Crop;
 use image::RgbImage;
-use nalgebra::{Matrix3, Point3};
+use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 
 /// A rectified stereo pair and the rectification that made it.
@@ -45,6 +46,8 @@ pub struct RegionStereo {
     pub min_points: usize,
     /// Disparity uncertainty of one match assumed for the covariance floor, pixels.
     pub sigma_disparity_px: f64,
+    /// Quantile of implied centre depths for cluster envelopes ([`crate::envelope`]).
+    pub envelope_quantile: f64,
 }
 
 impl Default for RegionStereo {
@@ -58,15 +61,45 @@ impl Default for RegionStereo {
             min_area: 80,
             min_points: 30,
             sigma_disparity_px: 0.15,
+            envelope_quantile: 0.06,
         }
     }
 }
+
+/// The surface a crop's target shows the camera, which decides how its centre is fitted.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Surface {
+    /// A fruit: a free sphere fit gives centre and radius.
+    Sphere,
+    /// A cluster of berries on a shell: too bumpy and too gappy for the radius to come from the
+    /// points, so the fit is held to the radius of the silhouette.
+    ClusterEnvelope,
+    /// A node ring on an upright stalk: a sphere through a thin band is ill-posed, so a cylinder is
+    /// fitted with its axis along the image's vertical (the scan keeps the camera upright; stalks lean
+    /// a few degrees at most).
+    UprightStalk,
+}
+
+impl Surface {
+    pub fn of(crop: Crop) -> Self {
+        match crop {
+            Crop::Tomato | Crop::Camellia => Surface::Sphere,
+            Crop::Goji => Surface::ClusterEnvelope,
+            Crop::Sugarcane => Surface::UprightStalk,
+        }
+    }
+}
+
+/// Largest disagreement of the left-to-right and right-to-left disparities of a kept match, pixels.
+const LR_TOLERANCE_PX: f64 = 1.0;
 
 /// Surface points of one region and what the fit needs to report.
 struct RegionPoints {
     points: Vec<Point3<f64>>,
     matched_fraction: f64,
     bbox: [u32; 4],
+    /// Mean pixel of the region (rectified left image).
+    centroid: (f64, f64),
     at_border: bool,
 }
 
@@ -112,20 +145,63 @@ impl RegionStereo {
         let points: Vec<Point3<f64>> = candidates
             .iter()
             .filter_map(|&(x, y)| {
-                match_pixel(left, right, x as usize, y as usize, lo, hi, &self.matching)
-                    .map(|m| rect.triangulate(x as f64, y as f64, m.disparity))
+                let m = match_pixel(left, right, x as usize, y as usize, lo, hi, &self.matching)?;
+                // Left-right consistency: the right pixel must match back to this one.
+                let xr = (x as f64 - m.disparity).round();
+                if xr < 0.0 {
+                    return None;
+                }
+                let back =
+                    match_pixel(right, left, xr as usize, y as usize, -hi, -lo, &self.matching)?;
+                ((m.disparity + back.disparity).abs() <= LR_TOLERANCE_PX)
+                    .then(|| rect.triangulate(x as f64, y as f64, m.disparity))
             })
             .collect();
         Some(RegionPoints {
             matched_fraction: points.len() as f64 / candidates.len() as f64,
             points,
             bbox: region.bbox,
+            centroid: region.centroid(),
             at_border: region.touches_border(rect.width, rect.height),
         })
     }
 
-    fn fit(&self, rp: &RegionPoints, rect: &Rectification, merged: bool) -> Option<Target3d> {
-        let fit = fit_sphere(&rp.points, self.min_points)?;
+    fn fit(
+        &self,
+        rp: &RegionPoints,
+        rect: &Rectification,
+        surface: Surface,
+        merged: bool,
+    ) -> Option<Target3d> {
+        let fit = match surface {
+            Surface::Sphere => {
+                let start = start_behind(rp, silhouette_radius(rp, rect, Silhouette::MeanSide)?);
+                fit_sphere(&rp.points, self.min_points, None, Some(start))?
+            }
+            Surface::ClusterEnvelope => {
+                let (u, v) = rp.centroid;
+                let axis = rect.r1.inverse()
+                    * Vector3::new((u - rect.cx) / rect.f, (v - rect.cy) / rect.f, 1.0);
+                let radius = silhouette_radius(rp, rect, Silhouette::MeanSide)?;
+                envelope_centre(&rp.points, &axis, radius, self.envelope_quantile, self.min_points)?
+            }
+            Surface::UprightStalk => {
+                let axis = rect.r1.inverse() * Vector3::y();
+                let silhouette = silhouette_radius(rp, rect, Silhouette::Width)?;
+                let start = start_behind(rp, silhouette);
+                let free = fit_cylinder(&rp.points, &axis, self.min_points, None, Some(start));
+                match free {
+                    Some(f) if (f.radius / silhouette - 1.0).abs() <= STALK_RADIUS_TOLERANCE => f,
+                    _ => {
+                        let prior = RadiusPrior {
+                            radius: silhouette,
+                            weight: STALK_PRIOR_WEIGHT * rp.points.len() as f64,
+                        };
+                        fit_cylinder(&rp.points, &axis, self.min_points, Some(prior), Some(start))?
+                    }
+                }
+            }
+        };
         if !(0.002..=0.12).contains(&fit.radius) {
             return None;
         }
@@ -166,6 +242,59 @@ impl RegionStereo {
     }
 }
 
+/// A front view of a node ring covers too little of the circle to always fix its radius: a free fit
+/// whose radius is further than this (relative) from the silhouette's is redone held to the
+/// silhouette radius with this weight, in points per surface point. The silhouette overestimates a
+/// ring by a few pixels (blended edge pixels), so it only steps in when the free fit has failed.
+const STALK_RADIUS_TOLERANCE: f64 = 0.3;
+const STALK_PRIOR_WEIGHT: f64 = 10.0;
+
+/// A fit start behind the surface: the points' median pushed `radius` further along the view.
+fn start_behind(rp: &RegionPoints, radius: f64) -> Start {
+    let mut coords: [Vec<f64>; 3] = Default::default();
+    for p in &rp.points {
+        for (k, c) in coords.iter_mut().enumerate() {
+            c.push(p[k]);
+        }
+    }
+    let median = coords.map(|mut c| {
+        c.sort_by(f64::total_cmp);
+        c.get(c.len() / 2).copied().unwrap_or(0.0)
+    });
+    let m = Vector3::from(median);
+    Start {
+        centre: Point3::from(m + m.normalize() * radius),
+        radius,
+    }
+}
+
+/// Which extent of the region's box is the target's diameter.
+#[derive(Clone, Copy, Debug)]
+enum Silhouette {
+    /// A round target: the mean of width and height.
+    MeanSide,
+    /// An upright stalk: the width.
+    Width,
+}
+
+/// The radius the silhouette implies: half the box's extent, in pixels, at the depth of the centre
+/// (the median surface depth plus that radius).
+fn silhouette_radius(rp: &RegionPoints, rect: &Rectification, s: Silhouette) -> Option<f64> {
+    let [x0, y0, x1, y1] = rp.bbox;
+    let (w, h) = ((x1 - x0 + 1) as f64, (y1 - y0 + 1) as f64);
+    let r_px = match s {
+        Silhouette::MeanSide => (w + h) / 4.0,
+        Silhouette::Width => w / 2.0,
+    };
+    let mut z: Vec<f64> = rp.points.iter().map(|p| p.z).collect();
+    if z.is_empty() || r_px >= rect.f {
+        return None;
+    }
+    z.sort_by(f64::total_cmp);
+    // R = r_px (Z + R) / f.
+    Some(r_px * z[z.len() / 2] / (rect.f - r_px))
+}
+
 impl Localizer for RegionStereo {
     fn name(&self) -> &'static str {
         "region-stereo"
@@ -173,6 +302,7 @@ impl Localizer for RegionStereo {
 
     fn localize(&self, pair: &RectifiedPair<'_>, crop: Crop) -> Vec<Target3d> {
         let rect = pair.rectification;
+        let surface = Surface::of(crop);
         let (mask, regions) = target_regions(pair.left, crop, self.min_area);
         let inner = mask.erode(self.edge_margin.max(self.matching.half as u32 - 1));
         let (left, right) = rayon::join(|| Gray::from_rgb(pair.left), || Gray::from_rgb(pair.right));
@@ -183,7 +313,7 @@ impl Localizer for RegionStereo {
         // One target seen as several regions (a leaf across it) gives nearby centres: merge their
         // points and fit again.
         let mut targets: Vec<(Target3d, usize)> = Vec::new();
-        let fits: Vec<Option<Target3d>> = parts.par_iter().map(|p| self.fit(p, rect, false)).collect();
+        let fits: Vec<Option<Target3d>> = parts.par_iter().map(|p| self.fit(p, rect, surface, false)).collect();
         let mut owner: Vec<Option<usize>> = vec![None; parts.len()];
         for (i, fit) in fits.into_iter().enumerate() {
             let Some(t) = fit else { continue };
@@ -209,6 +339,7 @@ impl Localizer for RegionStereo {
                 points: Vec::new(),
                 matched_fraction: 0.0,
                 bbox: parts[root].bbox,
+                centroid: parts[root].centroid,
                 at_border: false,
             };
             for &m in &members {
@@ -223,7 +354,7 @@ impl Localizer for RegionStereo {
                     all.bbox[3].max(p.bbox[3]),
                 ];
             }
-            out.extend(self.fit(&all, rect, true).or(Some(t)));
+            out.extend(self.fit(&all, rect, surface, true).or(Some(t)));
         }
         out
     }

@@ -1,10 +1,14 @@
-//! Robust least-squares sphere fit to surface points (the tomato paper, 003, fits its fruit this way).
+//! Robust least-squares fits of spheres (fruit, berry-cluster envelopes) and of vertical cylinders
+//! (a stalk at a node ring) to surface points. The tomato paper (003) fits its fruit with a sphere.
 //!
-//! An algebraic fit (linear in centre and c^2 - r^2) starts Gauss-Newton on the geometric residuals
-//! |p - c| - r; points further than three robust standard deviations (1.4826 MAD, floored) are dropped
-//! and the fit repeated, which removes matches on a leaf edge, a highlight or a berry behind the cluster.
+//! Both are one fit in different dimensions: a ball (centre, radius) in 3D for a sphere, and in 2D on
+//! the points projected along the cylinder axis for a cylinder. An algebraic fit (linear in the centre
+//! and c^2 - r^2) starts Gauss-Newton on the geometric residuals |p - c| - r; points further than three
+//! robust standard deviations (1.4826 MAD, floored) are dropped and the fit repeated, which removes
+//! matches on a leaf edge, a highlight or a berry behind the cluster. An optional radius prior (from
+//! the silhouette) steadies fits whose points cover too little of the surface to fix the radius.
 
-use nalgebra::{Matrix3, Matrix4, Point3, Vector3, Vector4};
+use nalgebra::{DMatrix, DVector, Matrix3, Point3, Vector3};
 
 #[derive(Clone, Debug)]
 pub struct SphereFit {
@@ -18,52 +22,84 @@ pub struct SphereFit {
     pub covariance: Matrix3<f64>,
 }
 
+/// A radius the fit is drawn towards, with the weight of that many points.
+#[derive(Clone, Copy, Debug)]
+pub struct RadiusPrior {
+    pub radius: f64,
+    pub weight: f64,
+}
+
+/// Where Gauss-Newton starts: the algebraic fit, or a given centre and radius. A shallow cap or arc
+/// has a second minimum with the centre in front of the surface; a start behind the surface (from
+/// the silhouette) keeps the fit on the right side.
+#[derive(Clone, Copy, Debug)]
+pub struct Start {
+    pub centre: Point3<f64>,
+    pub radius: f64,
+}
+
 /// Smallest robust sigma used for trimming: below this, residuals are noise of the matcher.
 const MIN_SIGMA_M: f64 = 0.0004;
 
-fn algebraic(points: &[Point3<f64>], idx: &[usize]) -> Option<(Point3<f64>, f64)> {
-    let mut ata = Matrix4::zeros();
-    let mut atb = Vector4::zeros();
+struct Ball {
+    centre: DVector<f64>,
+    radius: f64,
+    inliers: Vec<usize>,
+    rms: f64,
+    /// Covariance of the centre.
+    covariance: DMatrix<f64>,
+}
+
+fn algebraic(points: &[DVector<f64>], idx: &[usize]) -> Option<(DVector<f64>, f64)> {
+    let d = points[0].len();
+    let mut ata = DMatrix::zeros(d + 1, d + 1);
+    let mut atb = DVector::zeros(d + 1);
     for &i in idx {
-        let p = points[i];
-        let row = Vector4::new(2.0 * p.x, 2.0 * p.y, 2.0 * p.z, 1.0);
-        ata += row * row.transpose();
-        atb += row * p.coords.norm_squared();
+        let p = &points[i];
+        let mut row = DVector::from_element(d + 1, 1.0);
+        row.rows_mut(0, d).copy_from(&(p * 2.0));
+        ata += &row * row.transpose();
+        atb += &row * p.norm_squared();
     }
     let s = ata.lu().solve(&atb)?;
-    let c = Point3::new(s[0], s[1], s[2]);
-    let r2 = s[3] + c.coords.norm_squared();
+    let c = s.rows(0, d).into_owned();
+    let r2 = s[d] + c.norm_squared();
     (r2 > 0.0).then(|| (c, r2.sqrt()))
 }
 
-/// Gauss-Newton on the geometric distance; returns centre, radius, and the 4x4 normal matrix.
+/// Gauss-Newton on the geometric distance; returns centre, radius and the normal matrix.
 fn geometric(
-    points: &[Point3<f64>],
+    points: &[DVector<f64>],
     idx: &[usize],
-    mut c: Point3<f64>,
+    mut c: DVector<f64>,
     mut r: f64,
-) -> (Point3<f64>, f64, Matrix4<f64>) {
-    let mut jtj = Matrix4::zeros();
-    for _ in 0..10 {
-        jtj = Matrix4::zeros();
-        let mut jtr = Vector4::zeros();
+    prior: Option<RadiusPrior>,
+) -> (DVector<f64>, f64, DMatrix<f64>) {
+    let d = c.len();
+    let mut jtj = DMatrix::zeros(d + 1, d + 1);
+    for _ in 0..15 {
+        jtj = DMatrix::zeros(d + 1, d + 1);
+        let mut jtr = DVector::zeros(d + 1);
+        let mut j = DVector::from_element(d + 1, -1.0);
         for &i in idx {
-            let d = points[i] - c;
-            let n = d.norm();
+            let diff = &points[i] - &c;
+            let n = diff.norm();
             if n < 1e-12 {
                 continue;
             }
-            let u = d / n;
-            let j = Vector4::new(-u.x, -u.y, -u.z, -1.0);
-            let res = n - r;
-            jtj += j * j.transpose();
-            jtr += j * res;
+            j.rows_mut(0, d).copy_from(&(-&diff / n));
+            jtj += &j * j.transpose();
+            jtr += &j * (n - r);
         }
-        let Some(step) = jtj.lu().solve(&(-jtr)) else {
+        if let Some(p) = prior {
+            jtj[(d, d)] += p.weight;
+            jtr[d] += p.weight * (r - p.radius);
+        }
+        let Some(step) = jtj.clone().lu().solve(&(-jtr)) else {
             break;
         };
-        c += Vector3::new(step[0], step[1], step[2]);
-        r += step[3];
+        c += step.rows(0, d);
+        r += step[d];
         if step.norm() < 1e-9 {
             break;
         }
@@ -71,25 +107,31 @@ fn geometric(
     (c, r, jtj)
 }
 
-/// Fits a sphere to `points`, trimming outliers; `None` with fewer than `min_points` left.
-pub fn fit_sphere(points: &[Point3<f64>], min_points: usize) -> Option<SphereFit> {
-    let min_points = min_points.max(4);
+fn fit_ball(
+    points: &[DVector<f64>],
+    min_points: usize,
+    prior: Option<RadiusPrior>,
+    start: Option<(DVector<f64>, f64)>,
+) -> Option<Ball> {
+    let d = points.first()?.len();
+    let min_points = min_points.max(d + 2);
     let mut idx: Vec<usize> = (0..points.len()).collect();
     if idx.len() < min_points {
         return None;
     }
-    let (mut c, mut r) = algebraic(points, &idx)?;
-    let mut normal = Matrix4::zeros();
+    let (mut c, mut r) = match start {
+        Some(s) => s,
+        None => algebraic(points, &idx)?,
+    };
+    let residual = |c: &DVector<f64>, r: f64, i: usize| ((&points[i] - c).norm() - r).abs();
+    let mut normal = DMatrix::zeros(d + 1, d + 1);
     for _ in 0..4 {
-        (c, r, normal) = geometric(points, &idx, c, r);
-        let mut res: Vec<f64> = idx
-            .iter()
-            .map(|&i| ((points[i] - c).norm() - r).abs())
-            .collect();
+        (c, r, normal) = geometric(points, &idx, c, r, prior);
+        let mut res: Vec<f64> = idx.iter().map(|&i| residual(&c, r, i)).collect();
         res.sort_by(f64::total_cmp);
         let sigma = (1.4826 * res[res.len() / 2]).max(MIN_SIGMA_M);
         let kept: Vec<usize> = (0..points.len())
-            .filter(|&i| ((points[i] - c).norm() - r).abs() < 3.0 * sigma)
+            .filter(|&i| residual(&c, r, i) < 3.0 * sigma)
             .collect();
         if kept.len() < min_points {
             return None;
@@ -99,17 +141,13 @@ pub fn fit_sphere(points: &[Point3<f64>], min_points: usize) -> Option<SphereFit
         }
         idx = kept;
     }
-    let ss: f64 = idx
-        .iter()
-        .map(|&i| ((points[i] - c).norm() - r).powi(2))
-        .sum();
-    let dof = (idx.len() as f64 - 4.0).max(1.0);
-    let var = ss / dof;
+    let ss: f64 = idx.iter().map(|&i| residual(&c, r, i).powi(2)).sum();
+    let var = ss / (idx.len() as f64 - (d + 1) as f64).max(1.0);
     let covariance = normal
         .try_inverse()
-        .map(|inv| inv.fixed_view::<3, 3>(0, 0) * var)
-        .unwrap_or_else(|| Matrix3::identity() * f64::INFINITY);
-    Some(SphereFit {
+        .map(|inv| inv.view((0, 0), (d, d)) * var)
+        .unwrap_or_else(|| DMatrix::from_element(d, d, f64::INFINITY));
+    Some(Ball {
         centre: c,
         radius: r,
         rms: (ss / idx.len() as f64).sqrt(),
@@ -118,11 +156,77 @@ pub fn fit_sphere(points: &[Point3<f64>], min_points: usize) -> Option<SphereFit
     })
 }
 
+/// Fits a sphere to `points`, trimming outliers; `None` with fewer than `min_points` left.
+pub fn fit_sphere(
+    points: &[Point3<f64>],
+    min_points: usize,
+    prior: Option<RadiusPrior>,
+    start: Option<Start>,
+) -> Option<SphereFit> {
+    let pts: Vec<DVector<f64>> = points
+        .iter()
+        .map(|p| DVector::from_column_slice(p.coords.as_slice()))
+        .collect();
+    let start = start.map(|s| (DVector::from_column_slice(s.centre.coords.as_slice()), s.radius));
+    let b = fit_ball(&pts, min_points, prior, start)?;
+    Some(SphereFit {
+        centre: Point3::new(b.centre[0], b.centre[1], b.centre[2]),
+        radius: b.radius,
+        rms: b.rms,
+        inliers: b.inliers,
+        covariance: Matrix3::from_iterator(b.covariance.iter().copied()),
+    })
+}
+
+/// Fits a cylinder whose axis runs along `axis` (unit) to `points`: a circle fit across the axis. The
+/// returned centre is the axis point at the mean height of the kept points, the covariance that of the
+/// circle centre (with the height's standard error along the axis).
+pub fn fit_cylinder(
+    points: &[Point3<f64>],
+    axis: &Vector3<f64>,
+    min_points: usize,
+    prior: Option<RadiusPrior>,
+    start: Option<Start>,
+) -> Option<SphereFit> {
+    let axis = axis.normalize();
+    let u = axis.cross(&Vector3::z()).try_normalize(1e-9).unwrap_or_else(Vector3::x);
+    let w = axis.cross(&u);
+    let flat: Vec<DVector<f64>> = points
+        .iter()
+        .map(|p| DVector::from_vec(vec![p.coords.dot(&u), p.coords.dot(&w)]))
+        .collect();
+    let start = start.map(|s| {
+        let c = s.centre.coords;
+        (DVector::from_vec(vec![c.dot(&u), c.dot(&w)]), s.radius)
+    });
+    let b = fit_ball(&flat, min_points, prior, start)?;
+    let heights: Vec<f64> = b.inliers.iter().map(|&i| points[i].coords.dot(&axis)).collect();
+    let n = heights.len() as f64;
+    let h = heights.iter().sum::<f64>() / n;
+    let h_var = heights.iter().map(|x| (x - h).powi(2)).sum::<f64>() / (n * n);
+    let centre = u * b.centre[0] + w * b.centre[1] + axis * h;
+    let basis = nalgebra::Matrix3x2::from_columns(&[u, w]);
+    let c2 = nalgebra::Matrix2::from_iterator(b.covariance.iter().copied());
+    let covariance = basis * c2 * basis.transpose() + axis * axis.transpose() * h_var;
+    Some(SphereFit {
+        centre: Point3::from(centre),
+        radius: b.radius,
+        rms: b.rms,
+        inliers: b.inliers,
+        covariance,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// Points on the camera-facing cap of a sphere, with deterministic pseudo-noise.
+    /// Deterministic pseudo-noise in [-1, 1].
+    fn jitter(i: usize) -> f64 {
+        (i * 7919 % 1000) as f64 / 500.0 - 1.0
+    }
+
+    /// Points on the camera-facing cap of a sphere.
     fn cap(c: Point3<f64>, r: f64, n: usize, noise: f64) -> Vec<Point3<f64>> {
         (0..n)
             .map(|i| {
@@ -130,8 +234,7 @@ mod tests {
                 let z = 1.0 - 0.6 * (i as f64 + 0.5) / n as f64; // cos of polar angle 1 .. 0.4
                 let s = (1.0 - z * z).sqrt();
                 let dir = Vector3::new(s * t.cos(), s * t.sin(), -z);
-                let jitter = noise * ((i * 7919 % 1000) as f64 / 500.0 - 1.0);
-                c + dir * (r + jitter)
+                c + dir * (r + noise * jitter(i))
             })
             .collect()
     }
@@ -144,15 +247,75 @@ mod tests {
         for p in pts.iter_mut().step_by(7) {
             p.z -= 0.02;
         }
-        let fit = fit_sphere(&pts, 50).unwrap();
+        let fit = fit_sphere(&pts, 50, None, None).unwrap();
         assert!((fit.centre - c).norm() < 0.0008, "{:?}", fit.centre);
         assert!((fit.radius - 0.04).abs() < 0.0008);
         assert!(fit.inliers.len() < 720);
     }
 
     #[test]
+    fn a_radius_prior_fixes_a_cap_too_small_to_fix_the_radius() {
+        let c = Point3::new(0.0, 0.0, 0.5);
+        // A 25-degree cap with 2 mm bumps: the free radius is poorly determined.
+        let pts: Vec<Point3<f64>> = (0..300)
+            .map(|i| {
+                let t = i as f64 * 2.399_963;
+                let z = 1.0 - 0.1 * (i as f64 + 0.5) / 300.0;
+                let s = (1.0 - z * z).sqrt();
+                c + Vector3::new(s * t.cos(), s * t.sin(), -z) * (0.02 + 0.002 * jitter(i))
+            })
+            .collect();
+        let prior = RadiusPrior {
+            radius: 0.02,
+            weight: 1e6,
+        };
+        let fit = fit_sphere(&pts, 20, Some(prior), None).unwrap();
+        assert!((fit.centre - c).norm() < 0.001, "{:?}", fit.centre);
+    }
+
+    #[test]
+    fn fits_a_cylinder_band_seen_from_the_front() {
+        let axis = Vector3::new(0.0, -1.0, 0.02).normalize();
+        let centre = Point3::new(0.05, 0.1, 0.5);
+        let u = axis.cross(&Vector3::z()).normalize();
+        let w = axis.cross(&u);
+        let r = 0.015;
+        let pts: Vec<Point3<f64>> = (0..400)
+            .map(|i| {
+                // The arc facing the camera (-z), +-60 degrees, 10 mm high.
+                let a = (i % 40) as f64 / 39.0 * 2.1 - 1.05;
+                let h = (i / 40) as f64 / 9.0 * 0.01 - 0.005;
+                let radial = u * a.sin() - w * a.cos() * w.z.signum();
+                centre + radial * (r + 0.0003 * jitter(i)) + axis * h
+            })
+            .collect();
+        let fit = fit_cylinder(&pts, &axis, 50, None, None).unwrap();
+        assert!((fit.centre - centre).norm() < 0.0005, "{:?}", fit.centre);
+        assert!((fit.radius - r).abs() < 0.0005);
+    }
+
+    #[test]
+    fn a_start_behind_a_shallow_arc_keeps_the_centre_behind_it() {
+        // A 30-degree arc of a 15 mm stalk, 1 mm of noise: the free fit may put the centre in front.
+        let centre = Point3::new(0.0, 0.0, 0.45);
+        let pts: Vec<Point3<f64>> = (0..200)
+            .map(|i| {
+                let a = (i % 20) as f64 / 19.0 * 1.0 - 0.5;
+                let h = (i / 20) as f64 * 0.001;
+                centre + Vector3::new(a.sin(), h, -a.cos()) * (0.015 + 0.001 * jitter(i))
+            })
+            .collect();
+        let start = Start {
+            centre: Point3::new(0.0, 0.005, 0.45),
+            radius: 0.016,
+        };
+        let fit = fit_cylinder(&pts, &-Vector3::y(), 20, None, Some(start)).unwrap();
+        assert!(fit.centre.z > 0.44, "{:?}", fit.centre);
+    }
+
+    #[test]
     fn too_few_points_give_none() {
         let pts = cap(Point3::origin(), 0.03, 10, 0.0);
-        assert!(fit_sphere(&pts, 20).is_none());
+        assert!(fit_sphere(&pts, 20, None, None).is_none());
     }
 }

@@ -52,6 +52,9 @@ pub struct MatchParams {
     pub min_score: f32,
     /// Windows with less grey-level spread than this (std, 8-bit units) have no texture to match.
     pub min_texture: f32,
+    /// A second peak (more than 2 px from the best) within this much of the best score makes the
+    /// match ambiguous (repeated or weak texture along the row): rejected.
+    pub uniqueness: f32,
 }
 
 impl Default for MatchParams {
@@ -60,6 +63,7 @@ impl Default for MatchParams {
             half: 3,
             min_score: 0.8,
             min_texture: 2.0,
+            uniqueness: 0.03,
         }
     }
 }
@@ -127,6 +131,15 @@ pub fn match_pixel(
     if best < p.min_score || i == 0 || i + 1 == scores.len() {
         return None;
     }
+    let rival = scores
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| k.abs_diff(i) > 2)
+        .map(|(_, v)| *v)
+        .fold(-1.0f32, f32::max);
+    if rival > best - p.uniqueness {
+        return None;
+    }
     let (a, c) = (scores[i - 1], scores[i + 1]);
     let denom = a - 2.0 * best + c;
     let offset = if denom < 0.0 {
@@ -170,6 +183,19 @@ mod tests {
         let m = match_pixel(&l, &r, 60, 20, 0, 40, &MatchParams::default()).unwrap();
         assert!((m.disparity - 17.3).abs() < 0.1, "{m:?}");
         assert!(m.score > 0.95);
+    }
+
+    #[test]
+    fn rejects_a_periodic_texture_as_ambiguous() {
+        let (w, h) = (120, 30);
+        let stripes = Gray {
+            width: w,
+            height: h,
+            data: (0..w * h)
+                .map(|i| 128.0 + 60.0 * ((i % w) as f32 * std::f32::consts::TAU / 8.0).sin())
+                .collect(),
+        };
+        assert!(match_pixel(&stripes, &stripes, 60, 15, 0, 40, &MatchParams::default()).is_none());
     }
 
     #[test]
