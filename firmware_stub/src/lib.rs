@@ -8,6 +8,7 @@
 //! - [`rig`]: the three wired together over one simulated clock, behind the `drivers` traits.
 
 pub mod arm;
+pub mod controller;
 pub mod effector;
 pub mod render;
 pub mod rig;

@@ -175,7 +175,7 @@ impl RegionStereo {
     ) -> Option<Target3d> {
         let fit = match surface {
             Surface::Sphere => {
-                let start = start_behind(rp, silhouette_radius(rp, rect, Silhouette::MeanSide)?);
+                let start = start_behind(rp, silhouette_radius(rp, rect, Silhouette::MeanSide)?)?;
                 fit_sphere(&rp.points, self.min_points, None, Some(start))?
             }
             Surface::ClusterEnvelope => {
@@ -188,7 +188,7 @@ impl RegionStereo {
             Surface::UprightStalk => {
                 let axis = rect.r1.inverse() * Vector3::y();
                 let silhouette = silhouette_radius(rp, rect, Silhouette::Width)?;
-                let start = start_behind(rp, silhouette);
+                let start = start_behind(rp, silhouette)?;
                 let free = fit_cylinder(&rp.points, &axis, self.min_points, None, Some(start));
                 match free {
                     Some(f) if (f.radius / silhouette - 1.0).abs() <= STALK_RADIUS_TOLERANCE => f,
@@ -249,23 +249,54 @@ impl RegionStereo {
 const STALK_RADIUS_TOLERANCE: f64 = 0.3;
 const STALK_PRIOR_WEIGHT: f64 = 10.0;
 
-/// A fit start behind the surface: the points' median pushed `radius` further along the view.
-fn start_behind(rp: &RegionPoints, radius: f64) -> Start {
-    let mut coords: [Vec<f64>; 3] = Default::default();
-    for p in &rp.points {
-        for (k, c) in coords.iter_mut().enumerate() {
-            c.push(p[k]);
-        }
+/// The component-wise median of a point set.
+fn median_point(points: &[Point3<f64>]) -> Option<Point3<f64>> {
+    if points.is_empty() {
+        return None;
     }
-    let median = coords.map(|mut c| {
-        c.sort_by(f64::total_cmp);
-        c.get(c.len() / 2).copied().unwrap_or(0.0)
-    });
-    let m = Vector3::from(median);
-    Start {
+    let med = |k: usize| {
+        let mut v: Vec<f64> = points.iter().map(|p| p[k]).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    Some(Point3::new(med(0), med(1), med(2)))
+}
+
+/// The pieces of one target as one region: all points, the union of the boxes, the
+/// area-weighted centroid.
+fn pool(pieces: &[&RegionPoints]) -> RegionPoints {
+    let n: f64 = pieces.iter().map(|p| p.points.len() as f64).sum::<f64>().max(1.0);
+    let mut all = RegionPoints {
+        points: Vec::new(),
+        matched_fraction: 0.0,
+        bbox: pieces[0].bbox,
+        centroid: (0.0, 0.0),
+        at_border: false,
+    };
+    for p in pieces {
+        let w = p.points.len() as f64 / n;
+        all.points.extend_from_slice(&p.points);
+        all.matched_fraction += p.matched_fraction * w;
+        all.centroid.0 += p.centroid.0 * w;
+        all.centroid.1 += p.centroid.1 * w;
+        all.at_border |= p.at_border;
+        all.bbox = [
+            all.bbox[0].min(p.bbox[0]),
+            all.bbox[1].min(p.bbox[1]),
+            all.bbox[2].max(p.bbox[2]),
+            all.bbox[3].max(p.bbox[3]),
+        ];
+    }
+    all
+}
+
+/// A fit start behind the surface: the points' median pushed `radius` further along the view.
+fn start_behind(rp: &RegionPoints, radius: f64) -> Option<Start> {
+    let m = median_point(&rp.points)?.coords;
+    Some(Start {
         centre: Point3::from(m + m.normalize() * radius),
         radius,
-    }
+    })
 }
 
 /// Which extent of the region's box is the target's diameter.
@@ -306,55 +337,57 @@ impl Localizer for RegionStereo {
         let (mask, regions) = target_regions(pair.left, crop, self.min_area);
         let inner = mask.erode(self.edge_margin.max(self.matching.half as u32 - 1));
         let (left, right) = rayon::join(|| Gray::from_rgb(pair.left), || Gray::from_rgb(pair.right));
-        let mut parts: Vec<RegionPoints> = regions
+        let parts: Vec<RegionPoints> = regions
             .par_iter()
             .filter_map(|r| self.region_points(r, &inner, &left, &right, rect))
             .collect();
-        // One target seen as several regions (a leaf across it) gives nearby centres: merge their
-        // points and fit again.
-        let mut targets: Vec<(Target3d, usize)> = Vec::new();
-        let fits: Vec<Option<Target3d>> = parts.par_iter().map(|p| self.fit(p, rect, surface, false)).collect();
-        let mut owner: Vec<Option<usize>> = vec![None; parts.len()];
-        for (i, fit) in fits.into_iter().enumerate() {
-            let Some(t) = fit else { continue };
-            let near = targets.iter().position(|(o, _)| {
-                (o.centre - t.centre).norm() < 0.6 * (o.radius + t.radius)
-            });
-            match near {
-                Some(k) => owner[i] = Some(targets[k].1),
-                None => {
-                    owner[i] = Some(i);
-                    targets.push((t, i));
+        // One target seen as several regions (a leaf across it): pieces whose fits lie closer than
+        // the sum of their radii belong together (distinct targets stand further apart than that),
+        // and so does a piece too small to fit on its own whose points lie within a fitted piece's
+        // sphere. Their points are pooled and fitted again.
+        let fits: Vec<Option<Target3d>> =
+            parts.par_iter().map(|p| self.fit(p, rect, surface, false)).collect();
+        let mut group: Vec<usize> = (0..parts.len()).collect();
+        fn root(g: &mut [usize], mut i: usize) -> usize {
+            while g[i] != i {
+                g[i] = g[g[i]];
+                i = g[i];
+            }
+            i
+        }
+        for i in 0..parts.len() {
+            for j in 0..i {
+                let together = match (&fits[i], &fits[j]) {
+                    (Some(a), Some(b)) => (a.centre - b.centre).norm() < a.radius + b.radius,
+                    (None, Some(t)) => median_point(&parts[i].points)
+                        .is_some_and(|m| (m - t.centre).norm() < 1.5 * t.radius),
+                    (Some(t), None) => median_point(&parts[j].points)
+                        .is_some_and(|m| (m - t.centre).norm() < 1.5 * t.radius),
+                    (None, None) => false,
+                };
+                if together {
+                    let (ri, rj) = (root(&mut group, i), root(&mut group, j));
+                    group[ri] = rj;
                 }
             }
         }
-        let mut out = Vec::with_capacity(targets.len());
-        for (t, root) in targets {
-            let members: Vec<usize> = (0..parts.len()).filter(|&i| owner[i] == Some(root)).collect();
-            if members.len() == 1 {
-                out.push(t);
-                continue;
+        let mut out = Vec::new();
+        for r in 0..parts.len() {
+            let members: Vec<usize> = (0..parts.len())
+                .filter(|&i| root(&mut group, i) == r)
+                .collect();
+            match members[..] {
+                [] => {}
+                [only] => out.extend(fits[only].clone()),
+                _ => {
+                    let pooled = pool(&members.iter().map(|&m| &parts[m]).collect::<Vec<_>>());
+                    let best = members
+                        .iter()
+                        .filter_map(|&m| fits[m].clone())
+                        .max_by_key(|t| t.points);
+                    out.extend(self.fit(&pooled, rect, surface, true).or(best));
+                }
             }
-            let mut all = RegionPoints {
-                points: Vec::new(),
-                matched_fraction: 0.0,
-                bbox: parts[root].bbox,
-                centroid: parts[root].centroid,
-                at_border: false,
-            };
-            for &m in &members {
-                let p = &mut parts[m];
-                all.points.append(&mut p.points);
-                all.matched_fraction += p.matched_fraction / members.len() as f64;
-                all.at_border |= p.at_border;
-                all.bbox = [
-                    all.bbox[0].min(p.bbox[0]),
-                    all.bbox[1].min(p.bbox[1]),
-                    all.bbox[2].max(p.bbox[2]),
-                    all.bbox[3].max(p.bbox[3]),
-                ];
-            }
-            out.extend(self.fit(&all, rect, surface, true).or(Some(t)));
         }
         out
     }

@@ -61,7 +61,7 @@ impl Default for MatchParams {
     fn default() -> Self {
         Self {
             half: 3,
-            min_score: 0.8,
+            min_score: 0.85,
             min_texture: 2.0,
             uniqueness: 0.03,
         }

@@ -4,8 +4,11 @@
 //! read from the state stream ([`MotionStatus::Settled`]). That is how the serial controller and CANopen
 //! drives behave, and it lets the picking sequence stay a pure state machine that only reacts to events.
 
+pub mod link;
 pub mod mock;
 pub mod model;
+pub mod protocol;
+pub mod serial;
 
 pub use model::{ArmModel, Joints, Workspace};
 

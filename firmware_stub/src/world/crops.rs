@@ -28,6 +28,9 @@ pub(crate) struct Built {
     /// Radius about the truth centre enclosing all of the target's own (id-map) geometry.
     pub bound: f64,
     pub objects: Vec<Object>,
+    /// Copies of the plant parts the target sits on (a node's stalk), which hide parts of it from
+    /// any view and so bound its silhouette rather than occlude it.
+    pub host: Vec<Object>,
 }
 
 impl Built {
@@ -78,11 +81,20 @@ fn truth(id: usize, centre: Point3<f64>, radius: f64) -> TargetTruth {
 }
 
 /// A capped cylinder from `base` along `axis`, textured in its own frame.
-fn rod(rng: &mut ChaCha8Rng, base: Point3<f64>, axis: Vector3<f64>, length: f64, radius: f64, colour: [f64; 3], role: Role) -> Object {
-    let frame = Rotation3::rotation_between(&Vector3::z(), &axis).unwrap_or_else(|| Rotation3::from_axis_angle(&Vector3::x_axis(), PI));
+fn rod(
+    rng: &mut ChaCha8Rng,
+    base: Point3<f64>,
+    axis: Vector3<f64>,
+    length: f64,
+    radius: f64,
+    colour: [f64; 3],
+    role: Role,
+) -> Object {
+    let frame = Rotation3::rotation_between(&Vector3::z(), &axis)
+        .unwrap_or_else(|| Rotation3::from_axis_angle(&Vector3::x_axis(), PI));
     let material = Material::matte(vary(rng, colour, 0.1), noise_offset(rng));
     Object::new(
-        Shape::Cylinder(Cylinder { base, axis, length, radius, capped: true }),
+        Shape::Cylinder(Cylinder::new(base, axis, length, radius, true)),
         material,
         local_frame(&base, &frame),
         role,
@@ -104,18 +116,31 @@ fn tomato(id: usize, centre: Point3<f64>, rng: &mut ChaCha8Rng) -> Built {
     let top = centre + Vector3::z() * semi.z;
     let calyx_centre = top - Vector3::z() * (0.02 * r);
     let calyx = Object::new(
-        Shape::Ellipsoid(Ellipsoid::new(calyx_centre, axes, Vector3::new(0.42 * r, 0.42 * r, 0.10 * r))),
+        Shape::Ellipsoid(Ellipsoid::new(
+            calyx_centre,
+            axes,
+            Vector3::new(0.42 * r, 0.42 * r, 0.10 * r),
+        )),
         Material::matte(vary(rng, CALYX_GREEN, 0.1), noise_offset(rng)),
         local_frame(&calyx_centre, &axes),
         Role::Attachment(id),
     );
     let axis = tilted(rng, &Vector3::z(), 20f64.to_radians());
     let (length, radius) = (uniform(rng, 0.025, 0.045), uniform(rng, 0.0025, 0.0035));
-    let peduncle = rod(rng, top, axis, length, radius, PEDUNCLE_GREEN, Role::Attachment(id));
+    let peduncle = rod(
+        rng,
+        top,
+        axis,
+        length,
+        radius,
+        PEDUNCLE_GREEN,
+        Role::Attachment(id),
+    );
     Built {
         truth: truth(id, centre, semi.sum() / 3.0),
         bound: semi.max(),
         objects: vec![fruit, calyx, peduncle],
+        host: Vec::new(),
     }
 }
 
@@ -130,13 +155,23 @@ fn goji(id: usize, nominal: Point3<f64>, rng: &mut ChaCha8Rng) -> Built {
     for k in 0..n {
         let z = 1.0 - 2.0 * (k as f64 + 0.5) / n as f64;
         let phi = phase + golden * k as f64;
-        let on_shell = Vector3::new((1.0 - z * z).sqrt() * phi.cos(), (1.0 - z * z).sqrt() * phi.sin(), z);
+        let on_shell = Vector3::new(
+            (1.0 - z * z).sqrt() * phi.cos(),
+            (1.0 - z * z).sqrt() * phi.sin(),
+            z,
+        );
         let dir = tilted(rng, &on_shell, 0.15);
         let c = nominal + dir * (shell * uniform(rng, 0.93, 1.07));
         let rho = uniform(rng, 0.003, 0.005);
         berries.push((c, dir, rho));
     }
-    let centroid = Point3::from(berries.iter().map(|(c, _, _)| c.coords).sum::<Vector3<f64>>() / n as f64);
+    let centroid = Point3::from(
+        berries
+            .iter()
+            .map(|(c, _, _)| c.coords)
+            .sum::<Vector3<f64>>()
+            / n as f64,
+    );
     let mean_rho = berries.iter().map(|b| b.2).sum::<f64>() / n as f64;
     let bound = berries
         .iter()
@@ -160,6 +195,7 @@ fn goji(id: usize, nominal: Point3<f64>, rng: &mut ChaCha8Rng) -> Built {
         truth: truth(id, centroid, shell + mean_rho),
         bound,
         objects,
+        host: Vec::new(),
     }
 }
 
@@ -167,7 +203,7 @@ fn goji(id: usize, nominal: Point3<f64>, rng: &mut ChaCha8Rng) -> Built {
 fn camellia(id: usize, centre: Point3<f64>, rng: &mut ChaCha8Rng) -> Built {
     let r = uniform(rng, 0.020, 0.030);
     let fruit = Object::new(
-        Shape::Sphere { centre, radius: r },
+        Shape::sphere(centre, r),
         Material::matte(vary(rng, CAMELLIA_RED_BROWN, 0.08), noise_offset(rng)).glossy(0.15, 20.0),
         local_frame(&centre, &random_rotation(rng)),
         Role::Target(id),
@@ -175,22 +211,39 @@ fn camellia(id: usize, centre: Point3<f64>, rng: &mut ChaCha8Rng) -> Built {
     let axis = tilted(rng, &Vector3::z(), 15f64.to_radians());
     let base = centre + Vector3::z() * (r - 0.002);
     let (length, radius) = (uniform(rng, 0.010, 0.015), uniform(rng, 0.002, 0.003));
-    let stem = rod(rng, base, axis, length, radius, STEM_BROWN, Role::Attachment(id));
+    let stem = rod(
+        rng,
+        base,
+        axis,
+        length,
+        radius,
+        STEM_BROWN,
+        Role::Attachment(id),
+    );
     Built {
         truth: truth(id, centre, r),
         bound: r,
         objects: vec![fruit, stem],
+        host: Vec::new(),
     }
 }
 
 /// The brown branch (radius 2.5-3 mm) a goji cluster hangs from: roughly along y, just above the
 /// cluster, with a thin pedicel down into it. It is shortened until it clears every other target;
 /// `None` if even the shortest branch would pass through a neighbour.
-pub(crate) fn goji_branch(cluster: &Built, others: &[Footprint], rng: &mut ChaCha8Rng) -> Option<Vec<Object>> {
+pub(crate) fn goji_branch(
+    cluster: &Built,
+    others: &[Footprint],
+    rng: &mut ChaCha8Rng,
+) -> Option<Vec<Object>> {
     let c = cluster.truth.centre;
     let radius = uniform(rng, 0.0025, 0.003);
     let (yaw, pitch) = (uniform(rng, -0.4, 0.4), uniform(rng, -0.25, 0.25));
-    let dir = Vector3::new(yaw.sin() * pitch.cos(), yaw.cos() * pitch.cos(), pitch.sin());
+    let dir = Vector3::new(
+        yaw.sin() * pitch.cos(),
+        yaw.cos() * pitch.cos(),
+        pitch.sin(),
+    );
     let above = c + Vector3::z() * (cluster.bound + radius + 0.001);
     let along = uniform(rng, 0.2, 0.8);
     let clears = |length: f64| {
@@ -209,6 +262,14 @@ pub(crate) fn goji_branch(cluster: &Built, others: &[Footprint], rng: &mut ChaCh
     }
     let start = above - dir * (length * along);
     let branch = rod(rng, start, dir, length, radius, BRANCH_BROWN, Role::Scenery);
-    let pedicel = rod(rng, c, Vector3::z(), above.z - c.z, 0.001, BRANCH_BROWN, Role::Scenery);
+    let pedicel = rod(
+        rng,
+        c,
+        Vector3::z(),
+        above.z - c.z,
+        0.001,
+        BRANCH_BROWN,
+        Role::Scenery,
+    );
     Some(vec![branch, pedicel])
 }

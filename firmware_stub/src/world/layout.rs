@@ -1,6 +1,7 @@
 //! Where targets may go: inside the region, and apart from each other both in the row and in the
 //! camera's view, so that no target hides another.
 
+use super::linalg::{V3, dot, norm2, p3, sub};
 use nalgebra::{Point3, Vector3};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
@@ -20,8 +21,10 @@ const RESTARTS: usize = 30;
 /// The optical centres of the stereo camera in its standard pose (the left camera at
 /// (0.05, 0, 0.46) looking along +x, the right one 120 mm to its right), from which the world checks
 /// that targets are neither hidden by each other nor by more than the allowed share of leaves.
+const VIEWPOINTS: [V3; 2] = [[0.05, 0.0, 0.46], [0.05, -0.12, 0.46]];
+
 pub(crate) fn nominal_viewpoints() -> [Point3<f64>; 2] {
-    [Point3::new(0.05, 0.0, 0.46), Point3::new(0.05, -0.12, 0.46)]
+    VIEWPOINTS.map(Point3::from)
 }
 
 /// The box of allowed target centres.
@@ -37,7 +40,9 @@ impl Region {
     }
 
     pub fn sample(&self, rng: &mut ChaCha8Rng) -> Point3<f64> {
-        Point3::from(Vector3::from_fn(|i, _| rng.random_range(self.min[i]..=self.max[i])))
+        Point3::from(Vector3::from_fn(|i, _| {
+            rng.random_range(self.min[i]..=self.max[i])
+        }))
     }
 }
 
@@ -52,15 +57,18 @@ pub(crate) struct Footprint {
 
 /// Whether two targets keep the y-z, 3D and view clearances.
 pub(crate) fn apart(a: &Footprint, b: &Footprint) -> bool {
-    let d = b.centre - a.centre;
-    let yz_ok = d.y.hypot(d.z) >= a.radius + b.radius + YZ_GAP;
-    let ok_3d = d.norm() >= a.radius + b.radius + GAP_3D;
-    let view_ok = nominal_viewpoints().iter().all(|v| {
-        let (da, db) = (a.centre - v, b.centre - v);
-        let angular = |r: f64, dist: f64| (r / dist).min(1.0).asin();
-        da.angle(&db) >= angular(a.bound, da.norm()) + angular(b.bound, db.norm()) + VIEW_GAP
-    });
-    yz_ok && ok_3d && view_ok
+    let (ca, cb) = (p3(&a.centre), p3(&b.centre));
+    let d = sub(cb, ca);
+    let yz_ok = d[1].hypot(d[2]) >= a.radius + b.radius + YZ_GAP;
+    let ok_3d = norm2(d).sqrt() >= a.radius + b.radius + GAP_3D;
+    yz_ok
+        && ok_3d
+        && VIEWPOINTS.iter().all(|&v| {
+            let (da, db) = (sub(ca, v), sub(cb, v));
+            let (la, lb) = (norm2(da).sqrt(), norm2(db).sqrt());
+            let angle = (dot(da, db) / (la * lb)).clamp(-1.0, 1.0).acos();
+            angle >= (a.bound / la).min(1.0).asin() + (b.bound / lb).min(1.0).asin() + VIEW_GAP
+        })
 }
 
 /// Rejection sampling of `n` targets: `sample(rng, id)` proposes target `id`, which is kept if it

@@ -1,1 +1,392 @@
-//! placeholder for the helper
+//! The virtual crop row: targets of one crop with ground truth, leaves that partly hide them, a
+//! textured backdrop, and the light, all generated deterministically from a seed.
+//!
+//! Frames and units: the robot's base frame (x forward towards the row, y left, z up), metres.
+//! The camera is expected to look from about (0.05, 0, 0.46) along +x; generation checks visibility
+//! from there (see [`RowConfig`]).
+
+mod background;
+mod crops;
+mod geometry;
+mod layout;
+mod leaves;
+pub(crate) mod linalg;
+mod sampling;
+mod scene;
+mod sugarcane;
+#[cfg(test)]
+mod tests;
+mod texture;
+
+pub(crate) use geometry::Shape;
+pub(crate) use scene::{Object, Role};
+
+use crops::{Built, Fruit};
+use drivers::crop::Crop;
+use layout::Region;
+use leaves::Cover;
+use nalgebra::{Point3, Rotation3, Vector3};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use sugarcane::Stalk;
+
+/// Layouts tried before giving up on targets hidden by others' stems, branches or stalks.
+const LAYOUT_ATTEMPTS: usize = 10;
+/// The largest share of a target that other plants' geometry (not leaves) may hide in any view.
+const MAX_HIDDEN_BY_OTHERS: f64 = 0.25;
+/// Candidate blades tried per wanted leaf.
+const LEAF_TRIES: usize = 25;
+/// Leaves scattered behind the targets, on top of those hiding targets.
+const BACKGROUND_LEAVES: usize = 10;
+
+/// The light over the row.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Light {
+    /// Direct sun from above and behind-left of the camera, with hard shadows, plus sky ambient.
+    Sun,
+    /// Overcast: ambient light only, dimmer overall, no shadows or highlights.
+    Shade,
+}
+
+/// What to generate.
+///
+/// With the default region every crop fits 12 targets for any seed (checked for 2000 seeds per crop).
+/// More fit for nearly every seed up to 18 tomatoes, 20 sugarcane nodes, 24 goji clusters and 30
+/// camellia fruits; beyond about 20, 22, 30 and 34 respectively [`World::generate`] reports
+/// [`WorldError::TooMany`] for most seeds.
+#[derive(Clone, Debug)]
+pub struct RowConfig {
+    pub crop: Crop,
+    pub targets: usize,
+    pub seed: u64,
+    pub light: Light,
+    /// The box of target centres (base frame).
+    pub region_min: Vector3<f64>,
+    pub region_max: Vector3<f64>,
+}
+
+impl RowConfig {
+    /// Sun, and target centres in x 0.50-0.62, y +-0.28, z 0.30-0.62 (0.40-0.60 m in front of the
+    /// camera).
+    pub fn new(crop: Crop, targets: usize, seed: u64) -> Self {
+        Self {
+            crop,
+            targets,
+            seed,
+            light: Light::Sun,
+            region_min: Vector3::new(0.50, -0.28, 0.30),
+            region_max: Vector3::new(0.62, 0.28, 0.62),
+        }
+    }
+}
+
+/// Ground truth of one target (base frame): the fruit centre and mean radius, the centroid of a goji
+/// cluster and shell radius plus mean berry radius, or the sugarcane node's point on the stalk axis
+/// and the stalk radius.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TargetTruth {
+    pub id: usize,
+    pub centre: Point3<f64>,
+    pub radius: f64,
+    pub picked: bool,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum WorldError {
+    #[error("a row needs at least one target (targets = 0)")]
+    NoTargets,
+    #[error("bad target region: {0}")]
+    BadRegion(String),
+    #[error(
+        "cannot place {requested} {crop} targets apart in the region (the best layout held {placed}); \
+         about {max_fit} fit in the default region"
+    )]
+    TooMany {
+        crop: Crop,
+        requested: usize,
+        placed: usize,
+        max_fit: usize,
+    },
+    #[error(
+        "cannot lay out {requested} {crop} targets without another plant's stems hiding one of them; \
+         use fewer targets or a larger region"
+    )]
+    Crowded { crop: Crop, requested: usize },
+}
+
+/// The typical most targets that fit in the default region, for error messages.
+fn max_fit(crop: Crop) -> usize {
+    match crop {
+        Crop::Tomato => 20,
+        Crop::Sugarcane => 22,
+        Crop::Goji => 30,
+        Crop::Camellia => 34,
+    }
+}
+
+/// The generated row. Cloning is cheap enough for a what-if copy (a few hundred primitives).
+#[derive(Clone, Debug)]
+pub struct World {
+    crop: Crop,
+    light: Light,
+    targets: Vec<TargetTruth>,
+    objects: Vec<Object>,
+}
+
+impl World {
+    /// Generates the row of `cfg`, deterministically from `cfg.seed`.
+    pub fn generate(cfg: &RowConfig) -> Result<World, WorldError> {
+        if cfg.targets == 0 {
+            return Err(WorldError::NoTargets);
+        }
+        let region = check_region(cfg)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        let (targets, scenery, stalks, mut cover) = lay_out(cfg, &region, &mut rng)?;
+        let mut objects: Vec<Object> = targets
+            .iter()
+            .flat_map(|t| t.objects.iter().cloned())
+            .chain(scenery)
+            .collect();
+        objects.push(background::wall(&mut rng, background::WALL_X));
+        objects.push(background::ground(&mut rng));
+        let mut add = |rng: &mut ChaCha8Rng,
+                       blade: geometry::Ellipse,
+                       own: Option<usize>,
+                       objects: &mut Vec<Object>| {
+            if !leaves::clear_of(&blade, &targets, objects) {
+                return false;
+            }
+            let leaf = leaves::leaf_object(rng, blade);
+            let added = cover.try_add(&targets, &leaf, own);
+            if added {
+                objects.push(leaf);
+            }
+            added
+        };
+        for t in &targets {
+            let wanted = rng.random_range(0..=2usize);
+            let mut placed = 0;
+            for _ in 0..LEAF_TRIES * wanted {
+                if placed == wanted {
+                    break;
+                }
+                let blade = leaves::front_leaf(&mut rng, t);
+                placed += usize::from(add(&mut rng, blade, Some(t.truth.id), &mut objects));
+            }
+        }
+        for stalk in &stalks {
+            for _ in 0..LEAF_TRIES {
+                let blade = stalk.leaf(&mut rng);
+                if add(&mut rng, blade, None, &mut objects) {
+                    break;
+                }
+            }
+        }
+        let behind = targets
+            .iter()
+            .map(|t| t.truth.centre.x + t.bound)
+            .fold(f64::MIN, f64::max)
+            + 0.015;
+        for _ in 0..BACKGROUND_LEAVES {
+            for _ in 0..LEAF_TRIES {
+                let blade = leaves::background_leaf(&mut rng, behind, background::WALL_X - 0.01);
+                if add(&mut rng, blade, None, &mut objects) {
+                    break;
+                }
+            }
+        }
+        Ok(World {
+            crop: cfg.crop,
+            light: cfg.light,
+            targets: targets.iter().map(|t| t.truth).collect(),
+            objects,
+        })
+    }
+
+    /// One textured camellia-coloured sphere as target 0 in front of the usual wall and ground, no
+    /// leaves, sun: for geometric tests of the camera model.
+    pub fn single_sphere(centre: Point3<f64>, radius: f64) -> World {
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let sphere = Object::new(
+            Shape::sphere(centre, radius),
+            texture::Material::matte(
+                Vector3::new(0.65, 0.28, 0.10),
+                sampling::noise_offset(&mut rng),
+            ),
+            sampling::local_frame(&centre, &Rotation3::identity()),
+            Role::Target(0),
+        );
+        World {
+            crop: Crop::Camellia,
+            light: Light::Sun,
+            targets: vec![TargetTruth {
+                id: 0,
+                centre,
+                radius,
+                picked: false,
+            }],
+            objects: vec![
+                sphere,
+                background::wall(&mut rng, background::WALL_X),
+                background::ground(&mut rng),
+            ],
+        }
+    }
+
+    /// Only a fronto-parallel, richly textured plane at base x = `depth_x` (no targets, no ground),
+    /// for disparity tests. Its crop is nominally tomato.
+    pub fn flat_plane(depth_x: f64) -> World {
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        World {
+            crop: Crop::Tomato,
+            light: Light::Sun,
+            targets: Vec::new(),
+            objects: vec![background::wall(&mut rng, depth_x)],
+        }
+    }
+
+    pub fn crop(&self) -> Crop {
+        self.crop
+    }
+
+    pub fn light(&self) -> Light {
+        self.light
+    }
+
+    pub fn targets(&self) -> &[TargetTruth] {
+        &self.targets
+    }
+
+    /// Marks target `id` picked and removes its geometry (fruit, calyx, peduncle; a goji cluster's
+    /// berries; a sugarcane node ring, leaving the bare stalk). `false` if `id` is unknown or was
+    /// already picked.
+    pub fn pick(&mut self, id: usize) -> bool {
+        match self.targets.iter_mut().find(|t| t.id == id) {
+            Some(t) if !t.picked => {
+                t.picked = true;
+                self.objects.retain(|o| o.group() != Some(id));
+                true
+            }
+            _ => false,
+        }
+    }
+
+    pub(crate) fn objects(&self) -> &[Object] {
+        &self.objects
+    }
+
+    /// A copy with every leaf removed, to measure how much the leaves hide.
+    #[cfg(test)]
+    pub(crate) fn without_leaves(&self) -> World {
+        let mut w = self.clone();
+        w.objects.retain(|o| o.role != Role::Leaf);
+        w
+    }
+}
+
+/// Checks that the region is a proper box between the ground and the wall.
+fn check_region(cfg: &RowConfig) -> Result<Region, WorldError> {
+    let (min, max) = (cfg.region_min, cfg.region_max);
+    let bad = |s: String| Err(WorldError::BadRegion(s));
+    for (i, axis) in ["x", "y", "z"].iter().enumerate() {
+        if !(min[i].is_finite() && max[i].is_finite()) {
+            return bad(format!(
+                "region_min.{axis} = {} and region_max.{axis} = {} must be finite",
+                min[i], max[i]
+            ));
+        }
+        if min[i] >= max[i] {
+            return bad(format!(
+                "region_min.{axis} = {} is not below region_max.{axis} = {}",
+                min[i], max[i]
+            ));
+        }
+    }
+    if max.x > background::WALL_X - 0.08 {
+        return bad(format!(
+            "region_max.x = {} leaves no room before the wall at x = {}",
+            max.x,
+            background::WALL_X
+        ));
+    }
+    if min.z < 0.06 || max.z > 0.94 {
+        return bad(format!(
+            "z from {} to {} must stay within 0.06-0.94 m (above the ground, below the stalk tops)",
+            min.z, max.z
+        ));
+    }
+    Ok(Region { min, max })
+}
+
+/// The targets and the plants they grow on, laid out so that no target hides another and no other
+/// plant part hides more than [`MAX_HIDDEN_BY_OTHERS`] of one.
+fn lay_out(
+    cfg: &RowConfig,
+    region: &Region,
+    rng: &mut ChaCha8Rng,
+) -> Result<(Vec<Built>, Vec<Object>, Vec<Stalk>, Cover), WorldError> {
+    let n = cfg.targets;
+    let too_many = |placed| WorldError::TooMany {
+        crop: cfg.crop,
+        requested: n,
+        placed,
+        max_fit: max_fit(cfg.crop),
+    };
+    for _ in 0..LAYOUT_ATTEMPTS {
+        let (targets, scenery, stalks) = match Fruit::of(cfg.crop) {
+            Some(fruit) => {
+                let targets = layout::place(
+                    n,
+                    region,
+                    rng,
+                    |rng, id| fruit.build(id, region.sample(rng), rng),
+                    Built::footprint,
+                )
+                .map_err(too_many)?;
+                let scenery = if fruit == Fruit::Goji {
+                    match branches(&targets, rng) {
+                        Some(s) => s,
+                        None => continue,
+                    }
+                } else {
+                    Vec::new()
+                };
+                (targets, scenery, Vec::new())
+            }
+            None => {
+                let row = sugarcane::build(n, region, rng).map_err(too_many)?;
+                (row.targets, row.scenery, row.stalks)
+            }
+        };
+        let cover = Cover::new(&targets);
+        let plants: Vec<Object> = targets
+            .iter()
+            .flat_map(|t| t.objects.iter().cloned())
+            .chain(scenery.iter().cloned())
+            .collect();
+        if cover.worst_hidden_by(&targets, &plants) <= MAX_HIDDEN_BY_OTHERS {
+            return Ok((targets, scenery, stalks, cover));
+        }
+    }
+    Err(WorldError::Crowded {
+        crop: cfg.crop,
+        requested: n,
+    })
+}
+
+/// The branches of all goji clusters, each clear of the other clusters.
+fn branches(targets: &[Built], rng: &mut ChaCha8Rng) -> Option<Vec<Object>> {
+    let mut out = Vec::new();
+    for (k, t) in targets.iter().enumerate() {
+        let others: Vec<_> = targets
+            .iter()
+            .enumerate()
+            .filter(|&(j, _)| j != k)
+            .map(|(_, o)| o.footprint())
+            .collect();
+        out.extend(crops::goji_branch(t, &others, rng)?);
+    }
+    Some(out)
+}

@@ -23,7 +23,11 @@ pub(crate) fn random_rotation(rng: &mut ChaCha8Rng) -> Rotation3<f64> {
 /// `axis` turned by up to `max_angle` (radians) towards a random direction.
 pub(crate) fn tilted(rng: &mut ChaCha8Rng, axis: &Vector3<f64>, max_angle: f64) -> Vector3<f64> {
     let axis = axis.normalize();
-    let helper = if axis.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let helper = if axis.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
     let e1 = axis.cross(&helper).normalize();
     let e2 = axis.cross(&e1);
     let (theta, phi) = (uniform(rng, 0.0, max_angle), uniform(rng, 0.0, TAU));
@@ -32,8 +36,11 @@ pub(crate) fn tilted(rng: &mut ChaCha8Rng, axis: &Vector3<f64>, max_angle: f64) 
 
 /// The base-to-local map of an object whose local frame sits at `origin` with axes `axes`.
 pub(crate) fn local_frame(origin: &Point3<f64>, axes: &Rotation3<f64>) -> Isometry3<f64> {
-    Isometry3::from_parts(Translation3::from(origin.coords), UnitQuaternion::from_rotation_matrix(axes))
-        .inverse()
+    Isometry3::from_parts(
+        Translation3::from(origin.coords),
+        UnitQuaternion::from_rotation_matrix(axes),
+    )
+    .inverse()
 }
 
 /// A random shift of the noise field, so that no two objects share a texture.

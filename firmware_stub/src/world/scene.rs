@@ -1,8 +1,9 @@
 //! What the world is made of: shapes with a material, a texture frame, and an owner.
 
 use super::geometry::{Shape, may_hit_bound};
+use super::linalg::{V3, add, mat_mul, v3};
 use super::texture::Material;
-use nalgebra::{Isometry3, Point3, Vector3};
+use nalgebra::{Isometry3, Matrix3};
 
 /// Who an object belongs to, which decides what picking removes and what the id map reports.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -20,11 +21,13 @@ pub(crate) enum Role {
 pub(crate) struct Object {
     pub shape: Shape,
     pub material: Material,
-    /// Base frame to the object-local frame in which the texture is defined.
-    pub to_local: Isometry3<f64>,
     pub role: Role,
+    /// The map from the base frame to the object-local frame in which the texture is defined, as
+    /// `local = rotation * p + shift`.
+    local_rotation: Matrix3<f64>,
+    local_shift: V3,
     /// Cached [`Shape::bound`], checked before every exact intersection.
-    bound: Option<(Point3<f64>, f64)>,
+    bound: Option<(V3, f64)>,
 }
 
 impl Object {
@@ -33,21 +36,23 @@ impl Object {
         Self {
             shape,
             material,
-            to_local,
             role,
+            local_rotation: *to_local.rotation.to_rotation_matrix().matrix(),
+            local_shift: v3(&to_local.translation.vector),
             bound,
         }
     }
 
-    pub fn bound(&self) -> Option<(Point3<f64>, f64)> {
+    pub fn bound(&self) -> Option<(V3, f64)> {
         self.bound
     }
 
     /// Nearest hit closer than `t_max` along the unit direction `d`.
-    pub fn intersect(&self, o: &Point3<f64>, d: &Vector3<f64>, t_max: f64) -> Option<f64> {
-        if let Some((c, r)) = &self.bound
+    #[inline(always)]
+    pub fn intersect(&self, o: V3, d: V3, t_max: f64) -> Option<f64> {
+        if let Some((c, r)) = self.bound
             && !matches!(self.shape, Shape::Sphere { .. })
-            && !may_hit_bound(o, d, c, *r, t_max)
+            && !may_hit_bound(o, d, c, r, t_max)
         {
             return None;
         }
@@ -70,7 +75,8 @@ impl Object {
         }
     }
 
-    pub fn albedo_at(&self, p: &Point3<f64>) -> Vector3<f64> {
-        self.material.albedo_at(&(self.to_local * p))
+    pub fn albedo_at(&self, p: V3) -> V3 {
+        self.material
+            .albedo_at(add(mat_mul(&self.local_rotation, p), self.local_shift))
     }
 }

@@ -47,7 +47,11 @@ impl Stalk {
         let half_height = 0.5 * (region.max.z - region.min.z);
         let drift = MAX_TILT.tan() * half_height;
         let (lo, hi) = (region.min.x + drift, region.max.x - drift);
-        let x = if lo < hi { uniform(rng, lo, hi) } else { 0.5 * (region.min.x + region.max.x) };
+        let x = if lo < hi {
+            uniform(rng, lo, hi)
+        } else {
+            0.5 * (region.min.x + region.max.x)
+        };
         let mid = Point3::new(x, y, region.min.z + half_height);
         let axis = tilted(rng, &Vector3::z(), MAX_TILT);
         let base = mid - axis * (mid.z / axis.z);
@@ -70,13 +74,13 @@ impl Stalk {
     fn band(&self, s: f64, material: Material, role: Role) -> Object {
         let base = self.at(s - 0.5 * BAND_HEIGHT);
         Object::new(
-            Shape::Cylinder(Cylinder {
+            Shape::Cylinder(Cylinder::new(
                 base,
-                axis: self.axis,
-                length: BAND_HEIGHT,
-                radius: self.radius + BAND_RELIEF,
-                capped: false,
-            }),
+                self.axis,
+                BAND_HEIGHT,
+                self.radius + BAND_RELIEF,
+                false,
+            )),
             material,
             local_frame(&base, &self.frame()),
             role,
@@ -90,18 +94,21 @@ impl Stalk {
     /// The stalk itself, in segments between nodes (the joints hide under the rings), so that each
     /// piece has a tight bounding sphere for the renderer.
     fn segments(&self, material: &Material) -> Vec<Object> {
-        let cuts: Vec<f64> = std::iter::once(0.0).chain(self.nodes.iter().copied()).chain([self.length]).collect();
+        let cuts: Vec<f64> = std::iter::once(0.0)
+            .chain(self.nodes.iter().copied())
+            .chain([self.length])
+            .collect();
         let frame = local_frame(&self.base, &self.frame());
         cuts.windows(2)
             .map(|w| {
                 Object::new(
-                    Shape::Cylinder(Cylinder {
-                        base: self.at(w[0]),
-                        axis: self.axis,
-                        length: w[1] - w[0],
-                        radius: self.radius,
-                        capped: true,
-                    }),
+                    Shape::Cylinder(Cylinder::new(
+                        self.at(w[0]),
+                        self.axis,
+                        w[1] - w[0],
+                        self.radius,
+                        true,
+                    )),
                     material.clone(),
                     frame,
                     Role::Scenery,
@@ -115,7 +122,12 @@ impl Stalk {
         let s = self.nodes[rng.random_range(0..self.nodes.len())];
         let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
         let from_vertical = uniform(rng, 35f64, 65f64).to_radians();
-        let out = Vector3::new(uniform(rng, -0.2, 0.1), side * from_vertical.sin(), from_vertical.cos()).normalize();
+        let out = Vector3::new(
+            uniform(rng, -0.2, 0.1),
+            side * from_vertical.sin(),
+            from_vertical.cos(),
+        )
+        .normalize();
         let (a, b) = (uniform(rng, 0.125, 0.20), uniform(rng, 0.009, 0.015));
         let centre = self.at(s) + out * (a + self.radius + 0.002);
         let normal = tilted(rng, &-Vector3::x(), 20f64.to_radians());
@@ -184,6 +196,15 @@ fn spread(count: usize, region: &Region, rng: &mut ChaCha8Rng) -> Vec<Stalk> {
 /// The row's objects with `targets` (stalk, arc length) as target nodes; `None` if two targets are
 /// not apart.
 fn assemble(stalks: &[Stalk], targets: &[(usize, f64)], rng: &mut ChaCha8Rng) -> Option<CaneRow> {
+    let materials: Vec<Material> = stalks
+        .iter()
+        .map(|_| Material::matte(vary(rng, STALK_PURPLE, 0.08), noise_offset(rng)))
+        .collect();
+    let segments: Vec<Vec<Object>> = stalks
+        .iter()
+        .zip(&materials)
+        .map(|(st, m)| st.segments(m))
+        .collect();
     let built: Vec<Built> = targets
         .iter()
         .enumerate()
@@ -191,6 +212,12 @@ fn assemble(stalks: &[Stalk], targets: &[(usize, f64)], rng: &mut ChaCha8Rng) ->
             let st = &stalks[i];
             let yellow = Material::matte(vary(rng, NODE_YELLOW, 0.06), noise_offset(rng));
             let outer = st.radius + BAND_RELIEF;
+            // The segments meeting at this node, the only ones near enough to cover it.
+            let k = st
+                .nodes
+                .iter()
+                .position(|&n| n == s)
+                .expect("a target is one of the stalk's nodes");
             Built {
                 truth: TargetTruth {
                     id,
@@ -200,21 +227,24 @@ fn assemble(stalks: &[Stalk], targets: &[(usize, f64)], rng: &mut ChaCha8Rng) ->
                 },
                 bound: outer.hypot(0.5 * BAND_HEIGHT),
                 objects: vec![st.band(s, yellow, Role::Target(id))],
+                host: segments[i][k..k + 2].to_vec(),
             }
         })
         .collect();
     for (k, a) in built.iter().enumerate() {
-        if built[..k].iter().any(|b| !apart(&a.footprint(), &b.footprint())) {
+        if built[..k]
+            .iter()
+            .any(|b| !apart(&a.footprint(), &b.footprint()))
+        {
             return None;
         }
     }
     let mut scenery = Vec::new();
-    for (i, st) in stalks.iter().enumerate() {
-        let material = Material::matte(vary(rng, STALK_PURPLE, 0.08), noise_offset(rng));
-        scenery.extend(st.segments(&material));
+    for (i, (st, segs)) in stalks.iter().zip(segments).enumerate() {
+        scenery.extend(segs);
         for &s in &st.nodes {
             if !targets.contains(&(i, s)) {
-                scenery.push(st.band(s, material.clone(), Role::Scenery));
+                scenery.push(st.band(s, materials[i].clone(), Role::Scenery));
             }
         }
     }

@@ -5,7 +5,9 @@
 //! object-local coordinates so the texture moves with the object, and it modulates brightness only,
 //! so that colour segmentation of the targets still sees one hue.
 
-use nalgebra::{Point3, Vector3};
+use super::linalg::{V3, add, mat_mul, scale, v3};
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use std::sync::LazyLock;
 
 /// (feature size in metres, weight) of each octave.
 const OCTAVES: [(f64, f64); 3] = [(0.0015, 0.40), (0.004, 0.35), (0.012, 0.25)];
@@ -14,50 +16,104 @@ const OCTAVES: [(f64, f64); 3] = [(0.0015, 0.40), (0.004, 0.35), (0.012, 0.25)];
 /// makes `contrast` the peak relative brightness change.
 const NOISE_SPAN: f64 = 0.3;
 
-/// Size of the blotches of a mottled surface (soil against foliage on the background).
-const MOTTLE_SIZE: f64 = 0.035;
+/// Feature sizes of the two octaves of blotches on a mottled surface (soil against foliage).
+const MOTTLE_SIZES: [f64; 2] = [0.040, 0.015];
+
+/// Decorrelates the lattice values of the octaves.
+const SALTS: [u32; 5] = [
+    0x243F_6A88,
+    0x85A3_08D3,
+    0x1319_8A2E,
+    0x0370_7344,
+    0xA409_3822,
+];
+
+/// A fixed, different rotation of the noise domain per octave, so that the lattice of one octave
+/// does not line up with the next or with the object's axes (which would show as blocky texture).
+static OCTAVE_ROTATIONS: LazyLock<[Matrix3<f64>; 5]> = LazyLock::new(|| {
+    std::array::from_fn(|k| {
+        let k = k as f64 + 1.0;
+        *Rotation3::from_euler_angles(0.71 * k, 1.13 * k, 0.37 * k).matrix()
+    })
+});
 
 /// Brightness of a leaf's midrib relative to the blade.
 const MIDRIB_SHADE: f64 = 0.6;
 
-/// A pseudo-random value in [-1, 1] for one lattice point (a 64-bit finaliser over the coordinates).
-fn lattice(ix: i64, iy: i64, iz: i64, salt: u64) -> f64 {
-    let mut h = salt
-        ^ (ix as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ (iy as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
-        ^ (iz as u64).wrapping_mul(0x1656_67B1_9E37_79F9);
-    h ^= h >> 33;
-    h = h.wrapping_mul(0xFF51_AFD7_ED55_8CCD);
-    h ^= h >> 33;
-    h = h.wrapping_mul(0xC4CE_B9FE_1A85_EC53);
-    h ^= h >> 33;
-    (h >> 11) as f64 * (2.0 / (1u64 << 53) as f64) - 1.0
+/// Per-axis multipliers of the lattice hash.
+const HASH_AXES: [u32; 3] = [0x9E37_79B9, 0x85EB_CA6B, 0xC2B2_AE35];
+
+/// A pseudo-random value in [-1, 1] from a lattice point's combined axis hashes (a 32-bit
+/// finaliser: the texture needs no more than that, and it is the renderer's innermost loop).
+#[inline(always)]
+fn lattice(mut h: u32) -> f64 {
+    h ^= h >> 16;
+    h = h.wrapping_mul(0x7FEB_352D);
+    h ^= h >> 15;
+    h = h.wrapping_mul(0x846C_A68B);
+    h ^= h >> 16;
+    h as f64 * (2.0 / u32::MAX as f64) - 1.0
+}
+
+/// Floor as an integer, without a libm call (the inputs are far inside the i64 range).
+#[inline(always)]
+fn floor_i64(x: f64) -> i64 {
+    let i = x as i64;
+    if (i as f64) > x { i - 1 } else { i }
 }
 
 /// Smoothly interpolated lattice noise in [-1, 1] (feature size 1 in `p`'s units).
-fn value_noise(p: &Vector3<f64>, salt: u64) -> f64 {
-    let cell = p.map(f64::floor);
-    let f = p - cell;
-    let s = f.map(|x| x * x * (3.0 - 2.0 * x));
-    let (ix, iy, iz) = (cell.x as i64, cell.y as i64, cell.z as i64);
-    let mut acc = 0.0;
-    for corner in 0..8 {
-        let (dx, dy, dz) = (corner & 1, (corner >> 1) & 1, corner >> 2);
-        let w = if dx == 1 { s.x } else { 1.0 - s.x }
-            * if dy == 1 { s.y } else { 1.0 - s.y }
-            * if dz == 1 { s.z } else { 1.0 - s.z };
-        acc += w * lattice(ix + dx, iy + dy, iz + dz, salt);
+#[inline(always)]
+fn value_noise(p: V3, salt: u32) -> f64 {
+    let mut hashes = [[0u32; 2]; 3];
+    let mut s = [0.0; 3];
+    for axis in 0..3 {
+        let i = floor_i64(p[axis]);
+        let f = p[axis] - i as f64;
+        s[axis] = f * f * (3.0 - 2.0 * f);
+        hashes[axis] = [
+            (i as u32).wrapping_mul(HASH_AXES[axis]),
+            ((i + 1) as u32).wrapping_mul(HASH_AXES[axis]),
+        ];
     }
-    acc
+    let corner = |dx: usize, dy: usize, dz: usize| {
+        lattice(salt ^ hashes[0][dx] ^ hashes[1][dy] ^ hashes[2][dz])
+    };
+    let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
+    let plane = |dz: usize| {
+        lerp(
+            lerp(corner(0, 0, dz), corner(1, 0, dz), s[0]),
+            lerp(corner(0, 1, dz), corner(1, 1, dz), s[0]),
+            s[1],
+        )
+    };
+    lerp(plane(0), plane(1), s[2])
 }
 
 /// The octave sum, roughly zero-mean with standard deviation 0.22.
-fn octaves(p: &Vector3<f64>) -> f64 {
-    OCTAVES
-        .iter()
-        .enumerate()
-        .map(|(k, &(size, weight))| weight * value_noise(&(p / size), k as u64))
-        .sum()
+fn octaves(p: V3) -> f64 {
+    let mut sum = 0.0;
+    for (k, &(size, weight)) in OCTAVES.iter().enumerate() {
+        sum += weight
+            * value_noise(
+                scale(mat_mul(&OCTAVE_ROTATIONS[k], p), 1.0 / size),
+                SALTS[k],
+            );
+    }
+    sum
+}
+
+/// Blotch weight in [0, 1] of a mottled surface, with soft edges and about even shares.
+fn mottle(p: V3) -> f64 {
+    let coarse = value_noise(
+        scale(mat_mul(&OCTAVE_ROTATIONS[3], p), 1.0 / MOTTLE_SIZES[0]),
+        SALTS[3],
+    );
+    let fine = value_noise(
+        scale(mat_mul(&OCTAVE_ROTATIONS[4], p), 1.0 / MOTTLE_SIZES[1]),
+        SALTS[4],
+    );
+    ((0.7 * coarse + 0.3 * fine) * 2.5 + 0.5).clamp(0.0, 1.0)
 }
 
 /// How albedo varies across a surface, beyond the brightness noise every material has.
@@ -65,15 +121,19 @@ fn octaves(p: &Vector3<f64>) -> f64 {
 pub(crate) enum Pattern {
     Plain,
     /// Blotches of a second colour (soil against foliage on the background).
-    Mottled { other: Vector3<f64> },
+    Mottled {
+        other: V3,
+    },
     /// A leaf blade, with a darker midrib of this half-width along its local x axis.
-    Leaf { midrib: f64 },
+    Leaf {
+        midrib: f64,
+    },
 }
 
 #[derive(Clone, Debug)]
 pub(crate) struct Material {
     /// Mean linear albedo.
-    pub albedo: Vector3<f64>,
+    pub albedo: V3,
     pub pattern: Pattern,
     /// Peak relative brightness change by the noise.
     pub contrast: f64,
@@ -81,19 +141,19 @@ pub(crate) struct Material {
     pub specular: f64,
     pub shininess: f64,
     /// Shifts the noise so that objects sharing a local frame do not share a texture.
-    pub noise_offset: Vector3<f64>,
+    pub noise_offset: V3,
 }
 
 impl Material {
     /// A matte material with the standard +-35 % brightness texture.
     pub fn matte(albedo: Vector3<f64>, noise_offset: Vector3<f64>) -> Self {
         Self {
-            albedo,
+            albedo: v3(&albedo),
             pattern: Pattern::Plain,
             contrast: 0.35,
             specular: 0.0,
             shininess: 1.0,
-            noise_offset,
+            noise_offset: v3(&noise_offset),
         }
     }
 
@@ -110,19 +170,21 @@ impl Material {
     }
 
     /// Linear albedo at an object-local point.
-    pub fn albedo_at(&self, local: &Point3<f64>) -> Vector3<f64> {
-        let p = local.coords + self.noise_offset;
-        let shade = 1.0 + self.contrast * (octaves(&p) / NOISE_SPAN).clamp(-1.0, 1.0);
+    pub fn albedo_at(&self, local: V3) -> V3 {
+        let p = add(local, self.noise_offset);
+        let shade = 1.0 + self.contrast * (octaves(p) / NOISE_SPAN).clamp(-1.0, 1.0);
         let base = match &self.pattern {
             Pattern::Plain => self.albedo,
             Pattern::Mottled { other } => {
-                let m = (value_noise(&(p / MOTTLE_SIZE), 7) * 2.0 + 0.5).clamp(0.0, 1.0);
-                self.albedo.lerp(other, m)
+                let m = mottle(p);
+                add(scale(self.albedo, 1.0 - m), scale(*other, m))
             }
-            Pattern::Leaf { midrib } if local.y.abs() < *midrib => self.albedo * MIDRIB_SHADE,
+            Pattern::Leaf { midrib } if local[1].abs() < *midrib => {
+                scale(self.albedo, MIDRIB_SHADE)
+            }
             Pattern::Leaf { .. } => self.albedo,
         };
-        base * shade
+        scale(base, shade)
     }
 }
 
@@ -135,20 +197,20 @@ mod tests {
         let m = Material::matte(Vector3::new(0.72, 0.07, 0.04), Vector3::new(3.0, 5.0, 7.0));
         let samples: Vec<f64> = (0..4000)
             .map(|k| {
-                let p = Point3::new(k as f64 * 0.0007, 0.0003, 0.0);
-                let a = m.albedo_at(&p);
-                assert!((a.y / a.x - 0.07 / 0.72).abs() < 1e-12, "hue changed");
-                a.x / 0.72
+                let a = m.albedo_at([k as f64 * 0.0007, 0.0003, 0.0]);
+                assert!((a[1] / a[0] - 0.07 / 0.72).abs() < 1e-12, "hue changed");
+                a[0] / 0.72
             })
             .collect();
         let mean = samples.iter().sum::<f64>() / samples.len() as f64;
-        let std = (samples.iter().map(|s| (s - mean).powi(2)).sum::<f64>() / samples.len() as f64).sqrt();
+        let std =
+            (samples.iter().map(|s| (s - mean).powi(2)).sum::<f64>() / samples.len() as f64).sqrt();
         assert!((mean - 1.0).abs() < 0.05, "mean {mean}");
         assert!(std > 0.12 && std < 0.3, "std {std}");
         assert!(samples.iter().all(|s| (0.64..=1.36).contains(s)));
         // Neighbouring pixels (0.7 mm apart) differ noticeably: texture exists at matching scale.
-        let mean_step =
-            samples.windows(2).map(|w| (w[1] - w[0]).abs()).sum::<f64>() / (samples.len() - 1) as f64;
+        let mean_step = samples.windows(2).map(|w| (w[1] - w[0]).abs()).sum::<f64>()
+            / (samples.len() - 1) as f64;
         assert!(mean_step > 0.03, "step {mean_step}");
     }
 }

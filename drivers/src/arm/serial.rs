@@ -1,0 +1,272 @@
+//! `SerialArm`: the [`Arm`] trait over the serial protocol of `PROTOCOL.md`.
+//!
+//! Every motion is validated here with the same [`ArmModel`] the controller runs before anything is
+//! sent, so a bad target is refused without touching the wire; the controller validates again and its
+//! nack surfaces as [`ArmError::Rejected`] carrying the controller's code. A move returns once acked;
+//! it has completed when the state stream reports `Settled` for that move's sequence number (until the
+//! stream has caught up with an accepted move, [`Arm::state`] reports it as `Moving`).
+
+use super::link::{Link, LinkConfig, LinkStats};
+use super::protocol::{CtrlMsg, HostMsg, ToolCommand, WireState};
+use super::{Arm, ArmError, ArmModel, ArmState, Joints, MotionLimits, MotionStatus, RejectCode};
+use nalgebra::{Isometry3, Point3};
+use std::time::Duration;
+
+/// Host-side pre-check of linear moves: one inverse solution every this many metres of travel...
+const LINEAR_SAMPLE_M: f64 = 0.002;
+/// ...with no joint jumping further than this between samples (a singularity or a flip).
+const MAX_JOINT_STEP_RAD: f64 = 0.15;
+
+/// An arm controller on a serial port.
+pub struct SerialArm {
+    model: ArmModel,
+    link: Link,
+    /// Sequence number of the last accepted move or home.
+    pending_move: Option<u16>,
+}
+
+impl SerialArm {
+    /// Opens `path` and performs the version handshake. The controller boots disabled and not homed:
+    /// call [`SerialArm::enable`] and [`SerialArm::home`] before moving.
+    pub fn connect(path: &str, model: ArmModel, config: LinkConfig) -> Result<Self, ArmError> {
+        Ok(Self {
+            model,
+            link: Link::open(path, config)?,
+            pending_move: None,
+        })
+    }
+
+    pub fn stats(&self) -> LinkStats {
+        self.link.stats()
+    }
+
+    /// The state-stream rate the controller announced, Hz.
+    pub fn state_hz(&self) -> u16 {
+        self.link.state_hz()
+    }
+
+    /// Sends `msg`; an ack is `Ok`, a nack the typed rejection.
+    fn command(&mut self, msg: &HostMsg) -> Result<u16, ArmError> {
+        match self.link.request(msg)? {
+            (seq, CtrlMsg::Ack) => Ok(seq),
+            (_, CtrlMsg::Nack { code }) => Err(match RejectCode::from_wire(code) {
+                Some(c) => ArmError::rejected(c, format!("controller refused {}", name(msg))),
+                None => ArmError::rejected(
+                    RejectCode::Fault,
+                    format!("controller refused {} with unknown code {code}", name(msg)),
+                ),
+            }),
+            (_, other) => Err(ArmError::Disconnected(format!(
+                "{} answered with {other:?}",
+                name(msg)
+            ))),
+        }
+    }
+
+    /// Powers the drives and arms the controller's watchdog.
+    pub fn enable(&mut self) -> Result<(), ArmError> {
+        self.command(&HostMsg::Enable).map(drop)
+    }
+
+    /// Starts homing; the state stream reports `homed` when it has finished.
+    pub fn home(&mut self) -> Result<(), ArmError> {
+        self.pending_move = Some(self.command(&HostMsg::Home)?);
+        Ok(())
+    }
+
+    /// Starts a tool action or switches the probe.
+    pub fn tool(&mut self, cmd: ToolCommand) -> Result<(), ArmError> {
+        self.command(&HostMsg::Tool(cmd)).map(drop)
+    }
+
+    /// Asks the controller for a state sample now (a command round trip, unlike [`Arm::state`]).
+    pub fn query(&mut self) -> Result<WireState, ArmError> {
+        match self.link.request(&HostMsg::Query)? {
+            (_, CtrlMsg::State(s)) => Ok(*s),
+            (_, CtrlMsg::Nack { code }) => Err(ArmError::rejected(
+                RejectCode::from_wire(code).unwrap_or(RejectCode::Fault),
+                "controller refused query",
+            )),
+            (_, other) => Err(ArmError::Disconnected(format!(
+                "query answered with {other:?}"
+            ))),
+        }
+    }
+
+    /// The latest raw state sample, with what [`ArmState`] does not carry (homed, enabled, tool,
+    /// probe, the sequence number of the current move, the controller's command count).
+    pub fn controller_state(&mut self) -> Result<WireState, ArmError> {
+        self.link.state()
+    }
+
+    /// Waits until the state stream satisfies `pred`, at most `timeout`.
+    pub fn wait_for(
+        &mut self,
+        pred: impl Fn(&WireState) -> bool,
+        timeout: Duration,
+    ) -> Result<WireState, ArmError> {
+        self.link.wait_state(pred, timeout)
+    }
+
+    /// Waits until the last accepted move or home has ended, at most `timeout`: `Ok` when the
+    /// controller reports it settled, a rejection carrying the reason when it was halted.
+    pub fn wait_settled(&mut self, timeout: Duration) -> Result<ArmState, ArmError> {
+        let Some(seq) = self.pending_move else {
+            return self.state();
+        };
+        // Only a sample that names this move is about it: an older one may still show a latch that a
+        // reset has since cleared.
+        let s = self.link.wait_state(
+            |s| {
+                s.motion_seq == seq
+                    && matches!(s.motion, MotionStatus::Settled | MotionStatus::Stopped)
+            },
+            timeout,
+        )?;
+        match halt_reason(&s) {
+            Some(code) => Err(ArmError::rejected(code, "the move was halted")),
+            None if s.motion == MotionStatus::Settled => Ok(self.to_arm_state(&s)),
+            None => Err(ArmError::rejected(
+                RejectCode::Fault,
+                "the move was stopped before its target",
+            )),
+        }
+    }
+
+    fn to_arm_state(&self, s: &WireState) -> ArmState {
+        // A move accepted but not yet seen in the stream is moving, whatever the stream still says.
+        let motion = match self.pending_move {
+            Some(seq) if s.motion_seq != seq => MotionStatus::Moving,
+            _ => s.motion,
+        };
+        ArmState {
+            stamp_s: s.stamp_s,
+            joints: s.joints,
+            joint_velocities: s.joint_velocities,
+            flange: s.tcp * self.model.tool.inverse(),
+            tcp: s.tcp,
+            motion,
+            fault: (s.fault != 0).then_some(s.fault),
+            estop: s.estop,
+            protective_stop: s.protective_stop,
+        }
+    }
+
+    fn start_move(&mut self, msg: HostMsg) -> Result<(), ArmError> {
+        let seq = self.command(&msg)?;
+        self.pending_move = Some(seq);
+        Ok(())
+    }
+}
+
+/// Why the controller is not moving, if it was halted.
+fn halt_reason(s: &WireState) -> Option<RejectCode> {
+    if s.estop {
+        Some(RejectCode::EStopLatched)
+    } else if s.protective_stop {
+        Some(RejectCode::ProtectiveStop)
+    } else if s.fault != 0 {
+        Some(RejectCode::Fault)
+    } else {
+        None
+    }
+}
+
+fn name(msg: &HostMsg) -> &'static str {
+    match msg {
+        HostMsg::Hello { .. } => "hello",
+        HostMsg::Enable => "enable",
+        HostMsg::Home => "home",
+        HostMsg::MoveJoints { .. } => "move_joints",
+        HostMsg::MoveLinear { .. } => "move_linear",
+        HostMsg::Stop => "stop",
+        HostMsg::ProtectiveStop => "protective stop",
+        HostMsg::Reset => "reset",
+        HostMsg::Tool(_) => "tool",
+        HostMsg::Heartbeat => "heartbeat",
+        HostMsg::Query => "query",
+    }
+}
+
+fn check_limits(limits: &MotionLimits) -> Result<(), ArmError> {
+    if limits.is_valid() {
+        Ok(())
+    } else {
+        Err(ArmError::rejected(
+            RejectCode::InvalidArgument,
+            format!("limits {limits:?} must be finite and positive (not sent)"),
+        ))
+    }
+}
+
+impl Arm for SerialArm {
+    fn model(&self) -> &ArmModel {
+        &self.model
+    }
+
+    fn state(&mut self) -> Result<ArmState, ArmError> {
+        let s = self.link.state()?;
+        Ok(self.to_arm_state(&s))
+    }
+
+    fn move_joints(&mut self, target: &Joints, limits: MotionLimits) -> Result<(), ArmError> {
+        check_limits(&limits)?;
+        if let Some(j) = self.model.joint_violation(target) {
+            return Err(ArmError::rejected(
+                RejectCode::OutsideJointLimits,
+                format!("J{} target {:.4} rad (not sent)", j + 1, target[j]),
+            ));
+        }
+        let tcp = self.model.forward(target);
+        if !self
+            .model
+            .workspace
+            .contains(&Point3::from(tcp.translation.vector))
+        {
+            return Err(ArmError::rejected(
+                RejectCode::OutsideWorkspace,
+                format!(
+                    "TCP would be at {:?} m (not sent)",
+                    tcp.translation.vector.as_slice()
+                ),
+            ));
+        }
+        self.start_move(HostMsg::MoveJoints {
+            target: *target,
+            limits,
+        })
+    }
+
+    fn move_linear(
+        &mut self,
+        target: &Isometry3<f64>,
+        limits: MotionLimits,
+    ) -> Result<(), ArmError> {
+        check_limits(&limits)?;
+        let current = self.link.state()?.joints;
+        let start = self.model.forward(&current);
+        // Rotation counts as 0.1 m of path per radian, as on the controller.
+        let travel = (target.translation.vector - start.translation.vector).norm()
+            + start.rotation.angle_to(&target.rotation) * 0.1;
+        let samples = ((travel / LINEAR_SAMPLE_M).ceil() as usize).max(10);
+        self.model
+            .linear_path(&current, target, samples, MAX_JOINT_STEP_RAD)
+            .map_err(|e| ArmError::rejected(e.into(), format!("linear move: {e} (not sent)")))?;
+        self.start_move(HostMsg::MoveLinear {
+            target: *target,
+            limits,
+        })
+    }
+
+    fn stop(&mut self) -> Result<(), ArmError> {
+        self.command(&HostMsg::Stop).map(drop)
+    }
+
+    fn protective_stop(&mut self) -> Result<(), ArmError> {
+        self.command(&HostMsg::ProtectiveStop).map(drop)
+    }
+
+    fn reset(&mut self) -> Result<(), ArmError> {
+        self.command(&HostMsg::Reset).map(drop)
+    }
+}

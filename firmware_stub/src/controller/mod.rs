@@ -1,0 +1,255 @@
+//! `firmware_stub arm`: the arm controller's firmware, emulated, serving the serial protocol of
+//! `drivers/src/arm/PROTOCOL.md` on a pseudo-terminal or a serial device.
+//!
+//! The process is what the host sees of a real controller: it boots disabled and not homed, streams
+//! its state at a fixed rate, answers every command once, trips its watchdog when the host falls
+//! silent, and on request misbehaves the way real links and drives do (corrupted and dropped frames,
+//! latency, a fault, an e-stop, a pulled cable). Motion runs on a clock `--time-scale` times faster
+//! than the wall clock; the state rate, latency, watchdog and scheduled events are wall time, since
+//! they belong to the link.
+//!
+//! - [`firmware`]: the protocol's semantics over the shared [`crate::arm::VirtualArm`];
+//! - [`impair`]: the seeded damage done to outgoing frames;
+//! - [`port`]: the pty or device.
+
+pub mod firmware;
+pub mod impair;
+pub mod port;
+
+use crate::arm::VirtualArm;
+use anyhow::{Context, bail};
+use drivers::arm::ArmModel;
+use drivers::arm::protocol::{CtrlMsg, Decoder};
+use drivers::clock::Clock;
+use firmware::Firmware;
+use impair::{Impairment, Latency};
+use port::{Endpoint, Line};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Options of `firmware_stub arm`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ArmServeArgs {
+    /// Serve on a new pseudo-terminal; prints `pty: /dev/pts/N`.
+    #[arg(long, conflicts_with = "device")]
+    pub pty: bool,
+    /// With --pty: also make this symbolic link to the pty, re-pointed after a disconnect.
+    #[arg(long, requires = "pty")]
+    pub link: Option<PathBuf>,
+    /// Serve on an existing serial device (or one end of a socat link).
+    #[arg(long)]
+    pub device: Option<PathBuf>,
+    /// Motion runs K times faster than real time.
+    #[arg(long, default_value_t = 1.0)]
+    pub time_scale: f64,
+    /// Probability that an outgoing frame has one bit flipped.
+    #[arg(long, default_value_t = 0.0)]
+    pub corrupt: f64,
+    /// Probability that an outgoing frame is dropped.
+    #[arg(long, default_value_t = 0.0)]
+    pub drop: f64,
+    /// Delay of outgoing frames, MS[:JITTER_MS].
+    #[arg(long, default_value = "0")]
+    pub latency: Latency,
+    /// Latch fault CODE this many seconds after start, S:CODE.
+    #[arg(long, value_parser = parse_fault)]
+    pub fault_at: Option<(f64, u16)>,
+    /// Latch the e-stop this many seconds after start.
+    #[arg(long)]
+    pub estop_at: Option<f64>,
+    /// Pull the cable this many seconds after start, for DOWN seconds (default 1): S[:DOWN].
+    #[arg(long, value_parser = parse_disconnect)]
+    pub disconnect_at: Option<(f64, f64)>,
+    /// State-stream rate, Hz.
+    #[arg(long, default_value_t = 125)]
+    pub rate: u16,
+    /// Seed of --corrupt, --drop and the latency jitter.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+fn seconds(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        _ => Err(format!("{s:?}: expected seconds >= 0")),
+    }
+}
+
+fn parse_fault(s: &str) -> Result<(f64, u16), String> {
+    let (at, code) = s.split_once(':').ok_or("expected S:CODE")?;
+    let code: u16 = code
+        .trim()
+        .parse()
+        .map_err(|_| format!("{code:?}: expected a fault code 1..=65535"))?;
+    if code == 0 {
+        return Err("fault code 0 means no fault".into());
+    }
+    Ok((seconds(at)?, code))
+}
+
+fn parse_disconnect(s: &str) -> Result<(f64, f64), String> {
+    let (at, down) = s.split_once(':').unwrap_or((s, "1"));
+    Ok((seconds(at)?, seconds(down)?))
+}
+
+/// Wall time since start, scaled.
+struct ScaledClock {
+    origin: Instant,
+    scale: f64,
+}
+
+impl Clock for ScaledClock {
+    fn now(&self) -> f64 {
+        self.origin.elapsed().as_secs_f64() * self.scale
+    }
+}
+
+impl ArmServeArgs {
+    fn check(&self) -> anyhow::Result<Endpoint> {
+        for (name, p) in [("--corrupt", self.corrupt), ("--drop", self.drop)] {
+            if !(0.0..=1.0).contains(&p) {
+                bail!("{name} {p}: expected a probability in 0..=1");
+            }
+        }
+        if !(self.time_scale.is_finite() && self.time_scale > 0.0 && self.time_scale <= 1000.0) {
+            bail!("--time-scale {}: expected 0 < K <= 1000", self.time_scale);
+        }
+        if !(1..=1000).contains(&self.rate) {
+            bail!("--rate {}: expected 1..=1000 Hz", self.rate);
+        }
+        match (&self.device, self.pty) {
+            (Some(d), _) => Ok(Endpoint::Device(d.clone())),
+            (None, true) => Ok(Endpoint::Pty {
+                link: self.link.clone(),
+            }),
+            (None, false) => bail!("give --pty or --device PATH"),
+        }
+    }
+}
+
+/// A one-shot event of the fault schedule.
+struct Event<T> {
+    at: Option<(Instant, T)>,
+}
+
+impl<T: Copy> Event<T> {
+    fn new(start: Instant, spec: Option<(f64, T)>) -> Self {
+        Self {
+            at: spec.map(|(s, v)| (start + Duration::from_secs_f64(s), v)),
+        }
+    }
+
+    /// The event's value, once, when its time has come.
+    fn fire(&mut self, now: Instant) -> Option<T> {
+        match self.at {
+            Some((t, v)) if t <= now => {
+                self.at = None;
+                Some(v)
+            }
+            _ => None,
+        }
+    }
+
+    fn when(&self) -> Option<Instant> {
+        self.at.map(|(t, _)| t)
+    }
+}
+
+/// The state stream catches up on samples missed by at most this much lateness.
+const MAX_CATCH_UP: Duration = Duration::from_millis(100);
+
+/// Serves until killed (or until the line fails for good).
+pub fn serve(args: ArmServeArgs) -> anyhow::Result<()> {
+    let endpoint = args.check()?;
+    let start = Instant::now();
+    let clock: Arc<dyn Clock> = Arc::new(ScaledClock {
+        origin: start,
+        scale: args.time_scale,
+    });
+    let arm = VirtualArm::new(ArmModel::default_700mm(), clock.clone());
+    let mut fw = Firmware::new(arm, clock, args.rate);
+    let mut impair = Impairment::new(args.corrupt, args.drop, args.latency, args.seed);
+    let mut line: Option<Line> = Some(endpoint.open()?);
+    let mut decoder = Decoder::new();
+    let mut estop = Event::new(start, args.estop_at.map(|s| (s, ())));
+    let mut fault = Event::new(start, args.fault_at);
+    let mut disconnect = Event::new(start, args.disconnect_at);
+    let mut reconnect_at: Option<Instant> = None;
+    let period = Duration::from_secs_f64(1.0 / f64::from(args.rate));
+    let mut next_state = start + period;
+    let mut buf = [0u8; 4096];
+    loop {
+        let now = Instant::now();
+        if estop.fire(now).is_some() {
+            eprintln!("e-stop latched");
+            fw.estop();
+        }
+        if let Some(code) = fault.fire(now) {
+            eprintln!("fault {code} latched");
+            fw.fault(code);
+        }
+        if let Some(down) = disconnect.fire(now) {
+            eprintln!("disconnected for {down} s");
+            line = None;
+            endpoint.unplug();
+            impair.clear();
+            decoder = Decoder::new();
+            reconnect_at = Some(now + Duration::from_secs_f64(down));
+        }
+        if reconnect_at.is_some_and(|t| t <= now) {
+            reconnect_at = None;
+            line = Some(endpoint.open()?);
+        }
+        fw.tick(now);
+        if now >= next_state {
+            let state = CtrlMsg::State(Box::new(fw.state())).to_frame(0);
+            impair.send(state.encode().context("state frame")?, now);
+            // A fixed-rate timer: a late wake-up sends the missed samples at once, so the rate holds
+            // on a loaded host; only a long stall (the process was stopped) restarts the schedule.
+            next_state += period;
+            if now.duration_since(next_state.min(now)) > MAX_CATCH_UP {
+                next_state = now + period;
+            }
+        }
+        if let Some(l) = line.as_mut() {
+            while let Some(frame) = impair.due(now) {
+                l.write(&frame)?;
+            }
+        } else {
+            impair.clear();
+        }
+        let wake = [
+            Some(next_state),
+            impair.next_release(),
+            estop.when(),
+            fault.when(),
+            disconnect.when(),
+            reconnect_at,
+        ]
+        .into_iter()
+        .flatten()
+        .min()
+        .unwrap_or(next_state);
+        let timeout = wake.saturating_duration_since(Instant::now());
+        let Some(l) = line.as_mut() else {
+            std::thread::sleep(timeout);
+            continue;
+        };
+        let n = l.read(timeout, &mut buf)?;
+        if n == 0 {
+            continue;
+        }
+        decoder.push(&buf[..n]);
+        let now = Instant::now();
+        while let Some(decoded) = decoder.next_frame() {
+            if let Some((seq, answer)) = fw.on_frame(decoded, now) {
+                impair.send(answer.to_frame(seq).encode().context("answer")?, now);
+            }
+        }
+        // Answers go out at once, not at the next wake-up.
+        while let Some(frame) = impair.due(Instant::now()) {
+            l.write(&frame)?;
+        }
+    }
+}
