@@ -13,4 +13,6 @@ rustup component add rustfmt clippy >/dev/null 2>&1 || true
 
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --release -- -D warnings
+# The hardware-in-the-loop tests start the emulated controller as a process: build it first.
+cargo build --release -p firmware_stub --bin firmware_stub
 cargo test --workspace --release

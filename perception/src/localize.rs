@@ -36,8 +36,10 @@ pub struct RegionStereo {
     pub min_depth: f64,
     pub max_depth: f64,
     pub matching: MatchParams,
-    /// Match every `step`-th pixel in x and y.
+    /// Match every `step`-th pixel in x and y in regions of at least `dense_below_area` pixels,
+    /// every pixel in smaller ones.
     pub step: usize,
+    pub dense_below_area: usize,
     /// Pixels this close to the region edge are not matched: their window would straddle the
     /// target's silhouette, where the disparity jumps.
     pub edge_margin: u32,
@@ -57,6 +59,7 @@ impl Default for RegionStereo {
             max_depth: 1.5,
             matching: MatchParams::default(),
             step: 2,
+            dense_below_area: 4000,
             edge_margin: 2,
             min_area: 80,
             min_points: 30,
@@ -114,7 +117,12 @@ impl RegionStereo {
     ) -> Option<RegionPoints> {
         let d_min = (rect.f * rect.baseline / self.max_depth).floor() as i64;
         let d_max = (rect.f * rect.baseline / self.min_depth).ceil() as i64;
-        let step = self.step as u32;
+        // Small regions (berries, node rings) are matched at every pixel, or too few points remain.
+        let step = if region.area() < self.dense_below_area {
+            1
+        } else {
+            self.step as u32
+        };
         let candidates: Vec<(u32, u32)> = region
             .pixels
             .iter()

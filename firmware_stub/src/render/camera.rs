@@ -55,7 +55,7 @@ fn solve_row(cam: &Intrinsics, u0: f64, du: f64, v: f64, n: usize, out: &mut [[f
 }
 
 /// The rays of one camera.
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub(crate) struct RayTable {
     pub width: u32,
     pub height: u32,
@@ -68,6 +68,17 @@ pub(crate) struct RayTable {
     pub tiles_x: u32,
     /// Per tile, the box `[x0, y0, x1, y1]` in normalised coordinates holding all of its rays.
     tile_boxes: Vec<[f64; 4]>,
+}
+
+/// Millions of rays are no use in debug output: the size says what the table is.
+impl std::fmt::Debug for RayTable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RayTable")
+            .field("width", &self.width)
+            .field("height", &self.height)
+            .field("samples", &self.samples)
+            .finish_non_exhaustive()
+    }
 }
 
 impl RayTable {

@@ -6,6 +6,7 @@ use super::geometry::{Cylinder, Ellipsoid, Shape};
 use super::layout::Footprint;
 use super::sampling::{local_frame, noise_offset, random_rotation, tilted, uniform, vary};
 use super::scene::{Object, Role};
+use super::sugarcane::Stalk;
 use super::texture::Material;
 use drivers::crop::Crop;
 use nalgebra::{Point3, Rotation3, Vector3};
@@ -41,6 +42,16 @@ impl Built {
             bound: self.bound,
         }
     }
+}
+
+/// The targets and the plant parts around them that are not leaves.
+#[derive(Clone, Debug)]
+pub(crate) struct Planting {
+    pub targets: Vec<Built>,
+    /// Branches, stalk segments, non-target node rings.
+    pub scenery: Vec<Object>,
+    /// Sugarcane stalks (empty for the fruit crops), on which stalk leaves are grown.
+    pub stalks: Vec<Stalk>,
 }
 
 /// The crops whose targets are separate fruits or clusters.

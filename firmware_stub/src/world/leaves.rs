@@ -6,28 +6,90 @@
 //! camera viewpoint, because a leaf 40 mm in front of a target near the edge of the view shifts by
 //! tens of millimetres between those views.
 
+use super::background::WALL_X;
 use super::crops::Built;
 use super::geometry::{Ellipse, Shape};
 use super::layout::nominal_viewpoints;
 use super::linalg::{V3, norm2, p3, sub, v3};
 use super::sampling::{local_frame, noise_offset, tilted, uniform};
 use super::scene::{Object, Role};
+use super::sugarcane::Stalk;
 use super::texture::{Material, Pattern};
 use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
+use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::TAU;
 
 /// The largest share of a target (in any probed view) that leaves may hide.
-pub(crate) const MAX_COVER: f64 = 0.35;
+const MAX_COVER: f64 = 0.35;
 /// A leaf placed in front of a target must hide at least this much of it to be worth keeping.
 const MIN_OWN_COVER: f64 = 0.03;
 /// Probe grid across a target's bounding disc (per side).
 const PROBE_GRID: usize = 21;
 /// Minimum gap between a leaf and any target's bounding sphere.
 const CLEARANCE: f64 = 0.001;
+/// Candidate blades tried per wanted leaf.
+const LEAF_TRIES: usize = 25;
+/// Leaves scattered behind the targets, on top of those hiding targets.
+const BACKGROUND_LEAVES: usize = 10;
+
+/// Adds the leaves: 0-2 in front of each target, one on each sugarcane stalk, and a few behind all
+/// targets, each only where it keeps clear of solids and within the cover limits.
+pub(crate) fn grow(
+    rng: &mut ChaCha8Rng,
+    targets: &[Built],
+    stalks: &[Stalk],
+    objects: &mut Vec<Object>,
+    cover: &mut Cover,
+) {
+    let mut add =
+        |rng: &mut ChaCha8Rng, blade: Ellipse, own: Option<usize>, objects: &mut Vec<Object>| {
+            if !clear_of(&blade, targets, objects) {
+                return false;
+            }
+            let leaf = leaf_object(rng, blade);
+            let added = cover.try_add(targets, &leaf, own);
+            if added {
+                objects.push(leaf);
+            }
+            added
+        };
+    for t in targets {
+        let wanted = rng.random_range(0..=2usize);
+        let mut placed = 0;
+        for _ in 0..LEAF_TRIES * wanted {
+            if placed == wanted {
+                break;
+            }
+            let blade = front_leaf(rng, t);
+            placed += usize::from(add(rng, blade, Some(t.truth.id), objects));
+        }
+    }
+    for stalk in stalks {
+        for _ in 0..LEAF_TRIES {
+            let blade = stalk.leaf(rng);
+            if add(rng, blade, None, objects) {
+                break;
+            }
+        }
+    }
+    let behind = targets
+        .iter()
+        .map(|t| t.truth.centre.x + t.bound)
+        .fold(f64::MIN, f64::max)
+        + 0.015;
+    for _ in 0..BACKGROUND_LEAVES {
+        for _ in 0..LEAF_TRIES {
+            let blade = background_leaf(rng, behind, WALL_X - 0.01);
+            if add(rng, blade, None, objects) {
+                break;
+            }
+        }
+    }
+}
 
 /// A leaf object for a blade: green varying per leaf, with a darker midrib along its length.
-pub(crate) fn leaf_object(rng: &mut ChaCha8Rng, blade: Ellipse) -> Object {
+fn leaf_object(rng: &mut ChaCha8Rng, blade: Ellipse) -> Object {
     let albedo = Vector3::new(
         uniform(rng, 0.12, 0.25),
         uniform(rng, 0.35, 0.55),
@@ -72,7 +134,7 @@ fn facing_blade(rng: &mut ChaCha8Rng, centre: Point3<f64>, max_tilt: f64) -> Ell
 
 /// A candidate leaf 10-40 mm in front of a target's front surface, offset in y-z so that it
 /// overlaps the target's edge.
-pub(crate) fn front_leaf(rng: &mut ChaCha8Rng, target: &Built) -> Ellipse {
+fn front_leaf(rng: &mut ChaCha8Rng, target: &Built) -> Ellipse {
     let (c, r) = (target.truth.centre, target.bound);
     let gap = uniform(rng, 0.010, 0.040);
     let phi = uniform(rng, 0.0, TAU);
@@ -82,7 +144,7 @@ pub(crate) fn front_leaf(rng: &mut ChaCha8Rng, target: &Built) -> Ellipse {
 }
 
 /// A candidate leaf behind every target (x in `[x_min, x_max]`), anywhere across the view.
-pub(crate) fn background_leaf(rng: &mut ChaCha8Rng, x_min: f64, x_max: f64) -> Ellipse {
+fn background_leaf(rng: &mut ChaCha8Rng, x_min: f64, x_max: f64) -> Ellipse {
     let centre = Point3::new(
         uniform(rng, x_min, x_max),
         uniform(rng, -0.45, 0.45),
@@ -93,7 +155,7 @@ pub(crate) fn background_leaf(rng: &mut ChaCha8Rng, x_min: f64, x_max: f64) -> E
 
 /// Whether a blade keeps clear of every target's bounding sphere and of every solid (calyx, stalk,
 /// ground, wall...), the latter checked on points spread over the blade.
-pub(crate) fn clear_of(blade: &Ellipse, targets: &[Built], solids: &[Object]) -> bool {
+fn clear_of(blade: &Ellipse, targets: &[Built], solids: &[Object]) -> bool {
     if targets
         .iter()
         .any(|t| blade.distance_to(&t.truth.centre) < t.bound + CLEARANCE)
@@ -131,8 +193,8 @@ struct ProbeSet {
     target: usize,
     /// The viewpoint; `None` for the orthographic view along +x.
     viewpoint: Option<Point3<f64>>,
-    /// Probes over the bounding disc, hidden when a leaf lies in front of the centre plane (the
-    /// y-z disc check), rather than over the target's own silhouette.
+    /// Probes over the target's nominal y-z disc (its truth radius), hidden when a leaf lies in
+    /// front of the centre plane, rather than over the target's own silhouette.
     disc: bool,
     probes: Vec<Probe>,
     hidden: Vec<bool>,
@@ -241,20 +303,22 @@ impl Cover {
         Cover { sets }
     }
 
-    /// The share of each set that `object` would hide in addition to the present cover.
-    fn added(&self, targets: &[Built], object: &Object) -> Vec<(usize, usize)> {
+    /// For each set `object` may reach: its index, which probes `object` hides, and how many of
+    /// those are not hidden yet.
+    fn added(&self, targets: &[Built], object: &Object) -> Vec<(usize, Vec<bool>, usize)> {
         let (centre, radius) = object.bound().expect("occluders are bounded");
         self.sets
             .iter()
             .enumerate()
             .filter(|(_, s)| s.may_touch(&targets[s.target], centre, radius))
             .map(|(k, s)| {
-                let new = s
-                    .hits(object)
+                let hits: Vec<bool> = s.hits(object).collect();
+                let new = hits
+                    .iter()
                     .zip(&s.hidden)
-                    .filter(|&(hit, &was)| hit && !was)
+                    .filter(|&(&hit, &was)| hit && !was)
                     .count();
-                (k, new)
+                (k, hits, new)
             })
             .collect()
     }
@@ -264,12 +328,12 @@ impl Cover {
     /// added.
     pub fn try_add(&mut self, targets: &[Built], leaf: &Object, own: Option<usize>) -> bool {
         let added = self.added(targets, leaf);
-        let fits = added.iter().all(|&(k, new)| {
+        let fits = added.iter().all(|&(k, _, new)| {
             let s = &self.sets[k];
             s.fraction(s.hidden.iter().filter(|&&h| h).count() + new) <= MAX_COVER
         });
         let useful = own.is_none_or(|id| {
-            added.iter().any(|&(k, new)| {
+            added.iter().any(|&(k, _, new)| {
                 self.sets[k].target == id
                     && self.sets[k].viewpoint.is_none()
                     && !self.sets[k].disc
@@ -279,10 +343,8 @@ impl Cover {
         if !(fits && useful) {
             return false;
         }
-        for (k, _) in added {
-            let s = &mut self.sets[k];
-            let hits: Vec<bool> = s.hits(leaf).collect();
-            for (h, hit) in s.hidden.iter_mut().zip(hits) {
+        for (k, hits, _) in added {
+            for (h, hit) in self.sets[k].hidden.iter_mut().zip(hits) {
                 *h |= hit;
             }
         }

@@ -18,27 +18,23 @@ mod sugarcane;
 mod tests;
 mod texture;
 
-pub(crate) use geometry::Shape;
-pub(crate) use scene::{Object, Role};
+pub(crate) use scene::Object;
 
-use crops::{Built, Fruit};
+use crops::{Built, Fruit, Planting};
 use drivers::crop::Crop;
+use geometry::Shape;
 use layout::Region;
 use leaves::Cover;
 use nalgebra::{Point3, Rotation3, Vector3};
-use rand::{RngExt, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use scene::Role;
 use serde::{Deserialize, Serialize};
-use sugarcane::Stalk;
 
 /// Layouts tried before giving up on targets hidden by others' stems, branches or stalks.
 const LAYOUT_ATTEMPTS: usize = 10;
 /// The largest share of a target that other plants' geometry (not leaves) may hide in any view.
 const MAX_HIDDEN_BY_OTHERS: f64 = 0.25;
-/// Candidate blades tried per wanted leaf.
-const LEAF_TRIES: usize = 25;
-/// Leaves scattered behind the targets, on top of those hiding targets.
-const BACKGROUND_LEAVES: usize = 10;
 
 /// The light over the row.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -143,7 +139,12 @@ impl World {
         }
         let region = check_region(cfg)?;
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        let (targets, scenery, stalks, mut cover) = lay_out(cfg, &region, &mut rng)?;
+        let (planting, mut cover) = lay_out(cfg, &region, &mut rng)?;
+        let Planting {
+            targets,
+            scenery,
+            stalks,
+        } = planting;
         let mut objects: Vec<Object> = targets
             .iter()
             .flat_map(|t| t.objects.iter().cloned())
@@ -151,52 +152,7 @@ impl World {
             .collect();
         objects.push(background::wall(&mut rng, background::WALL_X));
         objects.push(background::ground(&mut rng));
-        let mut add = |rng: &mut ChaCha8Rng,
-                       blade: geometry::Ellipse,
-                       own: Option<usize>,
-                       objects: &mut Vec<Object>| {
-            if !leaves::clear_of(&blade, &targets, objects) {
-                return false;
-            }
-            let leaf = leaves::leaf_object(rng, blade);
-            let added = cover.try_add(&targets, &leaf, own);
-            if added {
-                objects.push(leaf);
-            }
-            added
-        };
-        for t in &targets {
-            let wanted = rng.random_range(0..=2usize);
-            let mut placed = 0;
-            for _ in 0..LEAF_TRIES * wanted {
-                if placed == wanted {
-                    break;
-                }
-                let blade = leaves::front_leaf(&mut rng, t);
-                placed += usize::from(add(&mut rng, blade, Some(t.truth.id), &mut objects));
-            }
-        }
-        for stalk in &stalks {
-            for _ in 0..LEAF_TRIES {
-                let blade = stalk.leaf(&mut rng);
-                if add(&mut rng, blade, None, &mut objects) {
-                    break;
-                }
-            }
-        }
-        let behind = targets
-            .iter()
-            .map(|t| t.truth.centre.x + t.bound)
-            .fold(f64::MIN, f64::max)
-            + 0.015;
-        for _ in 0..BACKGROUND_LEAVES {
-            for _ in 0..LEAF_TRIES {
-                let blade = leaves::background_leaf(&mut rng, behind, background::WALL_X - 0.01);
-                if add(&mut rng, blade, None, &mut objects) {
-                    break;
-                }
-            }
-        }
+        leaves::grow(&mut rng, &targets, &stalks, &mut objects, &mut cover);
         Ok(World {
             crop: cfg.crop,
             light: cfg.light,
@@ -326,7 +282,7 @@ fn lay_out(
     cfg: &RowConfig,
     region: &Region,
     rng: &mut ChaCha8Rng,
-) -> Result<(Vec<Built>, Vec<Object>, Vec<Stalk>, Cover), WorldError> {
+) -> Result<(Planting, Cover), WorldError> {
     let n = cfg.targets;
     let too_many = |placed| WorldError::TooMany {
         crop: cfg.crop,
@@ -335,7 +291,7 @@ fn lay_out(
         max_fit: max_fit(cfg.crop),
     };
     for _ in 0..LAYOUT_ATTEMPTS {
-        let (targets, scenery, stalks) = match Fruit::of(cfg.crop) {
+        let planting = match Fruit::of(cfg.crop) {
             Some(fruit) => {
                 let targets = layout::place(
                     n,
@@ -353,21 +309,23 @@ fn lay_out(
                 } else {
                     Vec::new()
                 };
-                (targets, scenery, Vec::new())
+                Planting {
+                    targets,
+                    scenery,
+                    stalks: Vec::new(),
+                }
             }
-            None => {
-                let row = sugarcane::build(n, region, rng).map_err(too_many)?;
-                (row.targets, row.scenery, row.stalks)
-            }
+            None => sugarcane::build(n, region, rng).map_err(too_many)?,
         };
-        let cover = Cover::new(&targets);
-        let plants: Vec<Object> = targets
+        let cover = Cover::new(&planting.targets);
+        let plants: Vec<Object> = planting
+            .targets
             .iter()
             .flat_map(|t| t.objects.iter().cloned())
-            .chain(scenery.iter().cloned())
+            .chain(planting.scenery.iter().cloned())
             .collect();
-        if cover.worst_hidden_by(&targets, &plants) <= MAX_HIDDEN_BY_OTHERS {
-            return Ok((targets, scenery, stalks, cover));
+        if cover.worst_hidden_by(&planting.targets, &plants) <= MAX_HIDDEN_BY_OTHERS {
+            return Ok((planting, cover));
         }
     }
     Err(WorldError::Crowded {

@@ -3,7 +3,7 @@
 //! stalk's colour so that colour segmentation sees targets only.
 
 use super::TargetTruth;
-use super::crops::Built;
+use super::crops::{Built, Planting};
 use super::geometry::{Cylinder, Ellipse, Shape};
 use super::layout::{Region, apart};
 use super::sampling::{local_frame, noise_offset, tilted, uniform, vary};
@@ -135,19 +135,10 @@ impl Stalk {
     }
 }
 
-/// A row of stalks and which of their nodes are targets.
-#[derive(Clone, Debug)]
-pub(crate) struct CaneRow {
-    pub targets: Vec<Built>,
-    /// Stalk segments and the non-target (stalk-coloured) node rings.
-    pub scenery: Vec<Object>,
-    pub stalks: Vec<Stalk>,
-}
-
 /// Stalks spread across the region's width: ceil(n / 2.5) of them at first, one more whenever
 /// random rows keep offering too few nodes in the region, up to one per [`MIN_STALK_SPACING`].
 /// `Err` carries the most targets any row offered.
-pub(crate) fn build(n: usize, region: &Region, rng: &mut ChaCha8Rng) -> Result<CaneRow, usize> {
+pub(crate) fn build(n: usize, region: &Region, rng: &mut ChaCha8Rng) -> Result<Planting, usize> {
     let width = region.max.y - region.min.y;
     let max_stalks = (width / MIN_STALK_SPACING).floor() as usize + 1;
     let first = (n as f64 / TARGETS_PER_STALK).ceil() as usize;
@@ -195,7 +186,7 @@ fn spread(count: usize, region: &Region, rng: &mut ChaCha8Rng) -> Vec<Stalk> {
 
 /// The row's objects with `targets` (stalk, arc length) as target nodes; `None` if two targets are
 /// not apart.
-fn assemble(stalks: &[Stalk], targets: &[(usize, f64)], rng: &mut ChaCha8Rng) -> Option<CaneRow> {
+fn assemble(stalks: &[Stalk], targets: &[(usize, f64)], rng: &mut ChaCha8Rng) -> Option<Planting> {
     let materials: Vec<Material> = stalks
         .iter()
         .map(|_| Material::matte(vary(rng, STALK_PURPLE, 0.08), noise_offset(rng)))
@@ -248,7 +239,7 @@ fn assemble(stalks: &[Stalk], targets: &[(usize, f64)], rng: &mut ChaCha8Rng) ->
             }
         }
     }
-    Some(CaneRow {
+    Some(Planting {
         targets: built,
         scenery,
         stalks: stalks.to_vec(),
