@@ -62,58 +62,66 @@ fn floor_i64(x: f64) -> i64 {
     if (i as f64) > x { i - 1 } else { i }
 }
 
-/// Smoothly interpolated lattice noise in [-1, 1] (feature size 1 in `p`'s units).
+#[inline(always)]
+fn lerp(a: f64, b: f64, t: f64) -> f64 {
+    a + (b - a) * t
+}
+
+#[inline(always)]
+fn smoothstep(f: f64) -> f64 {
+    f * f * (3.0 - 2.0 * f)
+}
+
+/// Smoothly interpolated lattice noise in [-1, 1] (feature size 1 in `p`'s units). Written out
+/// without loops or closures, which test builds would not inline.
 #[inline(always)]
 fn value_noise(p: V3, salt: u32) -> f64 {
-    let mut hashes = [[0u32; 2]; 3];
-    let mut s = [0.0; 3];
-    for axis in 0..3 {
-        let i = floor_i64(p[axis]);
-        let f = p[axis] - i as f64;
-        s[axis] = f * f * (3.0 - 2.0 * f);
-        hashes[axis] = [
-            (i as u32).wrapping_mul(HASH_AXES[axis]),
-            ((i + 1) as u32).wrapping_mul(HASH_AXES[axis]),
-        ];
-    }
-    let corner = |dx: usize, dy: usize, dz: usize| {
-        lattice(salt ^ hashes[0][dx] ^ hashes[1][dy] ^ hashes[2][dz])
-    };
-    let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
-    let plane = |dz: usize| {
-        lerp(
-            lerp(corner(0, 0, dz), corner(1, 0, dz), s[0]),
-            lerp(corner(0, 1, dz), corner(1, 1, dz), s[0]),
-            s[1],
-        )
-    };
-    lerp(plane(0), plane(1), s[2])
+    let (ix, iy, iz) = (floor_i64(p[0]), floor_i64(p[1]), floor_i64(p[2]));
+    let sx = smoothstep(p[0] - ix as f64);
+    let sy = smoothstep(p[1] - iy as f64);
+    let sz = smoothstep(p[2] - iz as f64);
+    let [kx, ky, kz] = HASH_AXES;
+    // Axis hashes of the cell's two lattice planes per axis; (i + 1) k = i k + k.
+    let (hx, hy, hz) = (
+        (ix as u32).wrapping_mul(kx),
+        (iy as u32).wrapping_mul(ky),
+        (iz as u32).wrapping_mul(kz),
+    );
+    let (x0, x1) = (hx ^ salt, hx.wrapping_add(kx) ^ salt);
+    let (y0, y1) = (hy, hy.wrapping_add(ky));
+    let (z0, z1) = (hz, hz.wrapping_add(kz));
+    let near = lerp(
+        lerp(lattice(x0 ^ y0 ^ z0), lattice(x1 ^ y0 ^ z0), sx),
+        lerp(lattice(x0 ^ y1 ^ z0), lattice(x1 ^ y1 ^ z0), sx),
+        sy,
+    );
+    let far = lerp(
+        lerp(lattice(x0 ^ y0 ^ z1), lattice(x1 ^ y0 ^ z1), sx),
+        lerp(lattice(x0 ^ y1 ^ z1), lattice(x1 ^ y1 ^ z1), sx),
+        sy,
+    );
+    lerp(near, far, sz)
+}
+
+/// Octave `k` of the noise, in its own rotated and scaled domain.
+#[inline(always)]
+fn octave(p: V3, k: usize, size: f64) -> f64 {
+    value_noise(
+        scale(mat_mul(&OCTAVE_ROTATIONS[k], p), 1.0 / size),
+        SALTS[k],
+    )
 }
 
 /// The octave sum, roughly zero-mean with standard deviation 0.22.
 fn octaves(p: V3) -> f64 {
-    let mut sum = 0.0;
-    for (k, &(size, weight)) in OCTAVES.iter().enumerate() {
-        sum += weight
-            * value_noise(
-                scale(mat_mul(&OCTAVE_ROTATIONS[k], p), 1.0 / size),
-                SALTS[k],
-            );
-    }
-    sum
+    let [(s0, w0), (s1, w1), (s2, w2)] = OCTAVES;
+    w0 * octave(p, 0, s0) + w1 * octave(p, 1, s1) + w2 * octave(p, 2, s2)
 }
 
 /// Blotch weight in [0, 1] of a mottled surface, with soft edges and about even shares.
 fn mottle(p: V3) -> f64 {
-    let coarse = value_noise(
-        scale(mat_mul(&OCTAVE_ROTATIONS[3], p), 1.0 / MOTTLE_SIZES[0]),
-        SALTS[3],
-    );
-    let fine = value_noise(
-        scale(mat_mul(&OCTAVE_ROTATIONS[4], p), 1.0 / MOTTLE_SIZES[1]),
-        SALTS[4],
-    );
-    ((0.7 * coarse + 0.3 * fine) * 2.5 + 0.5).clamp(0.0, 1.0)
+    let n = 0.7 * octave(p, 3, MOTTLE_SIZES[0]) + 0.3 * octave(p, 4, MOTTLE_SIZES[1]);
+    (n * 2.5 + 0.5).clamp(0.0, 1.0)
 }
 
 /// How albedo varies across a surface, beyond the brightness noise every material has.
