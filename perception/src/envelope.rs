@@ -12,6 +12,9 @@
 use crate::sphere_fit::SphereFit;
 use nalgebra::{Matrix3, Point3, Vector3};
 
+/// Half-width of the window in which an implied depth must have company, metres.
+const DENSITY_WINDOW_M: f64 = 0.001;
+
 /// Centre on the unit ray `axis` (camera frame, through the silhouette centre) of the envelope of
 /// radius `radius` fronted by `points`; `None` with fewer than `min_points` inside the silhouette.
 pub fn envelope_centre(
@@ -35,6 +38,22 @@ pub fn envelope_centre(
         return None;
     }
     implied.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // A wrong match (or a pixel of something in front) implies a centre too near, and the quantile
+    // would follow a handful of them: keep only depths with enough company within +-1 mm.
+    let company = (implied.len() / 30).max(5);
+    let dense: Vec<(f64, usize)> = (0..implied.len())
+        .filter(|&i| {
+            let d = implied[i].0;
+            let lo = implied.partition_point(|x| x.0 < d - DENSITY_WINDOW_M);
+            let hi = implied.partition_point(|x| x.0 <= d + DENSITY_WINDOW_M);
+            hi - lo > company
+        })
+        .map(|i| implied[i])
+        .collect();
+    if dense.len() < min_points.max(3) {
+        return None;
+    }
+    let implied = dense;
     let k = ((implied.len() as f64 * quantile) as usize).min(implied.len() - 1);
     let t = implied[k].0;
     // Spread of the implied depths around the estimate among the front points, as its uncertainty.
@@ -67,6 +86,10 @@ mod tests {
             // Every third point is a berry seen through a gap, well inside the envelope.
             let depth = if i % 3 == 0 { 0.4 * r } else { r };
             pts.push(Point3::from(c + dir * depth));
+        }
+        // And a few wrong matches far in front.
+        for i in 0..8 {
+            pts.push(Point3::from(c - axis * (0.03 + 0.004 * i as f64)));
         }
         let fit = envelope_centre(&pts, &axis, r, 0.2, 20).unwrap();
         assert!((fit.centre.coords - c).norm() < 0.001, "{:?}", fit.centre);

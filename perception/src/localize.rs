@@ -342,10 +342,11 @@ impl Localizer for RegionStereo {
     fn localize(&self, pair: &RectifiedPair<'_>, crop: Crop) -> Vec<Target3d> {
         let rect = pair.rectification;
         let surface = Surface::of(crop);
-        let (mask, regions) = target_regions(pair.left, crop, self.min_area);
-        let inner = mask.erode(self.edge_margin.max(self.matching.half as u32 - 1));
+        let seg = target_regions(pair.left, crop, self.min_area);
+        let inner = seg.mask.erode(self.edge_margin);
         let (left, right) = rayon::join(|| Gray::from_rgb(pair.left), || Gray::from_rgb(pair.right));
-        let parts: Vec<RegionPoints> = regions
+        let parts: Vec<RegionPoints> = seg
+            .regions
             .par_iter()
             .filter_map(|r| self.region_points(r, &inner, &left, &right, rect))
             .collect();

@@ -80,24 +80,36 @@ pub fn hsv([r, g, b]: [u8; 3]) -> (f32, f32, f32) {
     (h, s, max)
 }
 
-/// The pixels of `image` that match the rule, cleaned of specks and with small gaps closed.
-pub fn target_mask(image: &RgbImage, rule: &ColourRule, close_radius: u32) -> Mask {
+/// The pixels of `image` that match the rule, cleaned of specks.
+pub fn target_mask(image: &RgbImage, rule: &ColourRule) -> Mask {
     let mut m = Mask::new(image.width(), image.height());
     for (i, p) in image.pixels().enumerate() {
         m.data[i] = rule.matches(p.0);
     }
-    m.open(1).close(close_radius)
+    m.open(1)
 }
 
-/// Target regions of a crop: the mask's connected components of at least `min_area` pixels.
-pub fn target_regions(image: &RgbImage, crop: Crop, min_area: usize) -> (Mask, Vec<Region>) {
+/// A crop's target pixels and regions.
+pub struct Segmentation {
+    /// Pixels of the target colour: the only ones worth matching.
+    pub mask: Mask,
+    /// Connected components of at least the minimum area after closing gaps, so that a target
+    /// split by a stem or gaps between berries is one region; the closing may take in pixels of
+    /// whatever lies in the gaps, which is why matching keeps to `mask`.
+    pub regions: Vec<Region>,
+}
+
+/// Target regions of a crop in the rectified left image.
+pub fn target_regions(image: &RgbImage, crop: Crop, min_area: usize) -> Segmentation {
+    // Goji berries sit apart on their cluster: bridge gaps of up to about 14 px (10 mm at 0.5 m),
+    // less than the 15 mm that separates neighbouring clusters.
     let close = match crop {
-        Crop::Goji => 4,
+        Crop::Goji => 7,
         _ => 2,
     };
-    let mask = target_mask(image, &ColourRule::for_crop(crop), close);
-    let regions = mask.regions(min_area);
-    (mask, regions)
+    let mask = target_mask(image, &ColourRule::for_crop(crop));
+    let regions = mask.close(close).regions(min_area);
+    Segmentation { mask, regions }
 }
 
 #[cfg(test)]

@@ -221,6 +221,9 @@ impl ArmModel {
         samples: usize,
         max_step_rad: f64,
     ) -> Result<Vec<Joints>, IkError> {
+        // The target itself first, so that a target outside the workspace or reach is reported as
+        // such rather than as the first failing sample on the way.
+        self.inverse(to, from)?;
         let start = self.forward(from);
         let mut q = *from;
         let mut path = Vec::with_capacity(samples + 1);

@@ -15,6 +15,7 @@ use super::sampling::{local_frame, noise_offset, tilted, uniform};
 use super::scene::{Object, Role};
 use super::sugarcane::Stalk;
 use super::texture::{Material, Pattern};
+use drivers::crop::Crop;
 use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
@@ -37,6 +38,7 @@ const BACKGROUND_LEAVES: usize = 10;
 /// targets, each only where it keeps clear of solids and within the cover limits.
 pub(crate) fn grow(
     rng: &mut ChaCha8Rng,
+    crop: Crop,
     targets: &[Built],
     stalks: &[Stalk],
     objects: &mut Vec<Object>,
@@ -61,7 +63,7 @@ pub(crate) fn grow(
             if placed == wanted {
                 break;
             }
-            let blade = front_leaf(rng, t);
+            let blade = front_leaf(rng, crop, t);
             placed += usize::from(add(rng, blade, Some(t.truth.id), objects));
         }
     }
@@ -80,7 +82,7 @@ pub(crate) fn grow(
         + 0.015;
     for _ in 0..BACKGROUND_LEAVES {
         for _ in 0..LEAF_TRIES {
-            let blade = background_leaf(rng, behind, WALL_X - 0.01);
+            let blade = background_leaf(rng, crop, behind, WALL_X - 0.01);
             if add(rng, blade, None, objects) {
                 break;
             }
@@ -109,18 +111,32 @@ fn leaf_object(rng: &mut ChaCha8Rng, blade: Ellipse) -> Object {
     )
 }
 
-/// A blade 50-100 mm long and 25-50 mm wide (semi-axes), elongated.
-fn blade_size(rng: &mut ChaCha8Rng) -> (f64, f64) {
-    let a = uniform(rng, 0.025, 0.050);
-    (
-        a,
-        uniform(rng, 0.0125f64.max(0.35 * a), 0.025f64.min(0.6 * a)),
-    )
+/// Semi-axes of a blade: 50-100 mm long and 25-50 mm wide, elongated; goji (Lycium barbarum) has
+/// small narrow lanceolate leaves, 20-45 mm by 8-16 mm.
+fn blade_size(rng: &mut ChaCha8Rng, crop: Crop) -> (f64, f64) {
+    match crop {
+        Crop::Goji => {
+            let a = uniform(rng, 0.010, 0.0225);
+            (a, uniform(rng, 0.25 * a, 0.35 * a).max(0.004))
+        }
+        _ => {
+            let a = uniform(rng, 0.025, 0.050);
+            (
+                a,
+                uniform(rng, 0.0125f64.max(0.35 * a), 0.025f64.min(0.6 * a)),
+            )
+        }
+    }
 }
 
 /// A blade at `centre` facing the camera (-x) within `max_tilt`, at a random angle in its plane.
-fn facing_blade(rng: &mut ChaCha8Rng, centre: Point3<f64>, max_tilt: f64) -> Ellipse {
-    let (a, b) = blade_size(rng);
+fn facing_blade(
+    rng: &mut ChaCha8Rng,
+    crop: Crop,
+    centre: Point3<f64>,
+    max_tilt: f64,
+) -> Ellipse {
+    let (a, b) = blade_size(rng, crop);
     let normal = tilted(rng, &-Vector3::x(), max_tilt);
     let psi = uniform(rng, 0.0, TAU);
     Ellipse::new(
@@ -134,23 +150,23 @@ fn facing_blade(rng: &mut ChaCha8Rng, centre: Point3<f64>, max_tilt: f64) -> Ell
 
 /// A candidate leaf 10-40 mm in front of a target's front surface, offset in y-z so that it
 /// overlaps the target's edge.
-fn front_leaf(rng: &mut ChaCha8Rng, target: &Built) -> Ellipse {
+fn front_leaf(rng: &mut ChaCha8Rng, crop: Crop, target: &Built) -> Ellipse {
     let (c, r) = (target.truth.centre, target.bound);
     let gap = uniform(rng, 0.010, 0.040);
     let phi = uniform(rng, 0.0, TAU);
     let rho = r * uniform(rng, 0.6, 1.5) + uniform(rng, 0.005, 0.025);
     let centre = Point3::new(c.x - r - gap, c.y + rho * phi.cos(), c.z + rho * phi.sin());
-    facing_blade(rng, centre, 20f64.to_radians())
+    facing_blade(rng, crop, centre, 20f64.to_radians())
 }
 
 /// A candidate leaf behind every target (x in `[x_min, x_max]`), anywhere across the view.
-fn background_leaf(rng: &mut ChaCha8Rng, x_min: f64, x_max: f64) -> Ellipse {
+fn background_leaf(rng: &mut ChaCha8Rng, crop: Crop, x_min: f64, x_max: f64) -> Ellipse {
     let centre = Point3::new(
         uniform(rng, x_min, x_max),
         uniform(rng, -0.45, 0.45),
         uniform(rng, 0.12, 0.85),
     );
-    facing_blade(rng, centre, 35f64.to_radians())
+    facing_blade(rng, crop, centre, 35f64.to_radians())
 }
 
 /// Whether a blade keeps clear of every target's bounding sphere and of every solid (calyx, stalk,
