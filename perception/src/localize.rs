@@ -93,6 +93,9 @@ impl Surface {
     }
 }
 
+/// Pieces whose surfaces are closer than this many typical radii are one target.
+const MERGE_TYPICAL_RADII: f64 = 1.6;
+
 /// Largest disagreement of the left-to-right and right-to-left disparities of a kept match, pixels.
 const LR_TOLERANCE_PX: f64 = 1.0;
 
@@ -350,12 +353,17 @@ impl Localizer for RegionStereo {
             .par_iter()
             .filter_map(|r| self.region_points(r, &inner, &left, &right, rect))
             .collect();
-        // One target seen as several regions (a leaf across it): pieces whose fits lie closer than
-        // the sum of their radii belong together (distinct targets stand further apart than that),
-        // and so does a piece too small to fit on its own whose points lie within a fitted piece's
-        // sphere. Their points are pooled and fitted again.
+        // One target seen as several regions (a leaf across it, berries apart): pieces whose
+        // surfaces lie closer than their radii together, or than 1.6 times the typical radius of
+        // the frame when a piece is too small to show its own, are pooled and fitted again.
+        // Distinct targets stand further apart (the row keeps r1 + r2 + 20 mm between centres).
         let fits: Vec<Option<Target3d>> =
             parts.par_iter().map(|p| self.fit(p, rect, surface, false)).collect();
+        let mut radii: Vec<f64> = fits.iter().flatten().map(|t| t.radius).collect();
+        radii.sort_by(f64::total_cmp);
+        let typical = radii.get(radii.len() / 2).copied().unwrap_or(0.0);
+        let anchors: Vec<Option<Point3<f64>>> =
+            parts.iter().map(|p| median_point(&p.points)).collect();
         let mut group: Vec<usize> = (0..parts.len()).collect();
         fn root(g: &mut [usize], mut i: usize) -> usize {
             while g[i] != i {
@@ -366,15 +374,14 @@ impl Localizer for RegionStereo {
         }
         for i in 0..parts.len() {
             for j in 0..i {
-                let together = match (&fits[i], &fits[j]) {
-                    (Some(a), Some(b)) => (a.centre - b.centre).norm() < a.radius + b.radius,
-                    (None, Some(t)) => median_point(&parts[i].points)
-                        .is_some_and(|m| (m - t.centre).norm() < 1.5 * t.radius),
-                    (Some(t), None) => median_point(&parts[j].points)
-                        .is_some_and(|m| (m - t.centre).norm() < 1.5 * t.radius),
-                    (None, None) => false,
+                let (Some(a), Some(b)) = (anchors[i], anchors[j]) else {
+                    continue;
                 };
-                if together {
+                let own = match (&fits[i], &fits[j]) {
+                    (Some(x), Some(y)) => x.radius + y.radius,
+                    _ => 0.0,
+                };
+                if (a - b).norm() < own.max(MERGE_TYPICAL_RADII * typical) {
                     let (ri, rj) = (root(&mut group, i), root(&mut group, j));
                     group[ri] = rj;
                 }
