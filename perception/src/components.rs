@@ -31,10 +31,44 @@ impl Region {
         (sx / n, sy / n)
     }
 
+    /// Convex hull of the pixel centres, counter-clockwise in image coordinates.
+    pub fn hull(&self) -> Vec<(f64, f64)> {
+        convex_hull(self.pixels.iter().map(|&(x, y)| (x as f64, y as f64)).collect())
+    }
+
     pub fn touches_border(&self, width: u32, height: u32) -> bool {
         let [x0, y0, x1, y1] = self.bbox;
         x0 == 0 || y0 == 0 || x1 + 1 >= width || y1 + 1 >= height
     }
+}
+
+/// Convex hull of points (Andrew's monotone chain); collinear points are dropped.
+pub fn convex_hull(mut pts: Vec<(f64, f64)>) -> Vec<(f64, f64)> {
+    pts.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
+    pts.dedup();
+    if pts.len() < 3 {
+        return pts;
+    }
+    let cross = |o: (f64, f64), a: (f64, f64), b: (f64, f64)| {
+        (a.0 - o.0) * (b.1 - o.1) - (a.1 - o.1) * (b.0 - o.0)
+    };
+    let mut hull: Vec<(f64, f64)> = Vec::with_capacity(2 * pts.len());
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &(f64, f64)>> = if pass == 0 {
+            Box::new(pts.iter())
+        } else {
+            Box::new(pts.iter().rev())
+        };
+        for &p in iter {
+            while hull.len() >= start + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0 {
+                hull.pop();
+            }
+            hull.push(p);
+        }
+        hull.pop();
+    }
+    hull
 }
 
 impl Mask {
@@ -165,6 +199,17 @@ mod tests {
         assert_eq!(e.data.iter().filter(|v| **v).count(), 36);
         let d = m.dilate(2);
         assert_eq!(d.data.iter().filter(|v| **v).count(), 196);
+    }
+
+    #[test]
+    fn the_hull_of_a_square_is_its_corners() {
+        let mut m = Mask::new(20, 20);
+        square(&mut m, 3, 4, 6);
+        let hull = m.regions(1)[0].hull();
+        assert_eq!(hull.len(), 4);
+        for corner in [(3.0, 4.0), (8.0, 4.0), (8.0, 9.0), (3.0, 9.0)] {
+            assert!(hull.contains(&corner), "{hull:?}");
+        }
     }
 
     #[test]

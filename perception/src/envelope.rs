@@ -6,8 +6,10 @@
 //! each point, with the envelope radius R from the silhouette and the viewing ray through the
 //! silhouette's centre, implies a centre depth (its depth along the ray plus the sphere's half-chord
 //! there); points on the envelope imply the true depth and points inside imply deeper ones. A low
-//! quantile of the implied depths is the estimate; the quantile was chosen by measurement on the
-//! virtual row: 0.06 (on goji rows, seed 3: mean error 2.3 mm at 0.06, 2.9 mm at 0.1, 3.9 mm at 0.2; at 0.03 single bad matches take over).
+//! quantile of the implied depths is the estimate, after dropping implied depths without company
+//! (wrong matches). The quantile was chosen by measurement on goji rows of the virtual row: 0.06
+//! (seeds 2, 4, 6, 11: mean error 2.5, 2.3, 2.3, 2.7 mm at 0.06 against 2.6, 2.6, 2.8, 2.8 mm at
+//! 0.12; at 0.03 single bad matches start to take over).
 
 use crate::sphere_fit::SphereFit;
 use nalgebra::{Matrix3, Point3, Vector3};

@@ -1,10 +1,10 @@
 //! The localisation seam, and the first method behind it: region stereo with a sphere fit.
 
-use crate::components::{Mask, Region};
+use crate::components::{Mask, Region, convex_hull};
 use crate::rectify::Rectification;
 use crate::segment::target_regions;
 use crate::envelope::envelope_centre;
-use crate::sphere_fit::{RadiusPrior, Start, fit_cylinder, fit_sphere};
+use crate::sphere_fit::{RadiusPrior, Start, fit_circle, fit_cylinder, fit_sphere};
 use crate::target::{QualityFlag, Target3d};
 use crate::zncc::{Gray, MatchParams, match_pixel};
 use drivers::crop::Crop;
@@ -43,7 +43,7 @@ pub struct RegionStereo {
     /// Pixels this close to the region edge are not matched: their window would straddle the
     /// target's silhouette, where the disparity jumps.
     pub edge_margin: u32,
-    /// Smallest region, pixels, and fewest surface points for a fit.
+    /// Smallest target (all its pieces together), pixels, and fewest surface points for a fit.
     pub min_area: usize,
     pub min_points: usize,
     /// Disparity uncertainty of one match assumed for the covariance floor, pixels.
@@ -93,6 +93,17 @@ impl Surface {
     }
 }
 
+/// Regions down to this fraction of the minimum target area are matched as possible pieces.
+const MIN_PIECE_FRACTION: usize = 4;
+
+/// Fewest hull vertices for a circle fit to an outline.
+const OUTLINE_MIN_VERTICES: usize = 6;
+/// Correction of the outline circle's radius, pixels: the hull vertices sit on the berries that
+/// stand out furthest, so the circle through them is larger than the envelope the depths imply.
+/// Measured on goji rows (seeds 2, 4, 6, 11: mean errors 2.5, 2.3, 2.3, 2.7 mm at -1 px against
+/// 2.9, 3.0, 3.0, 3.2 mm at +0.5 px), and checked on seeds 1-20.
+const OUTLINE_RADIUS_OFFSET_PX: f64 = -1.0;
+
 /// Pieces whose surfaces are closer than this many typical radii are one target.
 const MERGE_TYPICAL_RADII: f64 = 1.6;
 
@@ -104,8 +115,11 @@ struct RegionPoints {
     points: Vec<Point3<f64>>,
     matched_fraction: f64,
     bbox: [u32; 4],
-    /// Mean pixel of the region (rectified left image).
+    /// Mean pixel of the region (rectified left image), and its area.
     centroid: (f64, f64),
+    area: usize,
+    /// Convex hull of the region's pixels.
+    outline: Vec<(f64, f64)>,
     at_border: bool,
 }
 
@@ -173,6 +187,8 @@ impl RegionStereo {
             points,
             bbox: region.bbox,
             centroid: region.centroid(),
+            area: region.area(),
+            outline: region.hull(),
             at_border: region.touches_border(rect.width, rect.height),
         })
     }
@@ -190,10 +206,14 @@ impl RegionStereo {
                 fit_sphere(&rp.points, self.min_points, None, Some(start))?
             }
             Surface::ClusterEnvelope => {
-                let (u, v) = rp.centroid;
+                // The envelope's image is a circle: the outline's hull vertices lie on it, also
+                // where a leaf cuts it off (the cut is a chord, whose ends are on the circle).
+                let ((u, v), r_px) = fit_circle(&rp.outline, OUTLINE_MIN_VERTICES)
+                    .map(|(c, r)| (c, r + OUTLINE_RADIUS_OFFSET_PX))
+                    .unwrap_or((rp.centroid, bbox_radius_px(rp.bbox, Silhouette::MeanSide)));
                 let axis = rect.r1.inverse()
                     * Vector3::new((u - rect.cx) / rect.f, (v - rect.cy) / rect.f, 1.0);
-                let radius = silhouette_radius(rp, rect, Silhouette::MeanSide)?;
+                let radius = radius_at_depth(rp, rect, r_px)?;
                 envelope_centre(&rp.points, &axis, radius, self.envelope_quantile, self.min_points)?
             }
             Surface::UprightStalk => {
@@ -282,12 +302,16 @@ fn pool(pieces: &[&RegionPoints]) -> RegionPoints {
         matched_fraction: 0.0,
         bbox: pieces[0].bbox,
         centroid: (0.0, 0.0),
+        area: 0,
+        outline: Vec::new(),
         at_border: false,
     };
     for p in pieces {
         let w = p.points.len() as f64 / n;
         all.points.extend_from_slice(&p.points);
         all.matched_fraction += p.matched_fraction * w;
+        all.area += p.area;
+        all.outline.extend_from_slice(&p.outline);
         all.centroid.0 += p.centroid.0 * w;
         all.centroid.1 += p.centroid.1 * w;
         all.at_border |= p.at_border;
@@ -298,6 +322,7 @@ fn pool(pieces: &[&RegionPoints]) -> RegionPoints {
             all.bbox[3].max(p.bbox[3]),
         ];
     }
+    all.outline = convex_hull(all.outline);
     all
 }
 
@@ -322,12 +347,21 @@ enum Silhouette {
 /// The radius the silhouette implies: half the box's extent, in pixels, at the depth of the centre
 /// (the median surface depth plus that radius).
 fn silhouette_radius(rp: &RegionPoints, rect: &Rectification, s: Silhouette) -> Option<f64> {
-    let [x0, y0, x1, y1] = rp.bbox;
+    radius_at_depth(rp, rect, bbox_radius_px(rp.bbox, s))
+}
+
+/// Half the box's extent, pixels.
+fn bbox_radius_px([x0, y0, x1, y1]: [u32; 4], s: Silhouette) -> f64 {
     let (w, h) = ((x1 - x0 + 1) as f64, (y1 - y0 + 1) as f64);
-    let r_px = match s {
+    match s {
         Silhouette::MeanSide => (w + h) / 4.0,
         Silhouette::Width => w / 2.0,
-    };
+    }
+}
+
+/// The metric radius of an image radius `r_px` at the depth of the centre: the median surface depth
+/// plus that radius.
+fn radius_at_depth(rp: &RegionPoints, rect: &Rectification, r_px: f64) -> Option<f64> {
     let mut z: Vec<f64> = rp.points.iter().map(|p| p.z).collect();
     if z.is_empty() || r_px >= rect.f {
         return None;
@@ -345,7 +379,8 @@ impl Localizer for RegionStereo {
     fn localize(&self, pair: &RectifiedPair<'_>, crop: Crop) -> Vec<Target3d> {
         let rect = pair.rectification;
         let surface = Surface::of(crop);
-        let seg = target_regions(pair.left, crop, self.min_area);
+        // Pieces far smaller than a target are kept until merging decides whether they belong to one.
+        let seg = target_regions(pair.left, crop, self.min_area / MIN_PIECE_FRACTION);
         let inner = seg.mask.erode(self.edge_margin);
         let (left, right) = rayon::join(|| Gray::from_rgb(pair.left), || Gray::from_rgb(pair.right));
         let parts: Vec<RegionPoints> = seg
@@ -392,6 +427,10 @@ impl Localizer for RegionStereo {
             let members: Vec<usize> = (0..parts.len())
                 .filter(|&i| root(&mut group, i) == r)
                 .collect();
+            let area: usize = members.iter().map(|&m| parts[m].area).sum();
+            if area < self.min_area {
+                continue;
+            }
             match members[..] {
                 [] => {}
                 [only] => out.extend(fits[only].clone()),

@@ -178,6 +178,17 @@ pub fn fit_sphere(
     })
 }
 
+/// Fits a circle to 2D points (an image outline): centre and radius; `None` with fewer than
+/// `min_points` left after trimming.
+pub fn fit_circle(points: &[(f64, f64)], min_points: usize) -> Option<((f64, f64), f64)> {
+    let pts: Vec<DVector<f64>> = points
+        .iter()
+        .map(|&(x, y)| DVector::from_vec(vec![x, y]))
+        .collect();
+    let b = fit_ball(&pts, min_points, None, None)?;
+    Some(((b.centre[0], b.centre[1]), b.radius))
+}
+
 /// Fits a cylinder whose axis runs along `axis` (unit) to `points`: a circle fit across the axis. The
 /// returned centre is the axis point at the mean height of the kept points, the covariance that of the
 /// circle centre (with the height's standard error along the axis).
