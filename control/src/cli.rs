@@ -6,7 +6,11 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
 #[derive(Parser, Debug)]
-#[command(name = "harvester", version, about = "Fruit- and stalk-picking robot controller")]
+#[command(
+    name = "harvester",
+    version,
+    about = "Fruit- and stalk-picking robot controller"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Cmd,

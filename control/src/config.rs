@@ -155,7 +155,8 @@ pub struct CropConfig {
 impl Config {
     pub fn embedded() -> Self {
         // The embedded file is checked by a test; failing here is a build defect, not bad input.
-        Self::parse(DEFAULT_TOML, "<embedded default.toml>").expect("embedded default.toml is valid")
+        Self::parse(DEFAULT_TOML, "<embedded default.toml>")
+            .expect("embedded default.toml is valid")
     }
 
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
@@ -201,11 +202,7 @@ impl Config {
         }
         let s = &self.sequence;
         if !(s.standoff_mm.is_finite() && (10.0..=300.0).contains(&s.standoff_mm)) {
-            return Err(self.invalid(
-                "sequence.standoff_mm",
-                s.standoff_mm,
-                "must be 10 to 300",
-            ));
+            return Err(self.invalid("sequence.standoff_mm", s.standoff_mm, "must be 10 to 300"));
         }
         let dir = Vector3::from(s.approach_direction);
         if !(dir.iter().all(|v| v.is_finite()) && dir.norm() > 1e-6) {
@@ -298,14 +295,19 @@ mod tests {
     fn errors_name_the_file_the_field_and_the_value() {
         let bad = DEFAULT_TOML.replace("targets = 12", "targets = 0");
         let e = Config::parse(&bad, "my.toml").unwrap_err().to_string();
-        assert!(e.contains("my.toml") && e.contains("sim.targets") && e.contains('0'), "{e}");
+        assert!(
+            e.contains("my.toml") && e.contains("sim.targets") && e.contains('0'),
+            "{e}"
+        );
         let bad = DEFAULT_TOML.replace("crop = \"tomato\"", "crop = \"potato\"");
         let e = Config::parse(&bad, "x.toml").unwrap_err().to_string();
         assert!(e.contains("sim.crop") && e.contains("potato"), "{e}");
         let bad = DEFAULT_TOML.replace("standoff_mm = 80.0", "standoff_mm = -5.0");
         let e = Config::parse(&bad, "x.toml").unwrap_err().to_string();
         assert!(e.contains("sequence.standoff_mm"), "{e}");
-        let e = Config::parse("[sim]\ncrop = 3", "y.toml").unwrap_err().to_string();
+        let e = Config::parse("[sim]\ncrop = 3", "y.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("y.toml:") && !e.contains('\n'), "{e}");
     }
 

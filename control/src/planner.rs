@@ -208,9 +208,16 @@ mod tests {
         ];
         let (plan, skipped) = p.plan(&ms, &Isometry3::identity(), &from);
         assert_eq!(plan.len(), 2);
-        assert_eq!(plan[0].measurement, 1, "top-down puts the higher target first");
+        assert_eq!(
+            plan[0].measurement, 1,
+            "top-down puts the higher target first"
+        );
         assert_eq!(skipped.len(), 1);
-        assert!(skipped[0].reason.starts_with("unreachable"), "{}", skipped[0].reason);
+        assert!(
+            skipped[0].reason.starts_with("unreachable"),
+            "{}",
+            skipped[0].reason
+        );
         let pre = plan[0].pre_pose.translation.vector;
         assert!((pre - Vector3::new(0.47, 0.1, 0.55)).norm() < 1e-12);
     }

@@ -161,7 +161,10 @@ impl Context {
             }
             (Phase::Act, Some(_)) => (Command::Tool(self.tool_action()), self.tool_timeout_s),
             (Phase::Retreat, Some(t)) => (Command::MoveLinear(t.pre_pose, self.linear_motion), mv),
-            (Phase::Place, _) => (Command::MoveJoints(self.place_joints, self.joint_motion), mv),
+            (Phase::Place, _) => (
+                Command::MoveJoints(self.place_joints, self.joint_motion),
+                mv,
+            ),
             (Phase::Release, _) => (Command::Tool(ToolAction::Release), self.tool_timeout_s),
             _ => return None,
         })
@@ -271,11 +274,14 @@ pub fn step(ctx: &Context, s: State, event: Option<Event>, now: f64) -> (State, 
     };
     let s = match (s.phase.clone(), event) {
         (Phase::MoveToScan, Event::ArmSettled) => enter(ctx, s, Phase::Capture, now, &mut cmds),
-        (Phase::Capture, Event::Localised {
-            targets,
-            flange,
-            joints,
-        }) => {
+        (
+            Phase::Capture,
+            Event::Localised {
+                targets,
+                flange,
+                joints,
+            },
+        ) => {
             let (plan, skipped) = ctx.planner.plan(&targets, &flange, &joints);
             cmds.extend(skipped.into_iter().map(Command::RecordSkipped));
             if plan.is_empty() && targets.is_empty() {
@@ -308,7 +314,9 @@ pub fn step(ctx: &Context, s: State, event: Option<Event>, now: f64) -> (State, 
         (Phase::Approach, Event::ArmSettled) => enter(ctx, s, Phase::Act, now, &mut cmds),
         (Phase::Approach, Event::ArmRejected(code, why)) => {
             let mut s = s;
-            s.outcome = Some(Outcome::Skipped(format!("approach rejected: {code}: {why}")));
+            s.outcome = Some(Outcome::Skipped(format!(
+                "approach rejected: {code}: {why}"
+            )));
             enter(ctx, s, Phase::Retreat, now, &mut cmds)
         }
         (Phase::Act, Event::ToolDone) => {
@@ -335,9 +343,7 @@ pub fn step(ctx: &Context, s: State, event: Option<Event>, now: f64) -> (State, 
             }
         }
         (Phase::Place, Event::ArmSettled) => enter(ctx, s, Phase::Release, now, &mut cmds),
-        (Phase::Release, Event::ToolDone) => {
-            finish_target(ctx, s, Outcome::Picked, now, &mut cmds)
-        }
+        (Phase::Release, Event::ToolDone) => finish_target(ctx, s, Outcome::Picked, now, &mut cmds),
         (Phase::Release, Event::ToolFailed(why)) => {
             retry_or(ctx, s, now, &mut cmds, move |_, s, now, cmds| {
                 safe_stop(s, format!("release failed: {why}"), now, cmds)
@@ -516,7 +522,18 @@ mod tests {
         use Phase::*;
         assert_eq!(
             phases,
-            [MoveToScan, Capture, PreApproach, Approach, Act, Retreat, Place, Release, Park, Done]
+            [
+                MoveToScan,
+                Capture,
+                PreApproach,
+                Approach,
+                Act,
+                Retreat,
+                Place,
+                Release,
+                Park,
+                Done
+            ]
         );
         assert_eq!(outcomes(&cmds), [Outcome::Picked]);
         assert!(matches!(cmds.last(), Some(Command::Finished)));
@@ -525,7 +542,9 @@ mod tests {
             Command::MoveLinear(p, _) => Some(*p),
             _ => None,
         });
-        assert!((approach.unwrap().translation.vector - Vector3::new(0.55, 0.0, 0.4)).norm() < 1e-12);
+        assert!(
+            (approach.unwrap().translation.vector - Vector3::new(0.55, 0.0, 0.4)).norm() < 1e-12
+        );
     }
 
     #[test]
@@ -597,7 +616,9 @@ mod tests {
         let (s, cmds) = run(&c, ev);
         assert_eq!(s.phase, Phase::PreApproach);
         assert_eq!(s.current, 1);
-        assert!(matches!(&outcomes(&cmds)[..], [Outcome::Skipped(w)] if w.contains("outside workspace")));
+        assert!(
+            matches!(&outcomes(&cmds)[..], [Outcome::Skipped(w)] if w.contains("outside workspace"))
+        );
     }
 
     #[test]
@@ -626,7 +647,12 @@ mod tests {
         ];
         let (s, cmds) = run(&c, ev);
         assert!(matches!(s.phase, Phase::SafeStop(ref w) if w.contains("camera")));
-        assert_eq!(cmds.iter().filter(|c| matches!(c, Command::Capture)).count(), 2);
+        assert_eq!(
+            cmds.iter()
+                .filter(|c| matches!(c, Command::Capture))
+                .count(),
+            2
+        );
     }
 
     #[test]

@@ -79,9 +79,9 @@ fn solve(
 pub fn run(cfg: &Config) -> Result<Report, SimError> {
     let wall = Instant::now();
     let crop = cfg.crop()?;
-    let crop_cfg = *cfg.crop_config(crop).ok_or_else(|| {
-        SimError::World(format!("no [crops.{}] section", crop.name()))
-    })?;
+    let crop_cfg = *cfg
+        .crop_config(crop)
+        .ok_or_else(|| SimError::World(format!("no [crops.{}] section", crop.name())))?;
     let model = ArmModel::default_700mm();
     let seq = &cfg.sequence;
 
@@ -163,9 +163,9 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         if now > limit_s {
             return Err(SimError::Stuck(limit_s));
         }
-        let event = pending.take().or_else(|| {
-            poll(&mut rig, &state.phase, &mut awaiting_move)
-        });
+        let event = pending
+            .take()
+            .or_else(|| poll(&mut rig, &state.phase, &mut awaiting_move));
         let had_event = event.is_some();
         let (next, cmds) = step(&ctx, state, event, now);
         state = next;
@@ -263,11 +263,7 @@ fn arm_error_event(e: ArmError) -> Event {
 }
 
 /// Turns the state stream and the tool status into the event the current phase waits for.
-fn poll(
-    rig: &mut SimRig,
-    phase: &Phase,
-    awaiting: &mut Option<MoveGoal>,
-) -> Option<Event> {
+fn poll(rig: &mut SimRig, phase: &Phase, awaiting: &mut Option<MoveGoal>) -> Option<Event> {
     let state = match rig.arm.state() {
         Ok(s) => s,
         Err(e) => return Some(Event::ArmFault(e.to_string())),
@@ -301,12 +297,7 @@ fn poll(
     }
 }
 
-fn capture(
-    rig: &mut SimRig,
-    rect: &Rectification,
-    localizer: &RegionStereo,
-    crop: Crop,
-) -> Event {
+fn capture(rig: &mut SimRig, rect: &Rectification, localizer: &RegionStereo, crop: Crop) -> Event {
     let arm = match rig.arm.state() {
         Ok(s) => s,
         Err(e) => return Event::CaptureFailed(format!("arm state at capture: {e}")),
@@ -418,7 +409,8 @@ fn score(
         picked: per_target.iter().filter(|r| r.outcome == "picked").count(),
         found: errors.len(),
         false_detections: used.iter().filter(|u| !**u).count(),
-        mean_error_mm: (!errors.is_empty()).then(|| errors.iter().sum::<f64>() / errors.len() as f64),
+        mean_error_mm: (!errors.is_empty())
+            .then(|| errors.iter().sum::<f64>() / errors.len() as f64),
         max_error_mm: errors.iter().copied().reduce(f64::max),
         sim_seconds: sim_s,
         sim_seconds_per_target: sim_s / truth.len() as f64,

@@ -45,14 +45,28 @@ fn the_same_seed_gives_the_same_report() {
 
 #[test]
 fn a_different_seed_gives_a_different_row() {
-    let a = report(&["--crop", "tomato", "--targets", "3", "--seed", "1"], "c.json");
-    let b = report(&["--crop", "tomato", "--targets", "3", "--seed", "2"], "d.json");
-    assert_ne!(a["per_target"][0]["truth_base_mm"], b["per_target"][0]["truth_base_mm"]);
+    let a = report(
+        &["--crop", "tomato", "--targets", "3", "--seed", "1"],
+        "c.json",
+    );
+    let b = report(
+        &["--crop", "tomato", "--targets", "3", "--seed", "2"],
+        "d.json",
+    );
+    assert_ne!(
+        a["per_target"][0]["truth_base_mm"],
+        b["per_target"][0]["truth_base_mm"]
+    );
 }
 
 #[test]
 fn every_crop_meets_its_harvest_bounds() {
-    for (crop, min_picked) in [("tomato", 11), ("sugarcane", 10), ("goji", 10), ("camellia", 10)] {
+    for (crop, min_picked) in [
+        ("tomato", 11),
+        ("sugarcane", 10),
+        ("goji", 10),
+        ("camellia", 10),
+    ] {
         let r = report(
             &["--crop", crop, "--targets", "12", "--seed", "5"],
             &format!("{crop}.json"),
@@ -87,8 +101,14 @@ fn bad_input_gives_one_line_and_a_non_zero_exit() {
         (vec!["sim", "--crop", "potato"], "potato"),
         (vec!["sim", "--targets", "0"], "sim.targets"),
         (vec!["sim", "--targets", "many"], "many"),
-        (vec!["sim", "--config", "/nonexistent/h.toml"], "/nonexistent/h.toml"),
-        (vec!["sim", "--config", bad_config.to_str().unwrap()], "bad.toml"),
+        (
+            vec!["sim", "--config", "/nonexistent/h.toml"],
+            "/nonexistent/h.toml",
+        ),
+        (
+            vec!["sim", "--config", bad_config.to_str().unwrap()],
+            "bad.toml",
+        ),
     ];
     for (args, needle) in cases {
         let out = harvester(&args);

@@ -174,7 +174,10 @@ impl VirtualArm {
 
     fn check_ready(&self, core: &Core) -> Result<(), ArmError> {
         if core.estop {
-            return Err(ArmError::rejected(RejectCode::EStopLatched, "e-stop latched"));
+            return Err(ArmError::rejected(
+                RejectCode::EStopLatched,
+                "e-stop latched",
+            ));
         }
         if core.protective_stop {
             return Err(ArmError::rejected(
@@ -183,10 +186,16 @@ impl VirtualArm {
             ));
         }
         if let Some(code) = core.fault {
-            return Err(ArmError::rejected(RejectCode::Fault, format!("fault {code} latched")));
+            return Err(ArmError::rejected(
+                RejectCode::Fault,
+                format!("fault {code} latched"),
+            ));
         }
         if core.motion.is_some() {
-            return Err(ArmError::rejected(RejectCode::Busy, "a move is in progress"));
+            return Err(ArmError::rejected(
+                RejectCode::Busy,
+                "a move is in progress",
+            ));
         }
         Ok(())
     }
@@ -265,7 +274,12 @@ impl Arm for VirtualArm {
             let delta = (t - c).abs();
             if delta > 1e-12 {
                 v = v.min(limits.velocity.min(self.model.max_joint_velocity[j]) / delta);
-                a = a.min(limits.acceleration.min(self.model.max_joint_acceleration[j]) / delta);
+                a = a.min(
+                    limits
+                        .acceleration
+                        .min(self.model.max_joint_acceleration[j])
+                        / delta,
+                );
             }
         }
         if !v.is_finite() {

@@ -14,7 +14,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser, Debug)]
-#[command(name = "firmware_stub", version, about = "The harvester's hardware, emulated")]
+#[command(
+    name = "firmware_stub",
+    version,
+    about = "The harvester's hardware, emulated"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Cmd,

@@ -91,7 +91,12 @@ impl SimRig {
         let shared: Arc<dyn Clock> = Arc::new(clock.clone());
         let world = Arc::new(Mutex::new(world));
         let arm = VirtualArm::new(model, shared.clone());
-        let tool = VirtualTool::new(arm.clone(), world.clone(), shared.clone(), capture_tolerance);
+        let tool = VirtualTool::new(
+            arm.clone(),
+            world.clone(),
+            shared.clone(),
+            capture_tolerance,
+        );
         let camera = SimStereoCamera {
             renderer: StereoRenderer::new(rig, render),
             world: world.clone(),

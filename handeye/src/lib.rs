@@ -73,6 +73,9 @@ mod tests {
         let mount = Isometry3::new(Vector3::new(-0.2, 0.0, 1.0), Vector3::new(0.0, 1.2, 0.0));
         let t = eye_to_hand(&Transform::from_isometry(mount));
         let p = Point::<Camera>::new(0.0, 0.0, 0.5);
-        assert!((t.apply(&p).coords() - (mount * nalgebra::Point3::new(0.0, 0.0, 0.5)).coords).norm() < 1e-12);
+        assert!(
+            (t.apply(&p).coords() - (mount * nalgebra::Point3::new(0.0, 0.0, 0.5)).coords).norm()
+                < 1e-12
+        );
     }
 }

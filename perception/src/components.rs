@@ -33,7 +33,12 @@ impl Region {
 
     /// Convex hull of the pixel centres, counter-clockwise in image coordinates.
     pub fn hull(&self) -> Vec<(f64, f64)> {
-        convex_hull(self.pixels.iter().map(|&(x, y)| (x as f64, y as f64)).collect())
+        convex_hull(
+            self.pixels
+                .iter()
+                .map(|&(x, y)| (x as f64, y as f64))
+                .collect(),
+        )
     }
 
     pub fn touches_border(&self, width: u32, height: u32) -> bool {
@@ -61,7 +66,9 @@ pub fn convex_hull(mut pts: Vec<(f64, f64)>) -> Vec<(f64, f64)> {
             Box::new(pts.iter().rev())
         };
         for &p in iter {
-            while hull.len() >= start + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0 {
+            while hull.len() >= start + 2
+                && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
+            {
                 hull.pop();
             }
             hull.push(p);
@@ -156,7 +163,12 @@ impl Mask {
             while let Some(i) = stack.pop() {
                 let (x, y) = ((i % w) as u32, (i / w) as u32);
                 pixels.push((x, y));
-                bbox = [bbox[0].min(x), bbox[1].min(y), bbox[2].max(x), bbox[3].max(y)];
+                bbox = [
+                    bbox[0].min(x),
+                    bbox[1].min(y),
+                    bbox[2].max(x),
+                    bbox[3].max(y),
+                ];
                 for dy in -1i64..=1 {
                     for dx in -1i64..=1 {
                         let (nx, ny) = (x as i64 + dx, y as i64 + dy);

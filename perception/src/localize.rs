@@ -1,9 +1,9 @@
 //! The localisation seam, and the first method behind it: region stereo with a sphere fit.
 
 use crate::components::{Mask, Region, convex_hull};
+use crate::envelope::envelope_centre;
 use crate::rectify::Rectification;
 use crate::segment::target_regions;
-use crate::envelope::envelope_centre;
 use crate::sphere_fit::{RadiusPrior, Start, fit_circle, fit_cylinder, fit_sphere};
 use crate::target::{QualityFlag, Target3d};
 use crate::zncc::{Gray, MatchParams, match_pixel};
@@ -155,7 +155,15 @@ impl RegionStereo {
             .iter()
             .step_by(stride)
             .filter_map(|&(x, y)| {
-                match_pixel(left, right, x as usize, y as usize, d_min, d_max, &self.matching)
+                match_pixel(
+                    left,
+                    right,
+                    x as usize,
+                    y as usize,
+                    d_min,
+                    d_max,
+                    &self.matching,
+                )
             })
             .map(|m| m.disparity)
             .collect();
@@ -176,8 +184,15 @@ impl RegionStereo {
                 if xr < 0.0 {
                     return None;
                 }
-                let back =
-                    match_pixel(right, left, xr as usize, y as usize, -hi, -lo, &self.matching)?;
+                let back = match_pixel(
+                    right,
+                    left,
+                    xr as usize,
+                    y as usize,
+                    -hi,
+                    -lo,
+                    &self.matching,
+                )?;
                 ((m.disparity + back.disparity).abs() <= LR_TOLERANCE_PX)
                     .then(|| rect.triangulate(x as f64, y as f64, m.disparity))
             })
@@ -214,7 +229,13 @@ impl RegionStereo {
                 let axis = rect.r1.inverse()
                     * Vector3::new((u - rect.cx) / rect.f, (v - rect.cy) / rect.f, 1.0);
                 let radius = radius_at_depth(rp, rect, r_px)?;
-                envelope_centre(&rp.points, &axis, radius, self.envelope_quantile, self.min_points)?
+                envelope_centre(
+                    &rp.points,
+                    &axis,
+                    radius,
+                    self.envelope_quantile,
+                    self.min_points,
+                )?
             }
             Surface::UprightStalk => {
                 let axis = rect.r1.inverse() * Vector3::y();
@@ -250,8 +271,8 @@ impl RegionStereo {
         if merged {
             flags.push(QualityFlag::Merged);
         }
-        let confidence = (kept * rp.matched_fraction.sqrt() * 0.9f64.powi(flags.len() as i32))
-            .clamp(0.0, 1.0);
+        let confidence =
+            (kept * rp.matched_fraction.sqrt() * 0.9f64.powi(flags.len() as i32)).clamp(0.0, 1.0);
         Some(Target3d {
             centre: fit.centre,
             radius: fit.radius,
@@ -296,7 +317,11 @@ fn median_point(points: &[Point3<f64>]) -> Option<Point3<f64>> {
 /// The pieces of one target as one region: all points, the union of the boxes, the
 /// area-weighted centroid.
 fn pool(pieces: &[&RegionPoints]) -> RegionPoints {
-    let n: f64 = pieces.iter().map(|p| p.points.len() as f64).sum::<f64>().max(1.0);
+    let n: f64 = pieces
+        .iter()
+        .map(|p| p.points.len() as f64)
+        .sum::<f64>()
+        .max(1.0);
     let mut all = RegionPoints {
         points: Vec::new(),
         matched_fraction: 0.0,
@@ -382,7 +407,8 @@ impl Localizer for RegionStereo {
         // Pieces far smaller than a target are kept until merging decides whether they belong to one.
         let seg = target_regions(pair.left, crop, self.min_area / MIN_PIECE_FRACTION);
         let inner = seg.mask.erode(self.edge_margin);
-        let (left, right) = rayon::join(|| Gray::from_rgb(pair.left), || Gray::from_rgb(pair.right));
+        let (left, right) =
+            rayon::join(|| Gray::from_rgb(pair.left), || Gray::from_rgb(pair.right));
         let parts: Vec<RegionPoints> = seg
             .regions
             .par_iter()
@@ -392,8 +418,10 @@ impl Localizer for RegionStereo {
         // surfaces lie closer than their radii together, or than 1.6 times the typical radius of
         // the frame when a piece is too small to show its own, are pooled and fitted again.
         // Distinct targets stand further apart (the row keeps r1 + r2 + 20 mm between centres).
-        let fits: Vec<Option<Target3d>> =
-            parts.par_iter().map(|p| self.fit(p, rect, surface, false)).collect();
+        let fits: Vec<Option<Target3d>> = parts
+            .par_iter()
+            .map(|p| self.fit(p, rect, surface, false))
+            .collect();
         let mut radii: Vec<f64> = fits.iter().flatten().map(|t| t.radius).collect();
         radii.sort_by(f64::total_cmp);
         let typical = radii.get(radii.len() / 2).copied().unwrap_or(0.0);

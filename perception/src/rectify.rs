@@ -177,7 +177,8 @@ fn remap(src: &RgbImage, map: &[[f32; 2]], width: u32, height: u32) -> RgbImage 
                 }
             }
         });
-    RgbImage::from_raw(width, height, out).unwrap_or_else(|| RgbImage::from_pixel(1, 1, Rgb([0; 3])))
+    RgbImage::from_raw(width, height, out)
+        .unwrap_or_else(|| RgbImage::from_pixel(1, 1, Rgb([0; 3])))
 }
 
 #[cfg(test)]
@@ -192,7 +193,10 @@ mod tests {
         // Right camera coordinates, then rectified right frame.
         let pr = rect.r2 * cal.left_to_right(&p);
         let ul = rect.project_left(&p).unwrap();
-        let (ur, vr) = (rect.f * pr.x / pr.z + rect.cx, rect.f * pr.y / pr.z + rect.cy);
+        let (ur, vr) = (
+            rect.f * pr.x / pr.z + rect.cx,
+            rect.f * pr.y / pr.z + rect.cy,
+        );
         assert!((ul.1 - vr).abs() < 1e-9, "rows differ: {} vs {}", ul.1, vr);
         let d = ul.0 - ur;
         let back = rect.triangulate(ul.0, ul.1, d);
@@ -211,7 +215,11 @@ mod tests {
         // Sampling position for the nearest rectified pixel, compared with the direct projection
         // of the ray through that pixel centre.
         let ray = rect.r1.inverse()
-            * Vector3::new((u.round() - rect.cx) / rect.f, (v.round() - rect.cy) / rect.f, 1.0);
+            * Vector3::new(
+                (u.round() - rect.cx) / rect.f,
+                (v.round() - rect.cy) / rect.f,
+                1.0,
+            );
         let direct = cal.left.project(&Point3::from(ray)).unwrap();
         assert!((mx as f64 - direct.x).abs() < 1e-3 && (my as f64 - direct.y).abs() < 1e-3);
     }

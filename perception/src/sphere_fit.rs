@@ -167,7 +167,12 @@ pub fn fit_sphere(
         .iter()
         .map(|p| DVector::from_column_slice(p.coords.as_slice()))
         .collect();
-    let start = start.map(|s| (DVector::from_column_slice(s.centre.coords.as_slice()), s.radius));
+    let start = start.map(|s| {
+        (
+            DVector::from_column_slice(s.centre.coords.as_slice()),
+            s.radius,
+        )
+    });
     let b = fit_ball(&pts, min_points, prior, start)?;
     Some(SphereFit {
         centre: Point3::new(b.centre[0], b.centre[1], b.centre[2]),
@@ -200,7 +205,10 @@ pub fn fit_cylinder(
     start: Option<Start>,
 ) -> Option<SphereFit> {
     let axis = axis.normalize();
-    let u = axis.cross(&Vector3::z()).try_normalize(1e-9).unwrap_or_else(Vector3::x);
+    let u = axis
+        .cross(&Vector3::z())
+        .try_normalize(1e-9)
+        .unwrap_or_else(Vector3::x);
     let w = axis.cross(&u);
     let flat: Vec<DVector<f64>> = points
         .iter()
@@ -211,7 +219,11 @@ pub fn fit_cylinder(
         (DVector::from_vec(vec![c.dot(&u), c.dot(&w)]), s.radius)
     });
     let b = fit_ball(&flat, min_points, prior, start)?;
-    let heights: Vec<f64> = b.inliers.iter().map(|&i| points[i].coords.dot(&axis)).collect();
+    let heights: Vec<f64> = b
+        .inliers
+        .iter()
+        .map(|&i| points[i].coords.dot(&axis))
+        .collect();
     let n = heights.len() as f64;
     let h = heights.iter().sum::<f64>() / n;
     let h_var = heights.iter().map(|x| (x - h).powi(2)).sum::<f64>() / (n * n);

@@ -41,6 +41,10 @@ fn every_crop_is_localised_within_the_error_budget() {
         eprintln!("{crop}: {} found, errors mm {errors:.2?}", found.len());
         assert!(max < 8.0, "{crop}: max error {max:.2} mm");
         assert!(mean < 3.0, "{crop}: mean error {mean:.2} mm");
-        assert!(found.len() <= 13, "{crop}: {} detections for 12 targets", found.len());
+        assert!(
+            found.len() <= 13,
+            "{crop}: {} detections for 12 targets",
+            found.len()
+        );
     }
 }

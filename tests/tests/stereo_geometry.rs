@@ -42,7 +42,11 @@ fn a_fronto_parallel_plane_gives_disparity_f_b_over_z() {
                 errors.push(m.disparity - expected);
             }
         }
-        assert!(errors.len() > 150, "only {} matches at {depth} m", errors.len());
+        assert!(
+            errors.len() > 150,
+            "only {} matches at {depth} m",
+            errors.len()
+        );
         let mean = errors.iter().sum::<f64>() / errors.len() as f64;
         let mut abs: Vec<f64> = errors.iter().map(|e| e.abs()).collect();
         abs.sort_by(f64::total_cmp);

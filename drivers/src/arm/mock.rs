@@ -28,7 +28,10 @@ impl MockArm {
 
     fn accept(&mut self, q: Joints, limits: MotionLimits) -> Result<(), ArmError> {
         if self.protective_stop {
-            return Err(ArmError::rejected(RejectCode::ProtectiveStop, "reset first"));
+            return Err(ArmError::rejected(
+                RejectCode::ProtectiveStop,
+                "reset first",
+            ));
         }
         if !limits.is_valid() {
             return Err(ArmError::rejected(

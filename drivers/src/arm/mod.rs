@@ -131,8 +131,11 @@ pub trait Arm {
     /// Starts a joint-space move to `target`.
     fn move_joints(&mut self, target: &Joints, limits: MotionLimits) -> Result<(), ArmError>;
     /// Starts a straight-line TCP move to `target` (base frame).
-    fn move_linear(&mut self, target: &Isometry3<f64>, limits: MotionLimits)
-    -> Result<(), ArmError>;
+    fn move_linear(
+        &mut self,
+        target: &Isometry3<f64>,
+        limits: MotionLimits,
+    ) -> Result<(), ArmError>;
     /// Decelerates to a halt along the path.
     fn stop(&mut self) -> Result<(), ArmError>;
     /// Halts at once and latches; motion is refused until [`Arm::reset`].

@@ -159,7 +159,10 @@ impl ArmModel {
     /// The joint solution for TCP pose `tcp` nearest to `current`, checked by forward kinematics, within
     /// the joint limits, with the TCP inside the workspace.
     pub fn inverse(&self, tcp: &Isometry3<f64>, current: &Joints) -> Result<Joints, IkError> {
-        if !self.workspace.contains(&Point3::from(tcp.translation.vector)) {
+        if !self
+            .workspace
+            .contains(&Point3::from(tcp.translation.vector))
+        {
             return Err(IkError::OutsideWorkspace);
         }
         let flange = tcp * self.tool.inverse();
@@ -310,24 +313,26 @@ mod tests {
             }
             // From a nearby start the nearest solution is the original configuration.
             let near = q.map(|v| v + 0.01);
-            let back = model.inverse(&pose, &near).expect("reachable by construction");
+            let back = model
+                .inverse(&pose, &near)
+                .expect("reachable by construction");
             let fk = model.forward(&back);
             assert!((fk.translation.vector - pose.translation.vector).norm() < 1e-6);
             assert!(fk.rotation.angle_to(&pose.rotation) < 1e-6);
             assert!(joint_distance(&back, &q) < 1e-6, "{q:?} -> {back:?}");
             checked += 1;
         }
-        assert!(checked > 300, "only {checked} random poses were in the workspace");
+        assert!(
+            checked > 300,
+            "only {checked} random poses were in the workspace"
+        );
     }
 
     #[test]
     fn unreachable_and_out_of_workspace_are_told_apart() {
         let model = ArmModel::default_700mm();
         let far = Isometry3::translation(0.88, 0.6, 1.0);
-        assert_eq!(
-            model.inverse(&far, &model.home),
-            Err(IkError::Unreachable)
-        );
+        assert_eq!(model.inverse(&far, &model.home), Err(IkError::Unreachable));
         let outside = Isometry3::translation(2.0, 0.0, 0.5);
         assert_eq!(
             model.inverse(&outside, &model.home),

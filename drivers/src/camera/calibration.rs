@@ -169,7 +169,10 @@ mod tests {
             let ray = cam.ray(u, v);
             let p = Point3::from(ray * 0.7);
             let px = cam.project(&p).unwrap();
-            assert!((px.x - u).abs() < 1e-6 && (px.y - v).abs() < 1e-6, "{u},{v} -> {px}");
+            assert!(
+                (px.x - u).abs() < 1e-6 && (px.y - v).abs() < 1e-6,
+                "{u},{v} -> {px}"
+            );
         }
     }
 

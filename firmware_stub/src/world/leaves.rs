@@ -130,12 +130,7 @@ fn blade_size(rng: &mut ChaCha8Rng, crop: Crop) -> (f64, f64) {
 }
 
 /// A blade at `centre` facing the camera (-x) within `max_tilt`, at a random angle in its plane.
-fn facing_blade(
-    rng: &mut ChaCha8Rng,
-    crop: Crop,
-    centre: Point3<f64>,
-    max_tilt: f64,
-) -> Ellipse {
+fn facing_blade(rng: &mut ChaCha8Rng, crop: Crop, centre: Point3<f64>, max_tilt: f64) -> Ellipse {
     let (a, b) = blade_size(rng, crop);
     let normal = tilted(rng, &-Vector3::x(), max_tilt);
     let psi = uniform(rng, 0.0, TAU);

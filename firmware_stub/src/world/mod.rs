@@ -152,7 +152,14 @@ impl World {
             .collect();
         objects.push(background::wall(&mut rng, background::WALL_X));
         objects.push(background::ground(&mut rng));
-        leaves::grow(&mut rng, cfg.crop, &targets, &stalks, &mut objects, &mut cover);
+        leaves::grow(
+            &mut rng,
+            cfg.crop,
+            &targets,
+            &stalks,
+            &mut objects,
+            &mut cover,
+        );
         Ok(World {
             crop: cfg.crop,
             light: cfg.light,
