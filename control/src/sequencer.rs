@@ -249,11 +249,6 @@ fn safe_stop(mut s: State, why: String, now: f64, cmds: &mut Vec<Command>) -> St
     s
 }
 
-/// After the action (done or given up), where the tool goes next.
-fn after_action(ctx: &Context, s: State, now: f64, cmds: &mut Vec<Command>) -> State {
-    enter(ctx, s, Phase::Retreat, now, cmds)
-}
-
 /// Advances the sequence by one event (or none: a tick that only checks the deadline).
 pub fn step(ctx: &Context, s: State, event: Option<Event>, now: f64) -> (State, Vec<Command>) {
     let mut cmds = Vec::new();
@@ -322,12 +317,12 @@ pub fn step(ctx: &Context, s: State, event: Option<Event>, now: f64) -> (State, 
         (Phase::Act, Event::ToolDone) => {
             let mut s = s;
             s.outcome = Some(Outcome::Picked);
-            after_action(ctx, s, now, &mut cmds)
+            enter(ctx, s, Phase::Retreat, now, &mut cmds)
         }
         (Phase::Act, Event::ToolFailed(why)) => {
             retry_or(ctx, s, now, &mut cmds, move |ctx, mut s, now, cmds| {
                 s.outcome = Some(Outcome::Missed(why));
-                after_action(ctx, s, now, cmds)
+                enter(ctx, s, Phase::Retreat, now, cmds)
             })
         }
         (Phase::Retreat, Event::ArmSettled) => {
@@ -393,7 +388,7 @@ fn on_timeout(ctx: &Context, s: State, now: f64, cmds: &mut Vec<Command>) -> Sta
         }),
         Phase::Act => Box::new(|ctx, mut s, now, cmds| {
             s.outcome = Some(Outcome::Missed("tool timeout".into()));
-            after_action(ctx, s, now, cmds)
+            enter(ctx, s, Phase::Retreat, now, cmds)
         }),
         other => Box::new(move |_, s, now, cmds| {
             safe_stop(s, format!("timeout in {other:?}"), now, cmds)
