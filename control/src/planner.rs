@@ -160,10 +160,24 @@ impl Planner {
     }
 }
 
+/// A 30 mm target measured at `p` (camera frame), for tests.
+#[cfg(test)]
+pub(crate) fn test_measurement(p: [f64; 3]) -> Target3d {
+    Target3d {
+        centre: nalgebra::Point3::from(p),
+        radius: 0.03,
+        covariance: Matrix3::zeros(),
+        confidence: 1.0,
+        method: "test",
+        flags: vec![],
+        points: 100,
+        bbox: [0; 4],
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Point3;
 
     fn planner(order: Order) -> Planner {
         Planner {
@@ -176,16 +190,7 @@ mod tests {
     }
 
     fn measurement(x: f64, y: f64, z: f64) -> Target3d {
-        Target3d {
-            centre: Point3::new(x, y, z),
-            radius: 0.03,
-            covariance: Matrix3::zeros(),
-            confidence: 1.0,
-            method: "test",
-            flags: vec![],
-            points: 100,
-            bbox: [0; 4],
-        }
+        test_measurement([x, y, z])
     }
 
     #[test]

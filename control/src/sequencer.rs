@@ -402,9 +402,10 @@ mod tests {
     use super::*;
     use crate::config::Order;
     use crate::planner::HandEye;
+    use crate::planner::test_measurement;
     use drivers::arm::ArmModel;
     use handeye::Transform;
-    use nalgebra::{Matrix3, Point3, Vector3};
+    use nalgebra::Vector3;
 
     fn ctx(place: bool) -> Context {
         let model = ArmModel::default_700mm();
@@ -443,19 +444,7 @@ mod tests {
 
     fn localised(ctx: &Context, points: &[[f64; 3]]) -> Event {
         Event::Localised {
-            targets: points
-                .iter()
-                .map(|p| Target3d {
-                    centre: Point3::from(*p),
-                    radius: 0.03,
-                    covariance: Matrix3::zeros(),
-                    confidence: 1.0,
-                    method: "test",
-                    flags: vec![],
-                    points: 100,
-                    bbox: [0; 4],
-                })
-                .collect(),
+            targets: points.iter().copied().map(test_measurement).collect(),
             flange: Isometry3::identity(),
             joints: ctx.scan_joints,
         }

@@ -11,7 +11,7 @@ use drivers::arm::{
     Arm, ArmError, ArmModel, ArmState, Joints, MotionLimits, MotionStatus, RejectCode,
 };
 use drivers::clock::Clock;
-use nalgebra::{Isometry3, Point3};
+use nalgebra::Isometry3;
 use std::sync::{Arc, Mutex, MutexGuard};
 
 /// Time-optimal rest-to-rest trapezoid over a unit path: position s(t) in [0, 1].
@@ -200,20 +200,6 @@ impl VirtualArm {
         Ok(())
     }
 
-    fn check_limits(limits: &MotionLimits) -> Result<(), ArmError> {
-        if limits.is_valid() {
-            Ok(())
-        } else {
-            Err(ArmError::rejected(
-                RejectCode::InvalidArgument,
-                format!(
-                    "velocity {} and acceleration {} must be finite and positive",
-                    limits.velocity, limits.acceleration
-                ),
-            ))
-        }
-    }
-
     fn start(&self, core: &mut Core, waypoints: Vec<Joints>, profile: Trapezoid) {
         core.motion = Some(Motion {
             waypoints,
@@ -250,24 +236,8 @@ impl Arm for VirtualArm {
         let mut core = self.lock();
         self.settle(&mut core);
         self.check_ready(&core)?;
-        Self::check_limits(&limits)?;
-        if let Some(j) = self.model.joint_violation(target) {
-            return Err(ArmError::rejected(
-                RejectCode::OutsideJointLimits,
-                format!("J{} target {:.4} rad", j + 1, target[j]),
-            ));
-        }
-        let tcp = self.model.forward(target);
-        if !self
-            .model
-            .workspace
-            .contains(&Point3::from(tcp.translation.vector))
-        {
-            return Err(ArmError::rejected(
-                RejectCode::OutsideWorkspace,
-                format!("TCP would be at {:?}", tcp.translation.vector.as_slice()),
-            ));
-        }
+        limits.check()?;
+        self.model.check_joint_target(target)?;
         // s runs 0..1 over the move; joint j changes by delta_j, so ds/dt <= v_j / |delta_j|.
         let (mut v, mut a) = (f64::INFINITY, f64::INFINITY);
         for (j, (t, c)) in target.iter().zip(&core.joints).enumerate() {
@@ -299,7 +269,7 @@ impl Arm for VirtualArm {
         let mut core = self.lock();
         self.settle(&mut core);
         self.check_ready(&core)?;
-        Self::check_limits(&limits)?;
+        limits.check()?;
         let start_pose = self.model.forward(&core.joints);
         let travel = (target.translation.vector - start_pose.translation.vector).norm();
         let turn = start_pose.rotation.angle_to(&target.rotation);

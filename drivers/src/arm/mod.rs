@@ -65,6 +65,21 @@ impl MotionLimits {
             && self.acceleration.is_finite()
             && self.acceleration > 0.0
     }
+
+    /// [`MotionLimits::is_valid`] as the rejection a controller gives.
+    pub fn check(&self) -> Result<(), ArmError> {
+        if self.is_valid() {
+            Ok(())
+        } else {
+            Err(ArmError::rejected(
+                RejectCode::InvalidArgument,
+                format!(
+                    "velocity {} and acceleration {} must be finite and positive",
+                    self.velocity, self.acceleration
+                ),
+            ))
+        }
+    }
 }
 
 /// Why a controller refused a command. The numeric codes are the wire codes of the arm protocol.

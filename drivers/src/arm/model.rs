@@ -12,7 +12,7 @@ use rs_opw_kinematics::kinematics_impl::OPWKinematics;
 use rs_opw_kinematics::parameters::opw_kinematics::Parameters;
 use std::f64::consts::PI;
 
-use super::RejectCode;
+use super::{ArmError, RejectCode};
 
 /// Joint positions, radians, J1..J6.
 pub type Joints = [f64; 6];
@@ -154,6 +154,25 @@ impl ArmModel {
             let (lo, hi) = self.joint_limits[i];
             !(q[i].is_finite() && q[i] >= lo && q[i] <= hi)
         })
+    }
+
+    /// Checks a joint-move target as a controller must before moving: every joint within its limits
+    /// and the TCP there inside the workspace.
+    pub fn check_joint_target(&self, q: &Joints) -> Result<(), ArmError> {
+        if let Some(j) = self.joint_violation(q) {
+            return Err(ArmError::rejected(
+                RejectCode::OutsideJointLimits,
+                format!("J{} target {:.4} rad", j + 1, q[j]),
+            ));
+        }
+        let tcp = self.forward(q).translation.vector;
+        if !self.workspace.contains(&Point3::from(tcp)) {
+            return Err(ArmError::rejected(
+                RejectCode::OutsideWorkspace,
+                format!("TCP would be at {:?} m", tcp.as_slice()),
+            ));
+        }
+        Ok(())
     }
 
     /// The joint solution for TCP pose `tcp` nearest to `current`, checked by forward kinematics, within

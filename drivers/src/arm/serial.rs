@@ -9,7 +9,7 @@
 use super::link::{Link, LinkConfig, LinkStats};
 use super::protocol::{CtrlMsg, HostMsg, ToolCommand, WireState};
 use super::{Arm, ArmError, ArmModel, ArmState, Joints, MotionLimits, MotionStatus, RejectCode};
-use nalgebra::{Isometry3, Point3};
+use nalgebra::Isometry3;
 use std::time::Duration;
 
 /// Host-side pre-check of linear moves: one inverse solution every this many metres of travel...
@@ -188,17 +188,6 @@ fn name(msg: &HostMsg) -> &'static str {
     }
 }
 
-fn check_limits(limits: &MotionLimits) -> Result<(), ArmError> {
-    if limits.is_valid() {
-        Ok(())
-    } else {
-        Err(ArmError::rejected(
-            RejectCode::InvalidArgument,
-            format!("limits {limits:?} must be finite and positive (not sent)"),
-        ))
-    }
-}
-
 impl Arm for SerialArm {
     fn model(&self) -> &ArmModel {
         &self.model
@@ -210,27 +199,8 @@ impl Arm for SerialArm {
     }
 
     fn move_joints(&mut self, target: &Joints, limits: MotionLimits) -> Result<(), ArmError> {
-        check_limits(&limits)?;
-        if let Some(j) = self.model.joint_violation(target) {
-            return Err(ArmError::rejected(
-                RejectCode::OutsideJointLimits,
-                format!("J{} target {:.4} rad (not sent)", j + 1, target[j]),
-            ));
-        }
-        let tcp = self.model.forward(target);
-        if !self
-            .model
-            .workspace
-            .contains(&Point3::from(tcp.translation.vector))
-        {
-            return Err(ArmError::rejected(
-                RejectCode::OutsideWorkspace,
-                format!(
-                    "TCP would be at {:?} m (not sent)",
-                    tcp.translation.vector.as_slice()
-                ),
-            ));
-        }
+        limits.check()?;
+        self.model.check_joint_target(target)?;
         self.start_move(HostMsg::MoveJoints {
             target: *target,
             limits,
@@ -242,7 +212,7 @@ impl Arm for SerialArm {
         target: &Isometry3<f64>,
         limits: MotionLimits,
     ) -> Result<(), ArmError> {
-        check_limits(&limits)?;
+        limits.check()?;
         let current = self.link.state()?.joints;
         let start = self.model.forward(&current);
         // Rotation counts as 0.1 m of path per radian, as on the controller.
