@@ -11,6 +11,12 @@ if ! command -v cargo >/dev/null 2>&1; then
 fi
 rustup component add rustfmt clippy >/dev/null 2>&1 || true
 
+for deps in scripts/deps.d/*.sh; do
+    [ -e "$deps" ] || continue
+    # shellcheck source=/dev/null
+    . "$deps"
+done
+
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --release -- -D warnings
 # The hardware-in-the-loop tests start the emulated controller as a process: build it first.
