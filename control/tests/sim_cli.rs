@@ -119,3 +119,73 @@ fn bad_input_gives_one_line_and_a_non_zero_exit() {
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
 }
+
+/// The embedded default, edited: the same text users start their own configuration from.
+fn config_with(edits: &[(&str, &str)], name: &str) -> PathBuf {
+    let mut text = control::config::DEFAULT_TOML.to_string();
+    for (from, to) in edits {
+        assert!(text.contains(from), "default.toml has no {from:?}");
+        text = text.replace(from, to);
+    }
+    let path = tmp(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn a_fixed_camera_eye_to_hand_harvests_too() {
+    let cfg = config_with(
+        &[
+            ("mount = \"eye-in-hand\"", "mount = \"eye-to-hand\""),
+            (
+                "true_mount = { xyz_mm = [0.0, 100.0, -100.0], rpy_deg = [0.3, -0.2, 0.1] }",
+                "true_mount = { xyz_mm = [80.0, 0.0, 460.0], rpy_deg = [-90.0, 0.0, -90.0] }",
+            ),
+        ],
+        "e2h.toml",
+    );
+    let r = report(
+        &[
+            "--config",
+            cfg.to_str().unwrap(),
+            "--targets",
+            "4",
+            "--seed",
+            "3",
+        ],
+        "e2h.json",
+    );
+    assert_eq!(r["mount"], "EyeToHand");
+    assert_eq!(r["picked"], 4);
+    assert!(r["mean_error_mm"].as_f64().unwrap() < 3.0);
+}
+
+#[test]
+fn a_wrong_hand_eye_calibration_shows_as_error_in_the_base_frame() {
+    // The controller believes the camera sits 6 mm further along the flange's x than it does.
+    let cfg = config_with(
+        &[(
+            "# hand_eye = { xyz_mm = [0.0, 100.0, -100.0], rpy_deg = [0.0, 0.0, 0.0] }",
+            "hand_eye = { xyz_mm = [6.0, 100.0, -100.0], rpy_deg = [0.3, -0.2, 0.1] }",
+        )],
+        "bad-hand-eye.toml",
+    );
+    let r = report(
+        &[
+            "--config",
+            cfg.to_str().unwrap(),
+            "--crop",
+            "camellia",
+            "--targets",
+            "4",
+            "--seed",
+            "3",
+        ],
+        "bad-hand-eye.json",
+    );
+    let mean = r["mean_error_mm"].as_f64().unwrap();
+    assert!(
+        (mean - 6.0).abs() < 1.5,
+        "mean error {mean} mm with a 6 mm hand-eye error"
+    );
+}
