@@ -1,4 +1,4 @@
-//! The localisation seam, and the first method behind it: region stereo with a sphere fit.
+//! The localisation seam, and the first method behind it: region stereo with a surface fit.
 
 use crate::components::{Mask, Region, convex_hull};
 use crate::envelope::envelope_centre;
@@ -25,7 +25,9 @@ pub trait Localizer: Send + Sync {
     fn localize(&self, pair: &RectifiedPair<'_>, crop: Crop) -> Vec<Target3d>;
 }
 
-/// Colour regions, ZNCC matching of every region pixel along its row, triangulation, robust sphere fit.
+/// Colour regions, ZNCC matching of the region's pixels along their rows (left-right checked),
+/// triangulation, and a fit of the surface the crop shows ([`Surface`]); pieces of one target split by
+/// a leaf are pooled first.
 ///
 /// Parameters were chosen on renders of the virtual row: a 7x7 window is the smallest that matches
 /// reliably on the fruit textures at 0.4-0.6 m; matching every second pixel keeps a few thousand points
@@ -74,8 +76,9 @@ impl Default for RegionStereo {
 pub enum Surface {
     /// A fruit: a free sphere fit gives centre and radius.
     Sphere,
-    /// A cluster of berries on a shell: too bumpy and too gappy for the radius to come from the
-    /// points, so the fit is held to the radius of the silhouette.
+    /// A cluster of berries on a shell: too bumpy and too gappy for a sphere fit, so the envelope's
+    /// circle comes from the outline and its depth from the front of the points
+    /// ([`crate::envelope`]).
     ClusterEnvelope,
     /// A node ring on an upright stalk: a sphere through a thin band is ill-posed, so a cylinder is
     /// fitted with its axis along the image's vertical (the scan keeps the camera upright; stalks lean
