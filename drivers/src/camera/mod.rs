@@ -1,7 +1,6 @@
 //! Stereo cameras: the trait the perception pipeline reads from, and the calibration that comes with it.
 
 pub mod calibration;
-pub mod files;
 pub mod mock;
 
 pub use calibration::{Distortion, Intrinsics, StereoCalibration};
