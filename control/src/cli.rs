@@ -22,6 +22,8 @@ pub enum Cmd {
     Sim(SimArgs),
     /// Talk to the arm controller on a serial port: status, home, move-joints, bench.
     Arm(crate::arm_cli::ArmArgs),
+    /// Stereo calibration files: read, rectify, convert.
+    Calibrate(crate::calibrate_cli::CalibrateArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -51,6 +53,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Cmd::Sim(args) => run_sim(args),
         Cmd::Arm(args) => crate::arm_cli::run(args),
+        Cmd::Calibrate(args) => crate::calibrate_cli::run(args),
     }
 }
 

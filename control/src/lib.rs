@@ -4,6 +4,7 @@
 //! `harvester sim`; nothing depends on `control`.
 
 pub mod arm_cli;
+pub mod calibrate_cli;
 pub mod cli;
 pub mod config;
 pub mod planner;

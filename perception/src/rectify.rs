@@ -1,15 +1,36 @@
-//! Bouguet stereo rectification (as OpenCV's `stereoRectify`) and fast remapping.
+//! Bouguet stereo rectification, exactly as OpenCV's `stereoRectify` with `CALIB_ZERO_DISPARITY`, and
+//! fast remapping.
 //!
-//! Each camera is rotated by half the relative rotation so both look the same way, then both are
-//! turned so the baseline lies along the rectified x axis (R1, R2). Both rectified views share one
-//! pinhole matrix (zero disparity at infinity), so a point at depth Z has disparity d = f B / Z on the
-//! same row in both images. The rectification maps store, for every rectified pixel, where to sample
-//! the original (distorted) image; remapping is bilinear and parallel over rows.
+//! Bouguet's algorithm (J.-Y. Bouguet, Camera Calibration Toolbox for MATLAB; OpenCV's
+//! `cvStereoRectify`): each camera is rotated by half the relative rotation so both look the same way,
+//! then both are turned so the baseline lies along the rectified x axis (R1, R2). Both rectified views
+//! share one pinhole matrix (zero disparity at infinity): the focal length is the mean of the two `fy`,
+//! the principal point the mean of the points that centre the four undistorted image corners; a point
+//! at depth Z has disparity d = f B / Z on the same row in both images. `alpha` scales the result
+//! between 0 (only valid pixels: the largest inscribed rectangle fills the image) and 1 (every source
+//! pixel kept), as OpenCV's; `None` is OpenCV's `alpha = -1` (no scaling). ([`Rectification::new`],
+//! the harvest's view, differs only in its principal point: see there.) The valid ROIs are OpenCV's
+//! `validPixROI1/2`. Corner undistortion uses OpenCV's `undistortPoints` iteration (5 fixed-point
+//! steps), so the principal point, the scale and the ROI match OpenCV to the last digits.
+//!
+//! The rectification maps store, for every rectified pixel, where to sample the original (distorted)
+//! image, as a fixed-point offset and 11-bit fractions; remapping is bilinear in integer arithmetic and
+//! parallel over rows.
 
 use drivers::camera::{Intrinsics, StereoCalibration};
 use image::{Rgb, RgbImage};
-use nalgebra::{Matrix3x4, Matrix4, Point3, Rotation3, Vector3};
+use nalgebra::{Matrix3, Matrix3x4, Matrix4, Point3, Rotation3, Vector3};
 use rayon::prelude::*;
+use serde::Serialize;
+
+/// A rectangle of valid rectified pixels (OpenCV's `validPixROI`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct Roi {
+    pub x: i32,
+    pub y: i32,
+    pub width: i32,
+    pub height: i32,
+}
 
 /// Rectifying rotations, projection matrices and maps of a stereo rig.
 #[derive(Clone, Debug)]
@@ -30,17 +51,117 @@ pub struct Rectification {
     pub baseline: f64,
     pub width: u32,
     pub height: u32,
-    map_left: Vec<[f32; 2]>,
-    map_right: Vec<[f32; 2]>,
+    /// Valid rectified pixels of each view (OpenCV's validPixROI1, validPixROI2).
+    pub roi_left: Roi,
+    pub roi_right: Roi,
+    map_left: Vec<MapEntry>,
+    map_right: Vec<MapEntry>,
+}
+
+/// Bits of the sub-pixel fractions in the remap tables.
+const FRAC_BITS: u32 = 11;
+const FRAC_ONE: u32 = 1 << FRAC_BITS;
+
+/// Where one rectified pixel samples its source: the top-left pixel of the 2x2 neighbourhood
+/// (`u32::MAX` outside the image) and the fractions along x and y.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct MapEntry {
+    offset: u32,
+    fx: u16,
+    fy: u16,
+}
+
+impl MapEntry {
+    const OUTSIDE: MapEntry = MapEntry {
+        offset: u32::MAX,
+        fx: 0,
+        fy: 0,
+    };
+}
+
+/// OpenCV's `undistortPoints` for one pixel (no R, no P): 5 fixed-point iterations, as
+/// `cvUndistortPoints` runs them; normalised coordinates out.
+fn undistort_points_opencv(cam: &Intrinsics, u: f64, v: f64) -> (f64, f64) {
+    let d = cam.distortion;
+    let (x0, y0) = ((u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy);
+    let (mut x, mut y) = (x0, y0);
+    for _ in 0..5 {
+        let r2 = x * x + y * y;
+        let icdist = 1.0 / (1.0 + ((d.k3 * r2 + d.k2) * r2 + d.k1) * r2);
+        if icdist < 0.0 {
+            return (x0, y0);
+        }
+        let dx = 2.0 * d.p1 * x * y + d.p2 * (r2 + 2.0 * x * x);
+        let dy = d.p1 * (r2 + 2.0 * y * y) + 2.0 * d.p2 * x * y;
+        x = (x0 - dx) * icdist;
+        y = (y0 - dy) * icdist;
+    }
+    (x, y)
+}
+
+/// Rotated by `r`, projected with focal length `f` and principal point `c`.
+fn rotate_project(r: &Matrix3<f64>, x: f64, y: f64, f: f64, c: (f64, f64)) -> (f64, f64) {
+    let p = r * Vector3::new(x, y, 1.0);
+    (f * p.x / p.z + c.0, f * p.y / p.z + c.1)
+}
+
+/// OpenCV's `icvGetRectangles`: the inscribed (inner) and bounding (outer) rectangles, as
+/// (x0, y0, x1, y1), of a 9x9 grid of source pixels mapped into the rectified view.
+fn rectangles(cam: &Intrinsics, r: &Matrix3<f64>, f: f64, c: (f64, f64)) -> ([f64; 4], [f64; 4]) {
+    const N: u32 = 9;
+    let mut inner = [f64::MIN, f64::MIN, f64::MAX, f64::MAX];
+    let mut outer = [f64::MAX, f64::MAX, f64::MIN, f64::MIN];
+    for y in 0..N {
+        for x in 0..N {
+            let u = (x * cam.width) as f32 / (N - 1) as f32;
+            let v = (y * cam.height) as f32 / (N - 1) as f32;
+            let (xn, yn) = undistort_points_opencv(cam, u as f64, v as f64);
+            let (px, py) = rotate_project(r, xn, yn, f, c);
+            let (px, py) = (px as f32 as f64, py as f32 as f64);
+            outer = [
+                outer[0].min(px),
+                outer[1].min(py),
+                outer[2].max(px),
+                outer[3].max(py),
+            ];
+            if x == 0 {
+                inner[0] = inner[0].max(px);
+            }
+            if x == N - 1 {
+                inner[2] = inner[2].min(px);
+            }
+            if y == 0 {
+                inner[1] = inner[1].max(py);
+            }
+            if y == N - 1 {
+                inner[3] = inner[3].min(py);
+            }
+        }
+    }
+    (inner, outer)
 }
 
 impl Rectification {
+    /// The rectification the harvest runs on: OpenCV's rotations, focal length and P2/Q layout, with
+    /// the principal point at the mean of the two cameras' (OpenCV centres the undistorted image
+    /// corners instead, about 10 px off on the ZED 2 at HD) and no scaling; the localisation tests and
+    /// the simulated harvest are framed for this view. [`Rectification::with_alpha`] is OpenCV's.
     pub fn new(cal: &StereoCalibration) -> Self {
+        Self::build(cal, None, false)
+    }
+
+    /// Exactly OpenCV's `stereoRectify(..., CALIB_ZERO_DISPARITY, alpha)` at the original image
+    /// size; `alpha` is clamped to at most 1, `None` means no scaling (OpenCV's -1).
+    pub fn with_alpha(cal: &StereoCalibration, alpha: Option<f64>) -> Self {
+        Self::build(cal, alpha, true)
+    }
+
+    fn build(cal: &StereoCalibration, alpha: Option<f64>, opencv_centre: bool) -> Self {
         let om = cal.rotation.scaled_axis();
         // Half rotation for each camera (OpenCV: r_r = rodrigues(-om / 2)).
         let r_r = Rotation3::from_scaled_axis(om * -0.5);
         let t = r_r * cal.translation;
-        // Turn the half-rotated baseline onto the x axis.
+        // Turn the half-rotated baseline onto the x axis (the y axis for a vertical rig).
         let idx = if t.x.abs() > t.y.abs() { 0 } else { 1 };
         let mut uu = Vector3::zeros();
         uu[idx] = if t[idx] > 0.0 { 1.0 } else { -1.0 };
@@ -56,31 +177,89 @@ impl Rectification {
         let t2 = r2 * cal.translation;
 
         let (l, r) = (&cal.left, &cal.right);
-        let f = (l.fy + r.fy) * 0.5;
-        let cx = (l.cx + r.cx) * 0.5;
-        let cy = (l.cy + r.cy) * 0.5;
-        let tx = t2.x * f;
-        let p1 = Matrix3x4::new(f, 0.0, cx, 0.0, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0);
-        let p2 = Matrix3x4::new(f, 0.0, cx, tx, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0);
-        let q = Matrix4::new(
-            1.0,
-            0.0,
-            0.0,
-            -cx,
-            0.0,
-            1.0,
-            0.0,
-            -cy,
-            0.0,
-            0.0,
-            0.0,
-            f,
-            0.0,
-            0.0,
-            -1.0 / t2.x,
-            0.0,
-        );
         let (width, height) = (l.width, l.height);
+        let (nx, ny) = (width as f64, height as f64);
+        // Vertical focal length of both (the horizontal one for a vertical rig).
+        let mut f = if idx == 0 {
+            (l.fy + r.fy) * 0.5
+        } else {
+            (l.fx + r.fx) * 0.5
+        };
+        // Principal point: centre the four undistorted, rotated image corners; then the mean of both.
+        let centre = |cam: &Intrinsics, rot: &Rotation3<f64>| {
+            let mut avg = (0.0, 0.0);
+            for (u, v) in [
+                (0.0, 0.0),
+                (nx - 1.0, 0.0),
+                (0.0, ny - 1.0),
+                (nx - 1.0, ny - 1.0),
+            ] {
+                let (x, y) = undistort_points_opencv(cam, u, v);
+                let (px, py) = rotate_project(rot.matrix(), x, y, f, (0.0, 0.0));
+                avg = (
+                    avg.0 + px as f32 as f64 / 4.0,
+                    avg.1 + py as f32 as f64 / 4.0,
+                );
+            }
+            ((nx - 1.0) / 2.0 - avg.0, (ny - 1.0) / 2.0 - avg.1)
+        };
+        let (c1, c2) = if opencv_centre {
+            (centre(l, &r1), centre(r, &r2))
+        } else {
+            ((l.cx, l.cy), (r.cx, r.cy))
+        };
+        let (cx, cy) = ((c1.0 + c2.0) * 0.5, (c1.1 + c2.1) * 0.5);
+
+        let (inner1, outer1) = rectangles(l, r1.matrix(), f, (cx, cy));
+        let (inner2, outer2) = rectangles(r, r2.matrix(), f, (cx, cy));
+        let mut s = 1.0;
+        if let Some(alpha) = alpha.map(|a| a.min(1.0)) {
+            // OpenCV: s0 makes the inscribed rectangles fill the image, s1 keeps the bounding ones in.
+            let ratios = |rect: &[f64; 4]| {
+                [
+                    cx / (cx - rect[0]),
+                    cy / (cy - rect[1]),
+                    (nx - cx) / (rect[2] - cx),
+                    (ny - cy) / (rect[3] - cy),
+                ]
+            };
+            let s0 = ratios(&inner1)
+                .into_iter()
+                .chain(ratios(&inner2))
+                .fold(f64::MIN, f64::max);
+            let s1 = ratios(&outer1)
+                .into_iter()
+                .chain(ratios(&outer2))
+                .fold(f64::MAX, f64::min);
+            s = s0 * (1.0 - alpha) + s1 * alpha;
+        }
+        f *= s;
+        let roi = |inner: &[f64; 4]| {
+            let x0 = ((inner[0] - cx) * s + cx).ceil() as i32;
+            let y0 = ((inner[1] - cy) * s + cy).ceil() as i32;
+            let w = ((inner[2] - inner[0]) as f32 as f64 * s).floor() as i32;
+            let h = ((inner[3] - inner[1]) as f32 as f64 * s).floor() as i32;
+            let (x1, y1) = ((x0 + w).min(width as i32), (y0 + h).min(height as i32));
+            let (x0, y0) = (x0.max(0), y0.max(0));
+            Roi {
+                x: x0,
+                y: y0,
+                width: (x1 - x0).max(0),
+                height: (y1 - y0).max(0),
+            }
+        };
+        let (roi_left, roi_right) = (roi(&inner1), roi(&inner2));
+
+        let p1 = Matrix3x4::new(f, 0.0, cx, 0.0, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0);
+        let mut p2 = p1;
+        p2[(idx, 3)] = t2[idx] * f;
+        #[rustfmt::skip]
+        let q = Matrix4::new(
+            1.0, 0.0, 0.0, -cx,
+            0.0, 1.0, 0.0, -cy,
+            0.0, 0.0, 0.0, f,
+            0.0, 0.0, -1.0 / t2[idx], 0.0,
+        );
         let map_left = build_map(l, &r1, f, cx, cy, width, height);
         let map_right = build_map(r, &r2, f, cx, cy, width, height);
         Self {
@@ -92,9 +271,11 @@ impl Rectification {
             f,
             cx,
             cy,
-            baseline: t2.x.abs(),
+            baseline: t2[idx].abs(),
             width,
             height,
+            roi_left,
+            roi_right,
             map_left,
             map_right,
         }
@@ -128,6 +309,7 @@ impl Rectification {
     }
 }
 
+/// Source position of every rectified pixel, as fixed-point table entries.
 fn build_map(
     cam: &Intrinsics,
     r: &Rotation3<f64>,
@@ -136,44 +318,56 @@ fn build_map(
     cy: f64,
     width: u32,
     height: u32,
-) -> Vec<[f32; 2]> {
+) -> Vec<MapEntry> {
     let r_inv = r.inverse();
+    let (sw, sh) = (cam.width as f64, cam.height as f64);
     (0..height)
         .into_par_iter()
         .flat_map_iter(|v| {
             (0..width).map(move |u| {
                 let ray = r_inv * Vector3::new((u as f64 - cx) / f, (v as f64 - cy) / f, 1.0);
-                match cam.project(&Point3::from(ray)) {
-                    Some(p) => [p.x as f32, p.y as f32],
-                    None => [f32::NAN, f32::NAN],
+                let Some(p) = cam.project(&Point3::from(ray)) else {
+                    return MapEntry::OUTSIDE;
+                };
+                // Quantise first, then test the 2x2 neighbourhood against the source image.
+                let qx = (p.x * FRAC_ONE as f64).round();
+                let qy = (p.y * FRAC_ONE as f64).round();
+                let limit = FRAC_ONE as f64;
+                if !(qx >= 0.0 && qy >= 0.0 && qx < (sw - 1.0) * limit && qy < (sh - 1.0) * limit) {
+                    return MapEntry::OUTSIDE;
+                }
+                let (qx, qy) = (qx as u32, qy as u32);
+                MapEntry {
+                    offset: (qy >> FRAC_BITS) * cam.width + (qx >> FRAC_BITS),
+                    fx: (qx & (FRAC_ONE - 1)) as u16,
+                    fy: (qy & (FRAC_ONE - 1)) as u16,
                 }
             })
         })
         .collect()
 }
 
-/// Bilinear remap; samples outside the source image are black.
-fn remap(src: &RgbImage, map: &[[f32; 2]], width: u32, height: u32) -> RgbImage {
-    let (sw, sh) = (src.width() as i64, src.height() as i64);
+/// Bilinear remap in integer arithmetic, parallel over rows; samples outside the source are black.
+fn remap(src: &RgbImage, map: &[MapEntry], width: u32, height: u32) -> RgbImage {
+    let stride = src.width() as usize * 3;
     let raw = src.as_raw();
     let mut out = vec![0u8; (width * height * 3) as usize];
+    let round = 1u32 << (2 * FRAC_BITS - 1);
     out.par_chunks_mut((width * 3) as usize)
         .zip(map.par_chunks(width as usize))
         .for_each(|(row, mrow)| {
-            for (px, &[x, y]) in row.chunks_mut(3).zip(mrow) {
-                if !(x.is_finite() && y.is_finite()) {
+            for (px, e) in row.chunks_exact_mut(3).zip(mrow) {
+                let at = e.offset as usize * 3;
+                let (Some(top), Some(bottom)) =
+                    (raw.get(at..at + 6), raw.get(at + stride..at + stride + 6))
+                else {
                     continue;
-                }
-                let (x0, y0) = (x.floor() as i64, y.floor() as i64);
-                if x0 < 0 || y0 < 0 || x0 + 1 >= sw || y0 + 1 >= sh {
-                    continue;
-                }
-                let (ax, ay) = (x - x0 as f32, y - y0 as f32);
-                let at = |xx: i64, yy: i64, c: usize| raw[((yy * sw + xx) * 3) as usize + c] as f32;
-                for (c, out_c) in px.iter_mut().enumerate() {
-                    let top = at(x0, y0, c) * (1.0 - ax) + at(x0 + 1, y0, c) * ax;
-                    let bottom = at(x0, y0 + 1, c) * (1.0 - ax) + at(x0 + 1, y0 + 1, c) * ax;
-                    *out_c = (top * (1.0 - ay) + bottom * ay).round() as u8;
+                };
+                let (ax, ay) = (e.fx as u32, e.fy as u32);
+                for c in 0..3 {
+                    let t = top[c] as u32 * (FRAC_ONE - ax) + top[c + 3] as u32 * ax;
+                    let b = bottom[c] as u32 * (FRAC_ONE - ax) + bottom[c + 3] as u32 * ax;
+                    px[c] = ((t * (FRAC_ONE - ay) + b * ay + round) >> (2 * FRAC_BITS)) as u8;
                 }
             }
         });
@@ -211,7 +405,9 @@ mod tests {
         let p = Point3::new(-0.2, 0.1, 0.6);
         let (u, v) = rect.project_left(&p).unwrap();
         let idx = (v.round() as u32 * rect.width + u.round() as u32) as usize;
-        let [mx, my] = rect.map_left[idx];
+        let e = rect.map_left[idx];
+        let mx = (e.offset % cal.left.width) as f64 + e.fx as f64 / FRAC_ONE as f64;
+        let my = (e.offset / cal.left.width) as f64 + e.fy as f64 / FRAC_ONE as f64;
         // Sampling position for the nearest rectified pixel, compared with the direct projection
         // of the ray through that pixel centre.
         let ray = rect.r1.inverse()
@@ -221,6 +417,6 @@ mod tests {
                 1.0,
             );
         let direct = cal.left.project(&Point3::from(ray)).unwrap();
-        assert!((mx as f64 - direct.x).abs() < 1e-3 && (my as f64 - direct.y).abs() < 1e-3);
+        assert!((mx - direct.x).abs() < 1e-3 && (my - direct.y).abs() < 1e-3);
     }
 }

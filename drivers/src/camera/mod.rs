@@ -1,6 +1,8 @@
 //! Stereo cameras: the trait the perception pipeline reads from, and the calibration that comes with it.
 
 pub mod calibration;
+pub mod files;
+pub mod gige;
 pub mod mock;
 
 pub use calibration::{Distortion, Intrinsics, StereoCalibration};
