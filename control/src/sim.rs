@@ -416,7 +416,11 @@ fn score(
         sim_seconds_per_target: sim_s / truth.len() as f64,
         wall_seconds: wall_s,
         localizer: localizer.to_string(),
-        mount: format!("{:?}", cfg.camera.mount),
+        mount: match cfg.camera.mount {
+            MountKind::EyeInHand => "eye-in-hand",
+            MountKind::EyeToHand => "eye-to-hand",
+        }
+        .to_string(),
         light: format!("{:?}", cfg.sim.light).to_lowercase(),
         ended,
         per_target,

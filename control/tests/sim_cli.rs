@@ -155,7 +155,7 @@ fn a_fixed_camera_eye_to_hand_harvests_too() {
         ],
         "e2h.json",
     );
-    assert_eq!(r["mount"], "EyeToHand");
+    assert_eq!(r["mount"], "eye-to-hand");
     assert_eq!(r["picked"], 4);
     assert!(r["mean_error_mm"].as_f64().unwrap() < 3.0);
 }
