@@ -24,6 +24,8 @@ pub enum Cmd {
     Arm(crate::arm_cli::ArmArgs),
     /// Stereo calibration files: read, rectify, convert.
     Calibrate(crate::calibrate_cli::CalibrateArgs),
+    /// GigE Vision cameras: list, grab.
+    Camera(crate::camera_cli::CameraArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -54,6 +56,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Cmd::Sim(args) => run_sim(args),
         Cmd::Arm(args) => crate::arm_cli::run(args),
         Cmd::Calibrate(args) => crate::calibrate_cli::run(args),
+        Cmd::Camera(args) => crate::camera_cli::run(args),
     }
 }
 

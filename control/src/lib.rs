@@ -5,6 +5,7 @@
 
 pub mod arm_cli;
 pub mod calibrate_cli;
+pub mod camera_cli;
 pub mod cli;
 pub mod config;
 pub mod planner;

@@ -10,6 +10,7 @@
 pub mod arm;
 pub mod controller;
 pub mod effector;
+pub mod gige;
 pub mod render;
 pub mod rig;
 pub mod world;

@@ -46,6 +46,8 @@ enum Cmd {
     },
     /// Serve the arm controller's serial protocol on a pty or device until killed.
     Arm(firmware_stub::controller::ArmServeArgs),
+    /// Serve an emulated GigE Vision camera until killed.
+    GigeCamera(firmware_stub::gige::GigeCameraArgs),
 }
 
 fn looking_forward(p: &[f64]) -> Isometry3<f64> {
@@ -63,6 +65,7 @@ fn looking_forward(p: &[f64]) -> Isometry3<f64> {
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Cmd::Arm(args) => firmware_stub::controller::serve(args),
+        Cmd::GigeCamera(args) => firmware_stub::gige::serve(args),
         Cmd::Render {
             crop,
             targets,

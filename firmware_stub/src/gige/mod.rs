@@ -1,0 +1,117 @@
+//! `firmware_stub gige-camera`: an emulated GigE Vision 2.x camera on UDP, for the tests and the
+//! simulator, built on the packet encoders of `drivers::camera::gige`.
+//!
+//! - [`bootstrap`]: the register and memory map (spec chapter 28) and the feature registers;
+//! - [`xml`]: the camera's own GenICam XML, named by the first URL register;
+//! - [`server`]: GVCP (spec chapters 15, 16): discovery, READREG/WRITEREG/READMEM/WRITEMEM, privilege,
+//!   heartbeat, PACKETRESEND;
+//! - [`stream`]: GVSP stream channel 0 (spec chapters 24, 25): free-running or software-triggered
+//!   acquisition, pacing, `--loss`, the resend history;
+//! - [`pattern`]: pixel formats and the test pattern.
+
+pub mod bootstrap;
+pub mod pattern;
+pub mod server;
+pub mod stream;
+pub mod xml;
+
+use anyhow::{Context, bail};
+use bootstrap::{Identity, Memory};
+use pattern::Format;
+use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+
+/// `firmware_stub gige-camera` options.
+#[derive(clap::Args, Debug, Clone)]
+pub struct GigeCameraArgs {
+    /// IPv4 address to serve on (GVCP and the stream's source).
+    #[arg(long)]
+    pub addr: Ipv4Addr,
+    /// GVCP port (3956 is the standard one, spec 15.1).
+    #[arg(long, default_value_t = drivers::camera::gige::gvcp::GVCP_PORT)]
+    pub port: u16,
+    /// Sensor width, pixels (also the largest Width).
+    #[arg(long, default_value_t = 640)]
+    pub width: u32,
+    /// Sensor height, pixels.
+    #[arg(long, default_value_t = 480)]
+    pub height: u32,
+    /// Mono8, BayerRG8, BayerGR8, BayerGB8, BayerBG8 or RGB8.
+    #[arg(long, default_value = "Mono8")]
+    pub pixel_format: Format,
+    /// Free-running frame rate, Hz (AcquisitionFrameRate).
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f32,
+    /// Share of first transmissions of stream packets dropped (0 to 1).
+    #[arg(long, default_value_t = 0.0)]
+    pub loss: f64,
+    /// Seed of the loss.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Model name in the bootstrap and the XML.
+    #[arg(long, default_value = "Harvester-GigE-Emulated")]
+    pub model: String,
+    /// Serial number (at most 15 characters).
+    #[arg(long, default_value = "HV0001")]
+    pub serial: String,
+}
+
+impl GigeCameraArgs {
+    fn check(&self) -> anyhow::Result<()> {
+        if !(1..=16384).contains(&self.width) || !(1..=16384).contains(&self.height) {
+            bail!(
+                "--width/--height {}x{}: 1 to 16384",
+                self.width,
+                self.height
+            );
+        }
+        if !(0.1..=1000.0).contains(&self.fps) {
+            bail!("--fps {}: 0.1 to 1000", self.fps);
+        }
+        if !(0.0..=0.5).contains(&self.loss) {
+            bail!("--loss {}: 0 to 0.5", self.loss);
+        }
+        Ok(())
+    }
+}
+
+/// Serves the emulated camera until killed.
+pub fn serve(args: GigeCameraArgs) -> anyhow::Result<()> {
+    args.check()?;
+    let gvcp_addr = SocketAddr::from((args.addr, args.port));
+    let socket = UdpSocket::bind(gvcp_addr).with_context(|| format!("GVCP on {gvcp_addr}"))?;
+    let stream_socket = UdpSocket::bind(SocketAddr::from((args.addr, 0)))
+        .with_context(|| format!("stream channel on {}", args.addr))?;
+    let s = args.seed.to_be_bytes();
+    let id = Identity {
+        model: args.model.clone(),
+        serial: args.serial.clone(),
+        mac: [0x02, 0x48, s[4], s[5], s[6], s[7]],
+        ip: args.addr,
+        width: args.width,
+        height: args.height,
+        format: args.pixel_format,
+        fps: args.fps,
+    };
+    let shared = Arc::new(Mutex::new(stream::Shared::new(Memory::new(&id))));
+    let stop = Arc::new(AtomicBool::new(false));
+    let streamer = {
+        let (shared, stop) = (Arc::clone(&shared), Arc::clone(&stop));
+        let sock = stream_socket.try_clone()?;
+        let (loss, seed) = (args.loss, args.seed);
+        std::thread::spawn(move || stream::run(shared, sock, loss, seed, stop))
+    };
+    eprintln!(
+        "gige-camera: {} {}x{} {} at {} fps on {gvcp_addr}",
+        args.model,
+        args.width,
+        args.height,
+        args.pixel_format.name(),
+        args.fps
+    );
+    let result = server::Server::new(socket, stream_socket, &shared).run();
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let _ = streamer.join();
+    result.context("GVCP")
+}
