@@ -5,11 +5,20 @@
 //! resolution) and prints the Bouguet rectification as OpenCV's `stereoRectify` gives it
 //! ([`perception::Rectification`]): P1, P2, Q, the baseline and the valid ROIs. `--out` writes the
 //! calibration again in another format (a ZED conf to OpenCV YAML, ROS or TOML).
+//!
+//! `calibrate stereo --left GLOB --right GLOB --board COLSxROWS --square MM` calibrates the rig from
+//! chessboard pairs ([`perception::calib::session`]: detection, Zhang per camera, then `(R, T)` with
+//! the intrinsics fixed, as OpenCV's `stereoCalibrate` with `CALIB_FIX_INTRINSIC`), prints the
+//! per-view and overall RMS, both cameras and the rig, and with `--out` writes the calibration. The
+//! globs match file names (`*`, `?`) in one folder; the sorted matches pair up in order. In `--json`,
+//! lengths are metres, as in the files.
 
 use anyhow::{Context, bail};
 use drivers::camera::StereoCalibration;
 use drivers::camera::files::{self, Format, ZedResolution};
 use perception::Rectification;
+use perception::calib::chessboard::Board;
+use perception::calib::session;
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Debug)]
@@ -22,6 +31,33 @@ pub struct CalibrateArgs {
 pub enum CalibrateCmd {
     /// Read a calibration file and print its rectification (P1, P2, Q, baseline, ROI).
     Show(ShowArgs),
+    /// Calibrate a stereo rig from chessboard image pairs.
+    Stereo(StereoArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct StereoArgs {
+    /// Left images, e.g. 'data/left*.jpg' (quote it so the shell leaves it alone).
+    #[arg(long)]
+    pub left: String,
+    /// Right images; the sorted matches of both globs pair up in order.
+    #[arg(long)]
+    pub right: String,
+    /// Inner corners of the board, COLSxROWS (OpenCV's patternSize), e.g. 9x6.
+    #[arg(long)]
+    pub board: Board,
+    /// Side of a square, millimetres.
+    #[arg(long)]
+    pub square: f64,
+    /// Write the calibration to this file.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Format of --out: yaml (OpenCV), ros or toml.
+    #[arg(long, default_value = "yaml")]
+    pub format: OutFormat,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -56,6 +92,7 @@ pub enum OutFormat {
 pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
     match args.command {
         CalibrateCmd::Show(a) => show(&a),
+        CalibrateCmd::Stereo(a) => stereo(&a),
     }
 }
 
@@ -155,4 +192,171 @@ fn show(args: &ShowArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// `*` and `?` matching of a whole file name.
+fn name_matches(pattern: &[u8], name: &[u8]) -> bool {
+    match (pattern.split_first(), name.split_first()) {
+        (None, None) => true,
+        (Some((b'*', rest)), _) => {
+            name_matches(rest, name) || (!name.is_empty() && name_matches(pattern, &name[1..]))
+        }
+        (Some((b'?', rest)), Some((_, n))) => name_matches(rest, n),
+        (Some((p, rest)), Some((c, n))) if p == c => name_matches(rest, n),
+        _ => false,
+    }
+}
+
+/// The sorted files matching `pattern` (wildcards in the file name only).
+fn glob(pattern: &str) -> anyhow::Result<Vec<PathBuf>> {
+    let path = Path::new(pattern);
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
+        bail!("{pattern}: expected a file-name pattern such as left*.jpg");
+    };
+    if dir.to_str().is_some_and(|d| d.contains(['*', '?'])) {
+        bail!("{pattern}: wildcards are supported in the file name only");
+    }
+    let mut out: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("{pattern}: cannot read folder {}", dir.display()))?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+        .filter(|e| {
+            e.file_name()
+                .to_str()
+                .is_some_and(|n| name_matches(name.as_bytes(), n.as_bytes()))
+        })
+        .map(|e| e.path())
+        .collect();
+    out.sort();
+    if out.is_empty() {
+        bail!("{pattern}: no file matches");
+    }
+    Ok(out)
+}
+
+fn stereo(args: &StereoArgs) -> anyhow::Result<()> {
+    if !(args.square.is_finite() && args.square > 0.0) {
+        bail!(
+            "--square {}: expected a positive length in millimetres",
+            args.square
+        );
+    }
+    let (left, right) = (glob(&args.left)?, glob(&args.right)?);
+    let s = session::calibrate_stereo(&left, &right, args.board, args.square)?;
+    let r = &s.result;
+    let cal = StereoCalibration {
+        id: format!(
+            "stereo-{}x{}-{}pairs",
+            args.board.cols,
+            args.board.rows,
+            s.used.len()
+        ),
+        left: r.left.intrinsics,
+        right: r.right.intrinsics,
+        rotation: r.rotation,
+        translation: r.translation * 1e-3,
+    };
+    if let Some(out) = &args.out {
+        let rect = Rectification::with_alpha(&cal, None);
+        for path in write(out, &cal, &rect, args.format)
+            .with_context(|| format!("writing {}", out.display()))?
+        {
+            eprintln!("wrote {}", path.display());
+        }
+    }
+    let name = |p: &Path| p.display().to_string();
+    if args.json {
+        let cam = |k: &drivers::camera::Intrinsics| {
+            let d = k.distortion;
+            serde_json::json!({"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy,
+                "dist": [d.k1, d.k2, d.p1, d.p2, d.k3]})
+        };
+        let j = serde_json::json!({
+            "rms_px": r.rms,
+            "left": cam(&cal.left),
+            "right": cam(&cal.right),
+            "left_rms_px": r.left.rms,
+            "right_rms_px": r.right.rms,
+            "R": rows(cal.rotation.matrix()),
+            "T": [cal.translation.x, cal.translation.y, cal.translation.z],
+            "baseline": cal.baseline(),
+            "views": s.used.iter().map(|(l, rr)| [name(l), name(rr)]).collect::<Vec<_>>(),
+            "per_view_rms_px": r.per_view_rms,
+            "epipolar_err_px": r.epipolar_px,
+            "outlier_views": s.outliers,
+            "rejected_views": s.rejected.iter().map(|x| serde_json::json!({
+                "left": name(&x.left), "right": name(&x.right), "reason": x.reason})).collect::<Vec<_>>(),
+        });
+        println!("{}", serde_json::to_string_pretty(&j)?);
+        return Ok(());
+    }
+    for x in &s.rejected {
+        println!(
+            "rejected {} / {}: {}",
+            name(&x.left),
+            name(&x.right),
+            x.reason
+        );
+    }
+    for (i, (((l, rr), e), (el, er))) in s
+        .used
+        .iter()
+        .zip(&r.per_view_rms)
+        .zip(r.left.per_view_rms.iter().zip(&r.right.per_view_rms))
+        .enumerate()
+    {
+        let flag = if s.outliers.contains(&i) {
+            "  <- outlier (over 3x the median)"
+        } else {
+            ""
+        };
+        println!(
+            "{} / {}: {e:.4} px (left alone {el:.4}, right alone {er:.4}){flag}",
+            name(l),
+            name(rr)
+        );
+    }
+    println!(
+        "RMS {:.6} px over {} pairs (left alone {:.6}, right alone {:.6})",
+        r.rms,
+        s.used.len(),
+        r.left.rms,
+        r.right.rms
+    );
+    for (side, k) in [("left", &cal.left), ("right", &cal.right)] {
+        let d = k.distortion;
+        println!(
+            "{side:>5}: fx {:.3} fy {:.3} cx {:.3} cy {:.3} dist [{:.6}, {:.6}, {:.6}, {:.6}, {:.6}]",
+            k.fx, k.fy, k.cx, k.cy, d.k1, d.k2, d.p1, d.p2, d.k3
+        );
+    }
+    for (i, row) in rows(cal.rotation.matrix()).iter().enumerate() {
+        let cells: Vec<String> = row.iter().map(|v| format!("{v:12.8}")).collect();
+        println!("{:>2} {}", if i == 0 { "R" } else { "" }, cells.join(" "));
+    }
+    let t = cal.translation * 1e3;
+    println!("T [{:.4}, {:.4}, {:.4}] mm", t.x, t.y, t.z);
+    println!("baseline {:.4} mm", cal.baseline() * 1e3);
+    println!("mean epipolar error {:.4} px", r.epipolar_px);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::name_matches;
+
+    #[test]
+    fn globs_match_whole_names() {
+        let m = |p: &str, n: &str| name_matches(p.as_bytes(), n.as_bytes());
+        assert!(m("left*.jpg", "left01.jpg"));
+        assert!(m("left*.jpg", "left.jpg"));
+        assert!(m("left??.jpg", "left01.jpg"));
+        assert!(!m("left??.jpg", "left1.jpg"));
+        assert!(!m("left*.jpg", "right01.jpg"));
+        assert!(!m("left*.jpg", "left01.jpg.bak"));
+    }
 }

@@ -10,6 +10,7 @@
 //! Perception never talks to hardware: it takes images and calibrations from `drivers` and returns
 //! points in the (left, unrectified) camera frame, for `handeye` to convert.
 
+pub mod calib;
 pub mod components;
 pub mod envelope;
 pub mod localize;
