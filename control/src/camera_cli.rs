@@ -28,8 +28,9 @@ pub enum CameraCmd {
 
 #[derive(clap::Args, Debug)]
 pub struct ListArgs {
-    /// Where to send the discovery: one camera's address, or a broadcast address.
-    #[arg(long, default_value = "255.255.255.255")]
+    /// Where to send the discovery: one camera's address, or the camera network's broadcast
+    /// address. No default, so that nothing is broadcast on a network nobody named.
+    #[arg(long)]
     pub address: String,
     /// How long to collect answers, ms.
     #[arg(long, default_value_t = 500)]
