@@ -7,6 +7,8 @@
 //! before testing. Waits below are bounds on how long to wait for an event, never assertions about
 //! timing: latency is measured by `harvester arm bench`, not asserted here.
 
+mod stub;
+
 use drivers::arm::link::{Link, LinkConfig};
 use drivers::arm::protocol::{CtrlMsg, HostMsg, ToolCommand, WireState};
 use drivers::arm::serial::SerialArm;
@@ -26,23 +28,6 @@ const LIMITS: MotionLimits = MotionLimits {
 /// Generous bound for anything the stub should do within a second or two.
 const WAIT: Duration = Duration::from_secs(20);
 
-fn stub_binary() -> PathBuf {
-    let exe = std::env::current_exe().expect("test executable path");
-    // target/<profile>/deps/arm_hil-HASH -> target/<profile>/firmware_stub
-    let bin = exe
-        .parent()
-        .and_then(|deps| deps.parent())
-        .map(|profile| profile.join("firmware_stub"))
-        .expect("test executable lies in target/<profile>/deps");
-    assert!(
-        bin.exists(),
-        "{} not found: build it first with `cargo build -p firmware_stub` (same profile and \
-         target dir as the tests; scripts/test.sh does this)",
-        bin.display()
-    );
-    bin
-}
-
 /// A running `firmware_stub arm --pty --link LINK`, killed on drop.
 struct Stub {
     child: Child,
@@ -59,7 +44,7 @@ impl Stub {
             std::process::id(),
             N.fetch_add(1, Ordering::SeqCst)
         ));
-        let mut child = Command::new(stub_binary())
+        let mut child = Command::new(stub::binary())
             .args(["arm", "--pty", "--link"])
             .arg(&link)
             .args(extra)

@@ -7,31 +7,17 @@
 //! killed on drop. The stub is looked up beside this test's executable: `cargo build -p firmware_stub`
 //! with the same profile and target dir first (scripts/test.sh does this).
 
+mod stub;
+
 use drivers::camera::gige::gvcp::{self, code, reg, status};
 use drivers::camera::gige::{self, GigeCamera, GigeError};
 use std::io::{BufRead, BufReader};
 use std::net::{SocketAddr, UdpSocket};
-use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 static PORT_3956: Mutex<()> = Mutex::new(());
-
-fn stub_binary() -> PathBuf {
-    let exe = std::env::current_exe().expect("test executable path");
-    let bin = exe
-        .parent()
-        .and_then(|deps| deps.parent())
-        .map(|profile| profile.join("firmware_stub"))
-        .expect("test executable lies in target/<profile>/deps");
-    assert!(
-        bin.exists(),
-        "{} not found: build it first with `cargo build -p firmware_stub` (same profile and target dir)",
-        bin.display()
-    );
-    bin
-}
 
 /// A running emulated camera, killed on drop.
 struct Emulated {
@@ -57,7 +43,7 @@ fn free_port() -> u16 {
 /// Starts the camera on `port` (3956 takes the lock) with `extra` options and waits for discovery.
 fn start(port: u16, extra: &[&str]) -> Emulated {
     let turn = (port == 3956).then(|| PORT_3956.lock().unwrap_or_else(|p| p.into_inner()));
-    let child = Command::new(stub_binary())
+    let child = Command::new(stub::binary())
         .args([
             "gige-camera",
             "--addr",
@@ -202,11 +188,12 @@ fn is_test_pattern(data: &[u8], w: usize, h: usize) -> bool {
         && (0..h).all(|y| (0..w).all(|x| usize::from(data[y * w + x]) == (x + y + k) % 256))
 }
 
-fn hundred_frames(extra: &[&str]) -> gige::StreamStats {
+/// 100 frames at `fps`, checked against the test pattern.
+fn hundred_frames(fps: &str, extra: &[&str]) -> gige::StreamStats {
     let emu = start(
         free_port(),
         &[
-            &["--width", "320", "--height", "240", "--fps", "100"][..],
+            &["--width", "320", "--height", "240", "--fps", fps][..],
             extra,
         ]
         .concat(),
@@ -230,14 +217,16 @@ fn hundred_frames(extra: &[&str]) -> gige::StreamStats {
 
 #[test]
 fn our_client_receives_hundred_complete_frames() {
-    let stats = hundred_frames(&[]);
+    let stats = hundred_frames("100", &[]);
     assert_eq!(stats.incomplete, 0, "{stats:?}");
     assert_eq!(stats.lost_packets, 0, "{stats:?}");
 }
 
 #[test]
 fn two_percent_loss_is_recovered_by_resends() {
-    let stats = hundred_frames(&["--loss", "0.02", "--seed", "3"]);
+    // At 30 fps a resent packet has a frame time to arrive even on a busy machine (at 100 fps with
+    // other builds running, one frame in a few runs was given up before its resend came).
+    let stats = hundred_frames("30", &["--loss", "0.02", "--seed", "3"]);
     assert_eq!(stats.incomplete, 0, "{stats:?}");
     assert!(stats.resent_packets > 0, "{stats:?}");
 }
