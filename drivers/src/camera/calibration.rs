@@ -69,6 +69,27 @@ pub struct Intrinsics {
 }
 
 impl Intrinsics {
+    /// From a row-major 3x3 camera matrix and OpenCV-ordered distortion coefficients (k1 k2 p1 p2 k3;
+    /// missing trailing terms are 0), as calibration files store them.
+    pub fn from_matrix_and_coefficients(width: u32, height: u32, k: &[f64], d: &[f64]) -> Self {
+        let at = |i: usize| d.get(i).copied().unwrap_or(0.0);
+        Self {
+            width,
+            height,
+            fx: k[0],
+            fy: k[4],
+            cx: k[2],
+            cy: k[5],
+            distortion: Distortion {
+                k1: at(0),
+                k2: at(1),
+                p1: at(2),
+                p2: at(3),
+                k3: at(4),
+            },
+        }
+    }
+
     pub fn matrix(&self) -> Matrix3<f64> {
         Matrix3::new(self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
     }

@@ -7,7 +7,7 @@
 //! metres (OpenCV stores whatever unit the board square was given in).
 
 use super::FileError;
-use crate::camera::{Distortion, Intrinsics, StereoCalibration};
+use crate::camera::{Intrinsics, StereoCalibration};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use std::collections::BTreeMap;
 use std::fmt::Write;
@@ -215,22 +215,9 @@ fn camera(
             ),
         ));
     }
-    let at = |i: usize| dist.get(i).copied().unwrap_or(0.0);
-    Ok(Intrinsics {
-        width: size.0,
-        height: size.1,
-        fx: m[0],
-        fy: m[4],
-        cx: m[2],
-        cy: m[5],
-        distortion: Distortion {
-            k1: at(0),
-            k2: at(1),
-            p1: at(2),
-            p2: at(3),
-            k3: at(4),
-        },
-    })
+    Ok(Intrinsics::from_matrix_and_coefficients(
+        size.0, size.1, m, dist,
+    ))
 }
 
 /// Parses a stereo calibration (`M1 D1 M2 D2 R T` and the image size).

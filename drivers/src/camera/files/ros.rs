@@ -8,7 +8,7 @@
 
 use super::FileError;
 use super::opencv_yaml::{Node, matrix, parse_nodes, scalar_u32};
-use crate::camera::{Distortion, Intrinsics, StereoCalibration};
+use crate::camera::{Intrinsics, StereoCalibration};
 use nalgebra::{Matrix3, Matrix3x4, Rotation3, Vector3};
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
@@ -70,28 +70,13 @@ pub fn parse_camera(path: &Path, text: &str) -> Result<CameraInfo, FileError> {
             "distortion_coefficients beyond k3 are not supported (5-term model only)",
         ));
     }
-    let at = |i: usize| d.get(i).copied().unwrap_or(0.0);
     let name = match nodes.get("camera_name") {
         Some(Node::Scalar(s)) => s.clone(),
         _ => String::new(),
     };
     Ok(CameraInfo {
         name,
-        intrinsics: Intrinsics {
-            width,
-            height,
-            fx: k[0],
-            fy: k[4],
-            cx: k[2],
-            cy: k[5],
-            distortion: Distortion {
-                k1: at(0),
-                k2: at(1),
-                p1: at(2),
-                p2: at(3),
-                k3: at(4),
-            },
-        },
+        intrinsics: Intrinsics::from_matrix_and_coefficients(width, height, k, d),
         rectification: Matrix3::from_row_slice(sized("rectification_matrix", 3, 3)?),
         projection: Matrix3x4::from_row_slice(sized("projection_matrix", 3, 4)?),
     })
