@@ -37,7 +37,21 @@ pub struct Report {
     pub light: String,
     /// How the run ended: `done` or `safe stop: <reason>`.
     pub ended: String,
+    pub arm_link: ArmLinkReport,
     pub per_target: Vec<TargetRow>,
+}
+
+/// What crossed the arm's serial link during the run.
+#[derive(Clone, Debug, Serialize)]
+pub struct ArmLinkReport {
+    pub transport: String,
+    /// Commands sent, each counted once.
+    pub commands: u64,
+    /// Retransmissions after a lost or damaged answer (0 on a clean link).
+    pub retries: u64,
+    pub timeouts: u64,
+    /// Received frames dropped for a bad checksum.
+    pub crc_rejected: u64,
 }
 
 fn mm3(v: &Option<[f64; 3]>) -> String {
@@ -74,7 +88,7 @@ impl Report {
         let _ = writeln!(
             s,
             "{}: {} targets, {} found, {} attempted, {} picked; error mean {} mm, max {} mm; \
-             {:.2} sim s a target, {:.1} s wall; {}",
+             {:.2} sim s a target, {:.1} s wall; {} arm commands over the serial link; {}",
             self.crop,
             self.targets,
             self.found,
@@ -84,6 +98,7 @@ impl Report {
             f(self.max_error_mm),
             self.sim_seconds_per_target,
             self.wall_seconds,
+            self.arm_link.commands,
             self.ended
         );
         s

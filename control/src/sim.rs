@@ -1,19 +1,30 @@
 //! `harvester sim`: the whole loop on the virtual row, over the same traits the field uses.
 //!
-//! The runner owns the drivers (here the emulated rig), turns their outputs into sequencer events, and
-//! advances simulated time by the control period while it waits. Capture and processing cost a fixed
-//! simulated time, so the report depends only on the configuration and seed, not on the host.
+//! The runner owns the drivers, turns their outputs into sequencer events, and advances simulated time
+//! by the control period while it waits. Capture and processing cost a fixed simulated time, so the
+//! report depends only on the configuration and seed, not on the host.
+//!
+//! The arm is driven the way the field drives it: through the serial driver
+//! ([`drivers::arm::serial::SerialArm`]) and the wire protocol of `drivers/src/arm/PROTOCOL.md`, to
+//! the emulated controller firmware serving a pseudo-terminal from a thread of this process
+//! ([`firmware_stub::controller::embedded`]), whose motion runs on the simulation's clock. Every pick
+//! exercises framing, checksums, sequence numbers, acks and the firmware's checks. The runner reads the
+//! arm by query round trips (a sample taken after the clock has moved), which keeps the run
+//! reproducible while the state stream and the heartbeat watchdog run on wall time.
 
 use crate::config::{Config, LightSetting, MountKind};
 use crate::planner::{HandEye, PlannedTarget, Planner, SkippedTarget};
-use crate::report::{Report, TargetRow};
+use crate::report::{ArmLinkReport, Report, TargetRow};
 use crate::sequencer::{Command, Context, Event, Outcome, Phase, State, step};
+use drivers::arm::link::{LinkConfig, LinkStats};
+use drivers::arm::serial::SerialArm;
 use drivers::arm::{Arm, ArmError, ArmModel, ArmState, Joints, MotionStatus};
 use drivers::camera::{StereoCalibration, StereoCamera};
-use drivers::clock::Clock;
+use drivers::clock::{Clock, SimClock};
 use drivers::crop::Crop;
 use drivers::effector::{EndEffector, ToolStatus};
-use firmware_stub::effector::capture_tolerance;
+use firmware_stub::controller::embedded::EmbeddedController;
+use firmware_stub::effector::{VirtualTool, capture_tolerance};
 use firmware_stub::render::RenderOptions;
 use firmware_stub::rig::{Mount, SimRig};
 use firmware_stub::world::{Light, RowConfig, World};
@@ -30,6 +41,10 @@ const CAPTURE_SIM_S: f64 = 0.5;
 const MAX_SIM_S_PER_TARGET: f64 = 120.0;
 /// A measurement further than this from every true target is a false detection.
 const MATCH_RADIUS_M: f64 = 0.03;
+/// The embedded controller's state-stream rate, Hz (the protocol's default).
+const STATE_HZ: u16 = 125;
+/// Simulated seconds homing may take after boot.
+const HOMING_LIMIT_S: f64 = 30.0;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
@@ -45,6 +60,8 @@ pub enum SimError {
     },
     #[error("the sequence did not finish within {0:.0} simulated seconds")]
     Stuck(f64),
+    #[error("arm controller: {0}")]
+    Arm(String),
 }
 
 /// The run's record of one attempted or skipped measurement.
@@ -135,6 +152,13 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         capture_tolerance(crop),
     );
     let localizer = RegionStereo::default();
+    let controller = EmbeddedController::start(
+        rig.arm.clone(),
+        std::sync::Arc::new(rig.clock.clone()),
+        STATE_HZ,
+    )
+    .map_err(|e| SimError::Arm(format!("{e:#}")))?;
+    let mut arm = bring_up(&controller, &model, &rig.clock, seq.control_period_s)?;
 
     let ctx = Context {
         planner,
@@ -165,7 +189,7 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         }
         let event = pending
             .take()
-            .or_else(|| poll(&mut rig, &state.phase, &mut awaiting_move));
+            .or_else(|| poll(&mut arm, &mut rig.tool, &state.phase, &mut awaiting_move));
         let had_event = event.is_some();
         let (next, cmds) = step(&ctx, state, event, now);
         state = next;
@@ -173,21 +197,21 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
             match cmd {
                 Command::MoveJoints(q, limits) => {
                     awaiting_move = Some(MoveGoal::Joints(q));
-                    if let Err(e) = rig.arm.move_joints(&q, limits) {
+                    if let Err(e) = arm.move_joints(&q, limits) {
                         pending = Some(arm_error_event(e));
                     }
                 }
                 Command::MoveLinear(pose, limits) => {
                     awaiting_move = Some(MoveGoal::Pose(pose));
-                    if let Err(e) = rig.arm.move_linear(&pose, limits) {
+                    if let Err(e) = arm.move_linear(&pose, limits) {
                         pending = Some(arm_error_event(e));
                     }
                 }
                 Command::Stop => {
-                    let _ = rig.arm.stop();
+                    let _ = arm.stop();
                 }
                 Command::ProtectiveStop => {
-                    let _ = rig.arm.protective_stop();
+                    let _ = arm.protective_stop();
                 }
                 Command::Tool(action) => {
                     if let Err(e) = rig.tool.command(action) {
@@ -195,7 +219,13 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
                     }
                 }
                 Command::Capture => {
-                    pending = Some(capture(&mut rig, &rectification, &localizer, crop));
+                    pending = Some(capture(
+                        &mut arm,
+                        &mut rig,
+                        &rectification,
+                        &localizer,
+                        crop,
+                    ));
                     clock.advance(CAPTURE_SIM_S);
                 }
                 Command::Record {
@@ -224,7 +254,13 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         Phase::SafeStop(why) => format!("safe stop: {why}"),
         _ => "done".to_string(),
     };
+    let link = arm.stats();
+    drop(arm);
+    controller
+        .shutdown()
+        .map_err(|e| SimError::Arm(format!("{e:#}")))?;
     Ok(score(
+        link,
         cfg,
         crop,
         &truth,
@@ -262,9 +298,39 @@ fn arm_error_event(e: ArmError) -> Event {
     }
 }
 
-/// Turns the state stream and the tool status into the event the current phase waits for.
-fn poll(rig: &mut SimRig, phase: &Phase, awaiting: &mut Option<MoveGoal>) -> Option<Event> {
-    let state = match rig.arm.state() {
+/// Connects the serial driver to the embedded controller, enables the drives and homes the arm,
+/// advancing simulated time until the controller reports it homed.
+fn bring_up(
+    controller: &EmbeddedController,
+    model: &ArmModel,
+    clock: &SimClock,
+    period_s: f64,
+) -> Result<SerialArm, SimError> {
+    let path = controller.path().display().to_string();
+    let err = |e: ArmError| SimError::Arm(format!("{path}: {e}"));
+    let mut arm = SerialArm::connect(&path, model.clone(), LinkConfig::default()).map_err(err)?;
+    arm.enable().map_err(err)?;
+    arm.home().map_err(err)?;
+    let deadline = clock.now() + HOMING_LIMIT_S;
+    while !arm.query().map_err(err)?.homed {
+        if clock.now() > deadline {
+            return Err(SimError::Arm(format!(
+                "{path}: not homed after {HOMING_LIMIT_S} simulated seconds"
+            )));
+        }
+        clock.advance(period_s);
+    }
+    Ok(arm)
+}
+
+/// Turns the arm's state and the tool status into the event the current phase waits for.
+fn poll(
+    arm: &mut SerialArm,
+    tool: &mut VirtualTool,
+    phase: &Phase,
+    awaiting: &mut Option<MoveGoal>,
+) -> Option<Event> {
+    let state = match arm.sampled_state() {
         Ok(s) => s,
         Err(e) => return Some(Event::ArmFault(e.to_string())),
     };
@@ -287,7 +353,7 @@ fn poll(rig: &mut SimRig, phase: &Phase, awaiting: &mut Option<MoveGoal>) -> Opt
                 Event::ArmSettled
             })
         }
-        Phase::Act | Phase::Release => match rig.tool.status() {
+        Phase::Act | Phase::Release => match tool.status() {
             Ok(ToolStatus::Done(_)) => Some(Event::ToolDone),
             Ok(ToolStatus::Failed(_, why)) => Some(Event::ToolFailed(why)),
             Ok(_) => None,
@@ -297,8 +363,14 @@ fn poll(rig: &mut SimRig, phase: &Phase, awaiting: &mut Option<MoveGoal>) -> Opt
     }
 }
 
-fn capture(rig: &mut SimRig, rect: &Rectification, localizer: &RegionStereo, crop: Crop) -> Event {
-    let arm = match rig.arm.state() {
+fn capture(
+    arm: &mut SerialArm,
+    rig: &mut SimRig,
+    rect: &Rectification,
+    localizer: &RegionStereo,
+    crop: Crop,
+) -> Event {
+    let arm = match arm.sampled_state() {
         Ok(s) => s,
         Err(e) => return Event::CaptureFailed(format!("arm state at capture: {e}")),
     };
@@ -341,6 +413,7 @@ fn record(
 
 #[allow(clippy::too_many_arguments)]
 fn score(
+    link: LinkStats,
     cfg: &Config,
     crop: Crop,
     truth: &[(usize, Point<Base>, f64)],
@@ -423,6 +496,14 @@ fn score(
         .to_string(),
         light: format!("{:?}", cfg.sim.light).to_lowercase(),
         ended,
+        arm_link: ArmLinkReport {
+            transport: "serial protocol over a pseudo-terminal to the embedded controller firmware"
+                .to_string(),
+            commands: link.commands,
+            retries: link.retries,
+            timeouts: link.timeouts,
+            crc_rejected: link.crc_rejected,
+        },
         per_target,
     }
 }

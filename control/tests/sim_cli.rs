@@ -38,7 +38,13 @@ fn the_same_seed_gives_the_same_report() {
     assert!(a["wall_seconds"].as_f64().unwrap() > 0.0);
     a["wall_seconds"] = 0.into();
     b["wall_seconds"] = 0.into();
+    // The arm's serial link runs on wall time: a loaded host may make it retransmit, which changes
+    // nothing in the run (a command is applied once) but the count.
+    assert_eq!(a["arm_link"]["timeouts"], 0);
+    a["arm_link"]["retries"] = 0.into();
+    b["arm_link"]["retries"] = 0.into();
     assert_eq!(a, b);
+    assert!(a["arm_link"]["commands"].as_u64().unwrap() > 100);
     assert_eq!(a["targets"], 4);
     assert_eq!(a["per_target"].as_array().unwrap().len(), 4);
 }

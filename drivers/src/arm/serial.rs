@@ -93,6 +93,14 @@ impl SerialArm {
         }
     }
 
+    /// The arm's state sampled by a query round trip: fresh at the moment of asking, unlike
+    /// [`Arm::state`], which reports the stream's latest sample. A host that advances simulated time
+    /// in lock-step with the controller (`harvester sim`) reads the arm this way.
+    pub fn sampled_state(&mut self) -> Result<ArmState, ArmError> {
+        let s = self.query()?;
+        Ok(self.to_arm_state(&s))
+    }
+
     /// The latest raw state sample, with what [`ArmState`] does not carry (homed, enabled, tool,
     /// probe, the sequence number of the current move, the controller's command count).
     pub fn controller_state(&mut self) -> Result<WireState, ArmError> {

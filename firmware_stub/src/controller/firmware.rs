@@ -80,6 +80,12 @@ impl Firmware {
         decoded: Result<Frame, FrameError>,
         now: Instant,
     ) -> Option<(u16, CtrlMsg)> {
+        if decoded.is_ok() {
+            self.last_heard = Some(now);
+        }
+        // Bring homing, the tool and the watchdog up to date first, so that an answer (a query's
+        // state above all) describes the controller at the moment it is given.
+        self.tick(now);
         let frame = match decoded {
             Ok(f) => f,
             // The header's seq may be damaged too; the host ignores a nack it is not waiting for.
@@ -88,7 +94,6 @@ impl Firmware {
             }
             Err(FrameError::Oversize { .. }) => return None,
         };
-        self.last_heard = Some(now);
         let msg = match HostMsg::from_frame(&frame) {
             Ok(m) => m,
             Err(e) => return Some((frame.seq, nack(e.reject_code()))),

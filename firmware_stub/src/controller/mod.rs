@@ -10,8 +10,11 @@
 //!
 //! - [`firmware`]: the protocol's semantics over the shared [`crate::arm::VirtualArm`];
 //! - [`impair`]: the seeded damage done to outgoing frames;
-//! - [`port`]: the pty or device.
+//! - [`port`]: the pty or device;
+//! - [`embedded`]: the same firmware in a thread of the host's process, in lock-step with a simulated
+//!   clock (`harvester sim`).
 
+pub mod embedded;
 pub mod firmware;
 pub mod impair;
 pub mod port;
@@ -24,8 +27,10 @@ use drivers::clock::Clock;
 use firmware::Firmware;
 use impair::{Impairment, Latency};
 use port::{Endpoint, Line};
+use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// Options of `firmware_stub arm`.
@@ -159,6 +164,35 @@ impl<T: Copy> Event<T> {
 /// The state stream catches up on samples missed by at most this much lateness.
 const MAX_CATCH_UP: Duration = Duration::from_millis(100);
 
+/// The fault schedule of a run: one-shot events at wall times.
+struct Schedule {
+    estop: Event<()>,
+    fault: Event<u16>,
+    disconnect: Event<f64>,
+}
+
+impl Schedule {
+    fn none(start: Instant) -> Self {
+        Self {
+            estop: Event::new(start, None),
+            fault: Event::new(start, None),
+            disconnect: Event::new(start, None),
+        }
+    }
+}
+
+/// Tells where the line is, once per (re)opening.
+fn announce(endpoint: &Endpoint, line: &Line) -> anyhow::Result<()> {
+    match endpoint {
+        Endpoint::Pty { .. } => {
+            println!("pty: {}", line.name.display());
+            std::io::stdout().flush()?;
+        }
+        Endpoint::Device(path) => eprintln!("serving on {}", path.display()),
+    }
+    Ok(())
+}
+
 /// Serves until killed (or until the line fails for good).
 pub fn serve(args: ArmServeArgs) -> anyhow::Result<()> {
     let endpoint = args.check()?;
@@ -168,88 +202,146 @@ pub fn serve(args: ArmServeArgs) -> anyhow::Result<()> {
         scale: args.time_scale,
     });
     let arm = VirtualArm::new(ArmModel::default_700mm(), clock.clone());
-    let mut fw = Firmware::new(arm, clock, args.rate);
-    let mut impair = Impairment::new(args.corrupt, args.drop, args.latency, args.seed);
-    let mut line: Option<Line> = Some(endpoint.open()?);
-    let mut decoder = Decoder::new();
-    let mut estop = Event::new(start, args.estop_at.map(|s| (s, ())));
-    let mut fault = Event::new(start, args.fault_at);
-    let mut disconnect = Event::new(start, args.disconnect_at);
-    let mut reconnect_at: Option<Instant> = None;
-    let period = Duration::from_secs_f64(1.0 / f64::from(args.rate));
-    let mut next_state = start + period;
-    let mut buf = [0u8; 4096];
-    loop {
-        let now = Instant::now();
-        if estop.fire(now).is_some() {
-            eprintln!("e-stop latched");
-            fw.estop();
-        }
-        if let Some(code) = fault.fire(now) {
-            eprintln!("fault {code} latched");
-            fw.fault(code);
-        }
-        if let Some(down) = disconnect.fire(now) {
-            eprintln!("disconnected for {down} s");
-            line = None;
-            endpoint.unplug();
-            impair.clear();
-            decoder = Decoder::new();
-            reconnect_at = Some(now + Duration::from_secs_f64(down));
-        }
-        if reconnect_at.is_some_and(|t| t <= now) {
-            reconnect_at = None;
-            line = Some(endpoint.open()?);
-        }
-        fw.tick(now);
-        if now >= next_state {
-            let state = CtrlMsg::State(Box::new(fw.state())).to_frame(0);
-            impair.send(state.encode().context("state frame")?, now);
-            // A fixed-rate timer: a late wake-up sends the missed samples at once, so the rate holds
-            // on a loaded host; only a long stall (the process was stopped) restarts the schedule.
-            next_state += period;
-            if now.duration_since(next_state.min(now)) > MAX_CATCH_UP {
-                next_state = now + period;
+    let server = Server {
+        fw: Firmware::new(arm, clock, args.rate),
+        impair: Impairment::new(args.corrupt, args.drop, args.latency, args.seed),
+        schedule: Schedule {
+            estop: Event::new(start, args.estop_at.map(|s| (s, ()))),
+            fault: Event::new(start, args.fault_at),
+            disconnect: Event::new(start, args.disconnect_at),
+        },
+        period: Duration::from_secs_f64(1.0 / f64::from(args.rate)),
+        announce: true,
+    };
+    let line = endpoint.open()?;
+    announce(&endpoint, &line)?;
+    server.run(&endpoint, line, start, &AtomicBool::new(false))
+}
+
+/// The controller's main loop and what it runs on.
+struct Server {
+    fw: Firmware,
+    impair: Impairment,
+    schedule: Schedule,
+    /// State-stream period.
+    period: Duration,
+    /// Print the line's name when it is reopened after a disconnect.
+    announce: bool,
+}
+
+impl Server {
+    /// Serves `line` until `stop` is set or the line fails for good.
+    fn run(
+        mut self,
+        endpoint: &Endpoint,
+        line: Line,
+        start: Instant,
+        stop: &AtomicBool,
+    ) -> anyhow::Result<()> {
+        let fw = &mut self.fw;
+        let impair = &mut self.impair;
+        let sched = &mut self.schedule;
+        let mut line = Some(line);
+        let mut decoder = Decoder::new();
+        let mut reconnect_at: Option<Instant> = None;
+        let mut next_state = start + self.period;
+        let mut buf = [0u8; 4096];
+        while !stop.load(Ordering::Relaxed) {
+            let now = Instant::now();
+            if sched.estop.fire(now).is_some() {
+                eprintln!("e-stop latched");
+                fw.estop();
             }
-        }
-        if let Some(l) = line.as_mut() {
-            while let Some(frame) = impair.due(now) {
-                l.write(&frame)?;
+            if let Some(code) = sched.fault.fire(now) {
+                eprintln!("fault {code} latched");
+                fw.fault(code);
             }
-        } else {
-            impair.clear();
-        }
-        let wake = [
-            Some(next_state),
-            impair.next_release(),
-            estop.when(),
-            fault.when(),
-            disconnect.when(),
-            reconnect_at,
-        ]
-        .into_iter()
-        .flatten()
-        .min()
-        .unwrap_or(next_state);
-        let timeout = wake.saturating_duration_since(Instant::now());
-        let Some(l) = line.as_mut() else {
-            std::thread::sleep(timeout);
-            continue;
-        };
-        let n = l.read(timeout, &mut buf)?;
-        if n == 0 {
-            continue;
-        }
-        decoder.push(&buf[..n]);
-        let now = Instant::now();
-        while let Some(decoded) = decoder.next_frame() {
-            if let Some((seq, answer)) = fw.on_frame(decoded, now) {
-                impair.send(answer.to_frame(seq).encode().context("answer")?, now);
+            if let Some(down) = sched.disconnect.fire(now) {
+                eprintln!("disconnected for {down} s");
+                line = None;
+                endpoint.unplug();
+                impair.clear();
+                decoder = Decoder::new();
+                reconnect_at = Some(now + Duration::from_secs_f64(down));
             }
+            if reconnect_at.is_some_and(|t| t <= now) {
+                reconnect_at = None;
+                let l = endpoint.open()?;
+                if self.announce {
+                    announce(endpoint, &l)?;
+                }
+                line = Some(l);
+            }
+            // Frames that arrived while this thread was not running were on time: take them in
+            // before the watchdog looks at the silence.
+            if let Some(l) = line.as_mut() {
+                receive(fw, impair, &mut decoder, l, Duration::ZERO, &mut buf)?;
+            }
+            fw.tick(now);
+            if now >= next_state {
+                let state = CtrlMsg::State(Box::new(fw.state())).to_frame(0);
+                impair.send(state.encode().context("state frame")?, now);
+                // A fixed-rate timer: a late wake-up sends the missed samples at once, so the rate
+                // holds on a loaded host; only a long stall (the process was stopped) restarts the
+                // schedule.
+                next_state += self.period;
+                if now.duration_since(next_state.min(now)) > MAX_CATCH_UP {
+                    next_state = now + self.period;
+                }
+            }
+            if let Some(l) = line.as_mut() {
+                while let Some(frame) = impair.due(now) {
+                    l.write(&frame)?;
+                }
+            } else {
+                impair.clear();
+            }
+            let wake = [
+                Some(next_state),
+                impair.next_release(),
+                sched.estop.when(),
+                sched.fault.when(),
+                sched.disconnect.when(),
+                reconnect_at,
+            ]
+            .into_iter()
+            .flatten()
+            .min()
+            .unwrap_or(next_state);
+            let timeout = wake.saturating_duration_since(Instant::now());
+            let Some(l) = line.as_mut() else {
+                std::thread::sleep(timeout);
+                continue;
+            };
+            receive(fw, impair, &mut decoder, l, timeout, &mut buf)?;
         }
-        // Answers go out at once, not at the next wake-up.
-        while let Some(frame) = impair.due(Instant::now()) {
-            l.write(&frame)?;
+        Ok(())
+    }
+}
+
+/// Waits up to `timeout` for input, handles every complete frame and sends the answers at once.
+fn receive(
+    fw: &mut Firmware,
+    impair: &mut Impairment,
+    decoder: &mut Decoder,
+    line: &mut Line,
+    timeout: Duration,
+    buf: &mut [u8],
+) -> anyhow::Result<()> {
+    let n = line.read(timeout, buf)?;
+    if n == 0 {
+        return Ok(());
+    }
+    decoder.push(&buf[..n]);
+    let now = Instant::now();
+    while let Some(decoded) = decoder.next_frame() {
+        if let Some((seq, answer)) = fw.on_frame(decoded, now) {
+            impair.send(answer.to_frame(seq).encode().context("answer")?, now);
         }
     }
+    // Answers go out at once, not at the next wake-up.
+    while let Some(frame) = impair.due(Instant::now()) {
+        line.write(&frame)?;
+    }
+    Ok(())
 }

@@ -29,6 +29,8 @@ pub struct Line {
     file: File,
     /// The pty's slave end, held so that the master never sees a hang-up.
     _slave: Option<OwnedFd>,
+    /// What the host opens: the pty's slave device, or the device served on.
+    pub name: PathBuf,
     /// Frames dropped because the host was not reading (the line's buffer was full).
     pub overflowed: u64,
 }
@@ -40,7 +42,7 @@ fn set_raw(fd: impl AsFd) -> nix::Result<()> {
 }
 
 impl Endpoint {
-    /// Opens the line; for a pty, prints its path (and makes the link).
+    /// Opens the line; for a pty, also makes the link.
     pub fn open(&self) -> anyhow::Result<Line> {
         match self {
             Endpoint::Pty { link } => {
@@ -59,11 +61,10 @@ impl Endpoint {
                         format!("link {} -> {}", link.display(), name.display())
                     })?;
                 }
-                println!("pty: {}", name.display());
-                std::io::stdout().flush()?;
                 Ok(Line {
                     file: File::from(pty.master),
                     _slave: Some(pty.slave),
+                    name,
                     overflowed: 0,
                 })
             }
@@ -80,10 +81,10 @@ impl Endpoint {
                 {
                     return Err(e).with_context(|| format!("raw mode on {}", path.display()));
                 }
-                eprintln!("serving on {}", path.display());
                 Ok(Line {
                     file,
                     _slave: None,
+                    name: path.clone(),
                     overflowed: 0,
                 })
             }
