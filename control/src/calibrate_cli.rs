@@ -11,14 +11,17 @@
 //! the intrinsics fixed, as OpenCV's `stereoCalibrate` with `CALIB_FIX_INTRINSIC`), prints the
 //! per-view and overall RMS, both cameras and the rig, and with `--out` writes the calibration. The
 //! globs match file names (`*`, `?`) in one folder; the sorted matches pair up in order. In `--json`,
-//! lengths are metres, as in the files.
+//! lengths are metres, as in the files. On a terminal, a progress bar on stderr follows the board
+//! detection (silent under `--json` and when stderr is not a terminal).
 
 use anyhow::{Context, bail};
 use drivers::camera::StereoCalibration;
 use drivers::camera::files::{self, Format, ZedResolution};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use perception::Rectification;
 use perception::calib::chessboard::Board;
-use perception::calib::session;
+use perception::calib::session::{self, Progress};
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Debug)]
@@ -33,6 +36,10 @@ pub enum CalibrateCmd {
     Show(ShowArgs),
     /// Calibrate a stereo rig from chessboard image pairs.
     Stereo(StereoArgs),
+    /// Hand-eye transform from robot stations (gripper -> base, target -> camera poses).
+    Handeye(crate::handeye_cli::HandeyeArgs),
+    /// Camera -> base transform from probe-touched point pairs.
+    Points(crate::handeye_cli::PointsArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -93,6 +100,8 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
     match args.command {
         CalibrateCmd::Show(a) => show(&a),
         CalibrateCmd::Stereo(a) => stereo(&a),
+        CalibrateCmd::Handeye(a) => crate::handeye_cli::run_handeye(&a),
+        CalibrateCmd::Points(a) => crate::handeye_cli::run_points(&a),
     }
 }
 
@@ -194,6 +203,22 @@ fn show(args: &ShowArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A bar over the pairs searched for the board, on stderr, drawn only when stderr is a terminal
+/// and the output is not `--json` (so pipes, logs and JSON consumers see nothing of it).
+fn progress_bar(pairs: usize, json: bool) -> ProgressBar {
+    if json || !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::with_draw_target(Some(pairs as u64), ProgressDrawTarget::stderr());
+    if let Ok(style) =
+        ProgressStyle::with_template("{spinner} detecting boards {bar:30} {pos}/{len} pairs {msg}")
+    {
+        bar.set_style(style);
+    }
+    bar.enable_steady_tick(std::time::Duration::from_millis(200));
+    bar
+}
+
 /// `*` and `?` matching of a whole file name.
 fn name_matches(pattern: &[u8], name: &[u8]) -> bool {
     match (pattern.split_first(), name.split_first()) {
@@ -246,7 +271,20 @@ fn stereo(args: &StereoArgs) -> anyhow::Result<()> {
         );
     }
     let (left, right) = (glob(&args.left)?, glob(&args.right)?);
-    let s = session::calibrate_stereo(&left, &right, args.board, args.square)?;
+    let bar = progress_bar(left.len().min(right.len()), args.json);
+    let s =
+        session::calibrate_stereo_with_progress(
+            &left,
+            &right,
+            args.board,
+            args.square,
+            &|p| match p {
+                Progress::PairDetected => bar.inc(1),
+                Progress::Calibrating => bar.set_message("calibrating"),
+            },
+        );
+    bar.finish_and_clear();
+    let s = s?;
     let r = &s.result;
     let cal = StereoCalibration {
         id: format!(

@@ -57,6 +57,9 @@ pub struct GrabArgs {
     /// Longest wait for one frame, ms.
     #[arg(long, default_value_t = 3000)]
     pub timeout_ms: u64,
+    /// Ask for extended (64-bit) block ids (GigE Vision 2.0 GevGVSPExtendedIDMode).
+    #[arg(long)]
+    pub extended_ids: bool,
 }
 
 /// `IP` or `IP:port`, port 3956 by default (GVCP's port, spec 15.1).
@@ -150,6 +153,10 @@ fn grab_report(a: &GrabArgs) -> anyhow::Result<serde_json::Value> {
         std::fs::create_dir_all(dir).with_context(|| format!("{}", dir.display()))?;
     }
     let mut cam = GigeCamera::open(address, true).with_context(|| format!("camera {address}"))?;
+    if a.extended_ids {
+        cam.set_extended_ids(true)
+            .with_context(|| format!("camera {address}: extended ids"))?;
+    }
     // PNGs are written by a thread of their own, so that encoding never holds up reception.
     let (tx, rx) = std::sync::mpsc::channel::<gige::Frame>();
     let saver = a.out.clone().map(|dir| {
@@ -231,6 +238,10 @@ mod tests {
             fps: 100.0,
             loss: 0.0,
             seed: 1,
+            first_block_id: 1,
+            scene: None,
+            scene_seed: 7,
+            scene_side: firmware_stub::gige::scene::Side::Left,
             model: "test".into(),
             serial: "1".into(),
         };
@@ -263,6 +274,7 @@ mod tests {
             out: Some(dir.clone()),
             json: true,
             timeout_ms: 3000,
+            extended_ids: true,
         })
         .unwrap();
         for k in [

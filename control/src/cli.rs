@@ -20,12 +20,22 @@ pub struct Cli {
 pub enum Cmd {
     /// Run a simulated harvest on the virtual crop row and score it against ground truth.
     Sim(SimArgs),
+    /// Benchmarks on renders of the virtual row: localisation accuracy by method.
+    Bench(crate::bench_cli::BenchArgs),
+    /// Locate targets in one stereo pair from the detector's boxes, by a method of the papers.
+    Locate(crate::locate_cli::LocateArgs),
     /// Talk to the arm controller on a serial port: status, home, move-joints, bench.
     Arm(crate::arm_cli::ArmArgs),
     /// Stereo calibration files: read, rectify, convert.
     Calibrate(crate::calibrate_cli::CalibrateArgs),
     /// GigE Vision cameras: list, grab.
     Camera(crate::camera_cli::CameraArgs),
+    /// The dense disparity map of a rectified pair (semi-global matching).
+    Disparity(crate::disparity_cli::DisparityArgs),
+    /// Run a YOLO model exported to ONNX on one image: boxes and masks with class names.
+    Detect(crate::detect_cli::DetectArgs),
+    /// Probe-touch accuracy test: dX, dY, dZ, dE of converted camera points against touched points.
+    ProbeTouch(crate::probe_cli::ProbeTouchArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -54,9 +64,14 @@ pub struct SimArgs {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Cmd::Sim(args) => run_sim(args),
+        Cmd::Bench(args) => crate::bench_cli::run(args),
+        Cmd::Locate(args) => crate::locate_cli::run(args),
         Cmd::Arm(args) => crate::arm_cli::run(args),
         Cmd::Calibrate(args) => crate::calibrate_cli::run(args),
         Cmd::Camera(args) => crate::camera_cli::run(args),
+        Cmd::Disparity(args) => crate::disparity_cli::run(args),
+        Cmd::Detect(args) => crate::detect_cli::run(args),
+        Cmd::ProbeTouch(args) => crate::probe_cli::run(args),
     }
 }
 

@@ -92,6 +92,9 @@ pub struct CameraConfig {
     pub mount: MountKind,
     pub true_mount: PoseMmDeg,
     pub hand_eye: Option<PoseMmDeg>,
+    /// Go / no-go of a hand-eye calibration: the largest acceptable 95 % error of a point 0.5 m in
+    /// front of the camera after conversion to the base frame, millimetres.
+    pub hand_eye_tolerance_mm: f64,
 }
 
 #[derive(Clone, Copy, Debug, Deserialize)]
@@ -229,6 +232,14 @@ impl Config {
             if !v.iter().all(|x| x.is_finite()) {
                 return Err(self.invalid(field, v, "must be finite"));
             }
+        }
+        let tol = self.camera.hand_eye_tolerance_mm;
+        if !(tol.is_finite() && tol > 0.0) {
+            return Err(self.invalid(
+                "camera.hand_eye_tolerance_mm",
+                tol,
+                "must be a positive number",
+            ));
         }
         if let Some(h) = &self.camera.hand_eye
             && !h.xyz_mm.iter().chain(&h.rpy_deg).all(|x| x.is_finite())

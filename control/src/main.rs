@@ -6,6 +6,15 @@ use control::cli::{Cli, run};
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
+    // A reader that goes away (`harvester ... | head`) ends the process quietly, as it does any Unix
+    // tool, instead of making every print panic on EPIPE.
+    // SAFETY: restoring the default disposition of one signal before any other thread exists.
+    unsafe {
+        let _ = nix::sys::signal::signal(
+            nix::sys::signal::Signal::SIGPIPE,
+            nix::sys::signal::SigHandler::SigDfl,
+        );
+    }
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) => {

@@ -31,7 +31,7 @@ use firmware_stub::world::{Light, RowConfig, World};
 use handeye::{Base, Point, Transform};
 use nalgebra::{Isometry3, Vector3};
 use perception::localize::RectifiedPair;
-use perception::{Localizer, Rectification, RegionStereo};
+use perception::{Rectification, RegionStereo, SceneLocalizer};
 use std::time::Instant;
 
 /// Simulated seconds a capture takes: exposure and transfer, rectification, localisation on the

@@ -1,4 +1,10 @@
-//! Frames and transforms, and the conversion of camera measurements into the arm's base frame.
+//! Frames and transforms, hand-eye calibration, and the conversion of camera measurements into the
+//! arm's base frame.
+//!
+//! Calibration ([`calibrate`]): the seven closed-form methods OpenCV offers behind one [`Solver`] trait
+//! ([`classic`]), the robust joint refinement `nls` ([`nls`]), a refusal of degenerate motion sets
+//! ([`degeneracy`]), quality in task units ([`quality`]) and point-pair registration with its predicted
+//! target registration error for probe-touch rigs ([`registration`]).
 //!
 //! Points and transforms carry their frame in the type: a [`Point<Camera>`] cannot be passed where a
 //! [`Point<Base>`] is expected, and a [`Transform<Camera, Flange>`] composes only with a transform that
@@ -32,9 +38,23 @@
 //! let _ = cam_to_base * cam_to_flange; // Flange -> ? does not chain after Camera -> Base
 //! ```
 
+pub mod calibration;
+pub mod classic;
+pub mod degeneracy;
+pub mod error;
 pub mod frames;
+pub mod nls;
+pub mod quality;
+pub mod registration;
+pub mod rotation;
+pub mod solver;
+pub mod station;
 
+pub use calibration::{Calibration, calibrate};
+pub use error::{Degeneracy, Error};
 pub use frames::{Base, Camera, Flange, Frame, Point, Tool, Transform};
+pub use solver::{Estimate, Method, Solver};
+pub use station::{Mode, Problem, Station};
 
 /// Camera -> base for a camera on the flange: the flange pose at capture time composed with the hand-eye
 /// transform (camera -> flange).

@@ -5,21 +5,24 @@
 //! rectified row with zero-mean normalised cross-correlation and sub-pixel refinement ([`zncc`]),
 //! triangulate ([`rectify::Rectification::triangulate`]), and fit a sphere to the target's surface points
 //! ([`sphere_fit`]), which gives the centre of a fruit, of a berry cluster's envelope and of a stalk at a
-//! node ring. The reference papers' pipelines come behind the same [`localize::Localizer`] seam.
+//! node ring. The reference papers' pipelines come behind the detection seam [`locate::Localizer`].
 //!
 //! Perception never talks to hardware: it takes images and calibrations from `drivers` and returns
 //! points in the (left, unrectified) camera frame, for `handeye` to convert.
 
 pub mod calib;
 pub mod components;
+pub mod detect;
 pub mod envelope;
 pub mod localize;
+pub mod locate;
 pub mod rectify;
 pub mod segment;
+pub mod sgbm;
 pub mod sphere_fit;
 pub mod target;
 pub mod zncc;
 
-pub use localize::{Localizer, RegionStereo};
+pub use localize::{RegionStereo, SceneLocalizer};
 pub use rectify::Rectification;
 pub use target::{QualityFlag, Target3d};

@@ -1,4 +1,6 @@
-//! The localisation seam, and the first method behind it: region stereo with a surface fit.
+//! Region stereo with a surface fit: the harvester's own localisation, which finds its targets by
+//! colour without a detector ([`SceneLocalizer`]); behind the detection seam it is `region-fit`
+//! ([`crate::locate::region`]).
 
 use crate::components::{Mask, Region, convex_hull};
 use crate::envelope::envelope_centre;
@@ -19,8 +21,9 @@ pub struct RectifiedPair<'a> {
     pub right: &'a RgbImage,
 }
 
-/// Finds targets of a crop in a rectified pair and returns them in the left camera frame.
-pub trait Localizer: Send + Sync {
+/// Finds the targets of a crop in a rectified pair by itself (no detector) and returns them in the left
+/// camera frame. The detection-driven methods of the papers are [`crate::locate::Localizer`]s.
+pub trait SceneLocalizer: Send + Sync {
     fn name(&self) -> &'static str;
     fn localize(&self, pair: &RectifiedPair<'_>, crop: Crop) -> Vec<Target3d>;
 }
@@ -399,7 +402,7 @@ fn radius_at_depth(rp: &RegionPoints, rect: &Rectification, r_px: f64) -> Option
     Some(r_px * z[z.len() / 2] / (rect.f - r_px))
 }
 
-impl Localizer for RegionStereo {
+impl SceneLocalizer for RegionStereo {
     fn name(&self) -> &'static str {
         "region-stereo"
     }

@@ -56,6 +56,8 @@ pub struct Rectification {
     pub roi_right: Roi,
     map_left: Vec<MapEntry>,
     map_right: Vec<MapEntry>,
+    /// Widths of the left and right source images, which the map offsets index.
+    source_widths: [u32; 2],
 }
 
 /// Bits of the sub-pixel fractions in the remap tables.
@@ -278,6 +280,7 @@ impl Rectification {
             roi_right,
             map_left,
             map_right,
+            source_widths: [l.width, r.width],
         }
     }
 
@@ -287,6 +290,31 @@ impl Rectification {
             || remap(left, &self.map_left, self.width, self.height),
             || remap(right, &self.map_right, self.width, self.height),
         )
+    }
+
+    /// Where every rectified pixel of the left (`right == false`) or right view samples its source
+    /// image, `[x, y]` row by row as the fixed-point tables hold it, `[-1, -1]` where it falls
+    /// outside: the map of OpenCV's `initUndistortRectifyMap` as one `CV_32FC2`, for handing these
+    /// very maps to another remap (scripts/bench_remap.py times OpenCV's on them).
+    pub fn sample_positions(&self, right: bool) -> Vec<[f32; 2]> {
+        let (map, src_width) = if right {
+            (&self.map_right, self.source_widths[1])
+        } else {
+            (&self.map_left, self.source_widths[0])
+        };
+        let frac = FRAC_ONE as f64;
+        map.iter()
+            .map(|e| {
+                if e.offset == u32::MAX {
+                    return [-1.0, -1.0];
+                }
+                let (x, y) = (e.offset % src_width, e.offset / src_width);
+                [
+                    (x as f64 + e.fx as f64 / frac) as f32,
+                    (y as f64 + e.fy as f64 / frac) as f32,
+                ]
+            })
+            .collect()
     }
 
     /// Depth of a rectified disparity, metres.
@@ -348,26 +376,34 @@ fn build_map(
 }
 
 /// Bilinear remap in integer arithmetic, parallel over rows; samples outside the source are black.
+/// The four weights are formed once a pixel (products of the 11-bit fractions, 22 bits, so that
+/// 255 times their sum still fits in `u32`) and shared by the three channels.
 fn remap(src: &RgbImage, map: &[MapEntry], width: u32, height: u32) -> RgbImage {
     let stride = src.width() as usize * 3;
     let raw = src.as_raw();
     let mut out = vec![0u8; (width * height * 3) as usize];
-    let round = 1u32 << (2 * FRAC_BITS - 1);
+    const SHIFT: u32 = 2 * FRAC_BITS;
+    const ROUND: u32 = 1 << (SHIFT - 1);
     out.par_chunks_mut((width * 3) as usize)
         .zip(map.par_chunks(width as usize))
         .for_each(|(row, mrow)| {
             for (px, e) in row.chunks_exact_mut(3).zip(mrow) {
                 let at = e.offset as usize * 3;
+                // Outside the source (the marker, or an image smaller than the calibration's).
                 let (Some(top), Some(bottom)) =
                     (raw.get(at..at + 6), raw.get(at + stride..at + stride + 6))
                 else {
                     continue;
                 };
                 let (ax, ay) = (e.fx as u32, e.fy as u32);
+                let (bx, by) = (FRAC_ONE - ax, FRAC_ONE - ay);
+                let (w00, w01, w10, w11) = (bx * by, ax * by, bx * ay, ax * ay);
                 for c in 0..3 {
-                    let t = top[c] as u32 * (FRAC_ONE - ax) + top[c + 3] as u32 * ax;
-                    let b = bottom[c] as u32 * (FRAC_ONE - ax) + bottom[c + 3] as u32 * ax;
-                    px[c] = ((t * (FRAC_ONE - ay) + b * ay + round) >> (2 * FRAC_BITS)) as u8;
+                    let v = top[c] as u32 * w00
+                        + top[c + 3] as u32 * w01
+                        + bottom[c] as u32 * w10
+                        + bottom[c + 3] as u32 * w11;
+                    px[c] = ((v + ROUND) >> SHIFT) as u8;
                 }
             }
         });

@@ -15,6 +15,12 @@ pub enum QualityFlag {
     AtImageBorder,
     /// Several regions were merged into one target (a leaf split its silhouette).
     Merged,
+    /// The box centre lay on a leaf or branch; the match point was moved onto the target.
+    OccludedCentreMoved,
+    /// The match's minimum or peak was not unique (ties, or a peak at the end of the search).
+    AmbiguousMatch,
+    /// No right-image box was given; it was inferred from the left box by correlation.
+    RightBoxInferred,
 }
 
 /// A target in the left camera's optical frame (x right, y down, z forward), metres.

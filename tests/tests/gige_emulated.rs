@@ -62,7 +62,8 @@ fn start(port: u16, extra: &[&str]) -> Emulated {
         addr,
         _turn: turn,
     };
-    let deadline = Instant::now() + Duration::from_secs(10);
+    // `--scene` renders the row before serving: seconds on a busy machine.
+    let deadline = Instant::now() + Duration::from_secs(30);
     while Instant::now() < deadline {
         if !gige::discover(addr, Duration::from_millis(100))
             .unwrap()
@@ -71,7 +72,7 @@ fn start(port: u16, extra: &[&str]) -> Emulated {
             return cam;
         }
     }
-    panic!("the emulated camera on {addr} did not answer discovery within 10 s");
+    panic!("the emulated camera on {addr} did not answer discovery within 30 s");
 }
 
 /// Runs an aravis tool to completion within 20 s; its stdout.
@@ -133,9 +134,10 @@ fn arv_tool_lists_it_and_reads_and_writes_its_features() {
     }
 }
 
-#[test]
-fn arv_camera_test_receives_frames() {
-    let _cam = start(3956, &["--width", "320", "--height", "240", "--fps", "30"]);
+/// The best one-second frame rate `arv-camera-test-0.8` reports from the camera started with
+/// `camera` options, run with `tool` options, within 15 s.
+fn arv_camera_test_rate(camera: &[&str], tool: &[&str]) -> (u32, Vec<String>) {
+    let _cam = start(3956, camera);
     // stdbuf: line-buffered stdout (it execs the tool, so killing the child kills the tool).
     let mut child = Command::new("stdbuf")
         .args([
@@ -145,6 +147,7 @@ fn arv_camera_test_receives_frames() {
             "127.0.0.1",
             "--no-packet-socket",
         ])
+        .args(tool)
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
@@ -160,7 +163,6 @@ fn arv_camera_test_receives_frames() {
     });
     let deadline = Instant::now() + Duration::from_secs(15);
     let mut seen = Vec::new();
-    // The best one-second rate it reports; the camera runs at 30 fps.
     let mut best = 0;
     while best < 25 && Instant::now() < deadline {
         let Ok(line) = rx.recv_timeout(Duration::from_millis(200)) else {
@@ -178,6 +180,34 @@ fn arv_camera_test_receives_frames() {
     }
     let _ = child.kill();
     let _ = child.wait();
+    (best, seen)
+}
+
+#[test]
+fn arv_camera_test_receives_frames() {
+    // The camera runs at 30 fps.
+    let (best, seen) =
+        arv_camera_test_rate(&["--width", "320", "--height", "240", "--fps", "30"], &[]);
+    assert!(best >= 10, "arv-camera-test-0.8 said:\n{}", seen.join("\n"));
+}
+
+#[test]
+fn arv_camera_test_receives_extended_ids_with_resends() {
+    // aravis switches GevGVSPExtendedIDMode on through our XML, then reads 64-bit block ids past
+    // 32 bits and asks for the dropped packets in the extended PACKETRESEND form.
+    let camera = [
+        "--width",
+        "320",
+        "--height",
+        "240",
+        "--fps",
+        "30",
+        "--first-block-id",
+        "4294967290",
+        "--loss",
+        "0.01",
+    ];
+    let (best, seen) = arv_camera_test_rate(&camera, &["--features", "GevGVSPExtendedIDMode=On"]);
     assert!(best >= 10, "arv-camera-test-0.8 said:\n{}", seen.join("\n"));
 }
 
@@ -345,4 +375,264 @@ fn malformed_commands_get_error_acks_and_the_heartbeat_expires() {
             .unwrap()
             .is_empty()
     );
+}
+
+/// Rows 0, h/2 and h-1 of a frame are the ramp (a cheap check, fast enough not to hold up reception).
+fn rows_are_test_pattern(data: &[u8], w: usize, h: usize) -> bool {
+    let k = usize::from(data[0]);
+    data.len() == w * h
+        && [0, h / 2, h - 1]
+            .iter()
+            .all(|&y| (0..w).all(|x| usize::from(data[y * w + x]) == (x + y + k) % 256))
+}
+
+/// Streams of tens of seconds take turns: two at once would measure the machine, not the client.
+static LONG_STREAM: Mutex<()> = Mutex::new(());
+
+/// 30 s of the MV-CA060-10GC's stream (3072x2048 BayerRG8 at 17 fps, about 860 Mbit/s) on loopback.
+fn thirty_seconds_of_mv_ca060(extra: &[&str]) -> (gige::StreamStats, f64) {
+    let _turn = LONG_STREAM.lock().unwrap_or_else(|p| p.into_inner());
+    let emu = start(
+        free_port(),
+        &[
+            &[
+                "--width",
+                "3072",
+                "--height",
+                "2048",
+                "--pixel-format",
+                "BayerRG8",
+                "--fps",
+                "17",
+            ][..],
+            extra,
+        ]
+        .concat(),
+    );
+    let mut cam = GigeCamera::open(emu.addr, true).unwrap();
+    let mut bad = Vec::new();
+    let started = Instant::now();
+    let stats = cam
+        .grab(30 * 17, Duration::from_secs(3), |f| {
+            assert_eq!(
+                (f.width, f.height, f.pixel_format),
+                (3072, 2048, 0x0108_0009)
+            );
+            if !rows_are_test_pattern(&f.data, 3072, 2048) {
+                bad.push(f.block_id);
+            }
+        })
+        .unwrap();
+    let seconds = started.elapsed().as_secs_f64();
+    assert!(bad.is_empty(), "frames {bad:?} are not the test pattern");
+    eprintln!("MV-CA060-10GC {extra:?}: {seconds:.1} s, {stats:?}");
+    (stats, seconds)
+}
+
+#[test]
+fn mv_ca060_streams_30_s_with_no_incomplete_frame() {
+    let (stats, seconds) = thirty_seconds_of_mv_ca060(&[]);
+    assert_eq!((stats.frames, stats.incomplete), (510, 0), "{stats:?}");
+    assert!(seconds >= 29.0, "510 frames at 17 fps in {seconds:.1} s");
+}
+
+#[test]
+fn mv_ca060_streams_30_s_with_2_percent_loss_and_no_incomplete_frame() {
+    let (stats, _) = thirty_seconds_of_mv_ca060(&["--loss", "0.02", "--seed", "5"]);
+    assert_eq!((stats.frames, stats.incomplete), (510, 0), "{stats:?}");
+    // 2 % of about 4,200 packets a frame are dropped at first sending and must come back as resends.
+    assert!(stats.resent_packets > 510 * 4200 / 100, "{stats:?}");
+}
+
+/// Block ids of `n` frames with extended ids `on` or off, from a camera whose first id is `first`.
+fn block_ids(first: u64, extended: bool, n: usize) -> (Vec<u64>, gige::StreamStats) {
+    let emu = start(
+        free_port(),
+        &[
+            "--width",
+            "64",
+            "--height",
+            "48",
+            "--fps",
+            "100",
+            "--loss",
+            "0.05",
+            "--first-block-id",
+            &first.to_string(),
+        ],
+    );
+    let mut cam = GigeCamera::open(emu.addr, true).unwrap();
+    cam.set_extended_ids(extended).unwrap();
+    let mut ids = Vec::new();
+    let stats = cam
+        .grab(n, Duration::from_secs(3), |f| {
+            assert!(is_test_pattern(&f.data, 64, 48));
+            ids.push(f.block_id);
+        })
+        .unwrap();
+    (ids, stats)
+}
+
+#[test]
+fn sixteen_bit_block_ids_wrap_from_ffff_to_1() {
+    let (ids, stats) = block_ids(0xFFF0, false, 40);
+    assert_eq!(stats.incomplete, 0, "{stats:?}");
+    let wrapped = ids.windows(2).filter(|w| w[1] < w[0]).count();
+    assert_eq!(wrapped, 1, "{ids:?}");
+    assert!(ids.contains(&0xFFFF) && ids.contains(&1) && !ids.contains(&0));
+    assert!(
+        stats.resent_packets > 0,
+        "loss was recovered by 16-bit resends"
+    );
+}
+
+#[test]
+fn extended_block_ids_go_past_32_bits() {
+    let first = (1u64 << 40) - 5;
+    let (ids, stats) = block_ids(first, true, 40);
+    assert_eq!(stats.incomplete, 0, "{stats:?}");
+    assert_eq!(ids, (first..first + 40).collect::<Vec<_>>());
+    assert!(
+        stats.resent_packets > 0,
+        "loss was recovered by extended resends"
+    );
+}
+
+#[test]
+fn a_lost_camera_is_reported_and_reconnected_when_it_answers_again() {
+    use drivers::camera::gige::Session;
+    let port = free_port();
+    let args = ["--width", "64", "--height", "48", "--fps", "50"];
+    let emu = start(port, &args);
+    let mut s = Session::open(emu.addr, true, &[], false, Instant::now()).unwrap();
+    for _ in 0..5 {
+        let f = s.next_frame(Duration::from_secs(2)).unwrap();
+        assert!(is_test_pattern(&f.data, 64, 48));
+        s.recycle(f);
+    }
+    drop(emu); // the camera goes away (killed)
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let lost = loop {
+        assert!(Instant::now() < deadline, "the loss was never reported");
+        match s.next_frame(Duration::from_millis(500)) {
+            Ok(f) => s.recycle(f),
+            Err(GigeError::Lost(m)) => break m,
+            Err(_) => {} // a timeout before the heartbeat noticed
+        }
+    };
+    assert!(!s.is_connected(), "{lost}");
+    assert!(
+        matches!(
+            s.next_frame(Duration::from_millis(100)),
+            Err(GigeError::Lost(_))
+        ),
+        "reported connected while the camera is away"
+    );
+    let _emu = start(port, &args); // it answers again, on the same address
+    let deadline = Instant::now() + Duration::from_secs(15);
+    let f = loop {
+        assert!(Instant::now() < deadline, "never reconnected");
+        match s.next_frame(Duration::from_millis(500)) {
+            Ok(f) => break f,
+            Err(_) => std::thread::sleep(Duration::from_millis(100)),
+        }
+    };
+    assert!(is_test_pattern(&f.data, 64, 48));
+    assert_eq!(s.reconnects(), 1);
+    assert!(s.is_connected());
+}
+
+#[test]
+fn a_stereo_pair_of_emulated_cameras_triggers_together_and_pairs_by_timestamp() {
+    use drivers::camera::gige::GigeStereo;
+    use drivers::camera::{StereoCalibration, StereoCamera};
+    let args = ["--width", "64", "--height", "48"];
+    let (l, r) = (start(free_port(), &args), start(free_port(), &args));
+    let tolerance = 0.010;
+    let mut rig = GigeStereo::open(
+        l.addr,
+        r.addr,
+        &[],
+        StereoCalibration::zed2_hd(),
+        tolerance,
+        Duration::from_secs(2),
+    )
+    .unwrap();
+    let mut last = f64::NEG_INFINITY;
+    for n in 0..20u8 {
+        let p = rig.next_pair().unwrap();
+        assert_eq!(p.left.dimensions(), (64, 48));
+        assert_eq!(p.right.dimensions(), (64, 48));
+        // The emulated camera's ramp starts at its frame number: both cameras saw the same trigger.
+        assert_eq!(p.left.get_pixel(0, 0).0, [n; 3]);
+        assert_eq!(p.right.get_pixel(0, 0).0, [n; 3]);
+        assert!((p.left_stamp_s - p.right_stamp_s).abs() <= tolerance);
+        assert!(p.left_stamp_s > last, "stamps go forward");
+        last = p.left_stamp_s;
+        assert_eq!(p.calibration_id, rig.calibration().id);
+    }
+    assert_eq!(rig.unpaired(), 0);
+    let (ls, rs) = rig.sessions();
+    assert_eq!((ls.stats().frames, rs.stats().frames), (20, 20));
+}
+
+#[test]
+fn scene_streams_the_render_of_the_virtual_row_as_firmware_stub_render_writes_it() {
+    let dir = std::env::temp_dir().join(format!("harvester-gige-scene-{}", std::process::id()));
+    let status = Command::new(stub::binary())
+        .args(["render", "--crop", "tomato", "--seed", "7", "--out"])
+        .arg(&dir)
+        .stdout(Stdio::null())
+        .status()
+        .expect("run firmware_stub render");
+    assert!(status.success());
+    for side in ["left", "right"] {
+        let png = image::open(dir.join(format!("{side}.png")))
+            .unwrap()
+            .to_rgb8();
+        let emu = start(
+            free_port(),
+            &[
+                "--width",
+                "1280",
+                "--height",
+                "720",
+                "--pixel-format",
+                "RGB8",
+                "--scene",
+                "tomato",
+                "--scene-seed",
+                "7",
+                "--scene-side",
+                side,
+            ],
+        );
+        let mut cam = GigeCamera::open(emu.addr, true).unwrap();
+        let mut frames = Vec::new();
+        cam.grab(2, Duration::from_secs(3), |f| frames.push(f.data.clone()))
+            .unwrap();
+        assert_eq!(frames.len(), 2);
+        for f in &frames {
+            assert!(f == png.as_raw(), "the {side} frame is not {side}.png");
+        }
+        // A Bayer window of the same render: each pixel its own colour of the RGB image.
+        cam.set_int("Width", 640).unwrap();
+        cam.set_int("OffsetX", 100).unwrap();
+        cam.set_enum("PixelFormat", "BayerRG8").unwrap();
+        let mut bayer = Vec::new();
+        cam.grab(1, Duration::from_secs(3), |f| bayer = f.data.clone())
+            .unwrap();
+        let ok = (0..720).all(|y| {
+            (0..640).all(|x| {
+                let c = match (x % 2, y % 2) {
+                    (0, 0) => 0,
+                    (1, 1) => 2,
+                    _ => 1,
+                };
+                bayer[y * 640 + x] == png.get_pixel(100 + x as u32, y as u32).0[c]
+            })
+        });
+        assert!(ok, "the BayerRG8 window is not the {side} render's mosaic");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }

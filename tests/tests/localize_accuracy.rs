@@ -8,7 +8,7 @@ use drivers::crop::Crop;
 use firmware_stub::render::{RenderOptions, StereoRenderer};
 use firmware_stub::world::{RowConfig, World};
 use perception::localize::RectifiedPair;
-use perception::{Localizer, Rectification, RegionStereo};
+use perception::{Rectification, RegionStereo, SceneLocalizer};
 
 #[test]
 fn every_crop_is_localised_within_the_error_budget() {

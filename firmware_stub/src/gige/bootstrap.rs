@@ -49,6 +49,8 @@ pub enum Effect {
     Stop,
     Trigger,
     TestPacket,
+    /// Timestamp Control's latch bit: copy the clock into the latched registers.
+    LatchTimestamp,
 }
 
 /// The camera's start-up geometry and identity.
@@ -199,6 +201,17 @@ impl Memory {
         f32::from_bits(self.value(addr))
     }
 
+    /// Stores a latched timestamp (ticks of the 1 GHz clock) in the Timestamp Value registers.
+    pub fn latch_timestamp(&mut self, ticks: u64) {
+        self.put(reg::TIMESTAMP_LATCHED_HIGH, (ticks >> 32) as u32);
+        self.put(reg::TIMESTAMP_LATCHED_LOW, ticks as u32);
+    }
+
+    /// Whether the host turned extended (64-bit) block ids on.
+    pub fn extended_ids(&self) -> bool {
+        self.value(reg::GVSP_CONFIG) & gvcp::GVSP_CONFIG_64BIT_ID != 0
+    }
+
     fn put(&mut self, addr: u32, v: u32) {
         if let Some(r) = self.region_mut(addr) {
             r.copy_from_slice(&v.to_be_bytes());
@@ -246,6 +259,14 @@ impl Memory {
         };
         let ok = match addr {
             reg::CCP | reg::HEARTBEAT_TIMEOUT | reg::GVCP_CONFIG => true,
+            reg::GVSP_CONFIG => v & !gvcp::GVSP_CONFIG_64BIT_ID == 0,
+            reg::TIMESTAMP_CONTROL => {
+                return Ok(if v & gvcp::TIMESTAMP_LATCH != 0 {
+                    Effect::LatchTimestamp
+                } else {
+                    Effect::None
+                });
+            }
             reg::SCP0_HOST_PORT | reg::SCP0_PACKET_DELAY | reg::SCP0_DEST_ADDR => true,
             reg::SCP0_PACKET_SIZE => {
                 let size = v & 0xFFFF;

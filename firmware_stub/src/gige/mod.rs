@@ -7,10 +7,12 @@
 //!   heartbeat, PACKETRESEND;
 //! - [`stream`]: GVSP stream channel 0 (spec chapters 24, 25): free-running or software-triggered
 //!   acquisition, pacing, `--loss`, the resend history;
-//! - [`pattern`]: pixel formats and the test pattern.
+//! - [`pattern`]: pixel formats and the test pattern;
+//! - [`scene`]: `--scene`, renders of the virtual crop row instead of the test pattern.
 
 pub mod bootstrap;
 pub mod pattern;
+pub mod scene;
 pub mod server;
 pub mod stream;
 pub mod xml;
@@ -49,6 +51,20 @@ pub struct GigeCameraArgs {
     /// Seed of the loss.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Id of the first block streamed (to reach the 16-bit wrap-around, or ids past 32 bits with
+    /// extended ids, in a short test).
+    #[arg(long, default_value_t = 1)]
+    pub first_block_id: u64,
+    /// Stream a render of the virtual row of this crop (tomato, sugarcane, goji, camellia) instead
+    /// of the test pattern.
+    #[arg(long)]
+    pub scene: Option<drivers::crop::Crop>,
+    /// Seed of the rendered row.
+    #[arg(long, default_value_t = 7)]
+    pub scene_seed: u64,
+    /// Which camera of the ZED 2 pair the render is seen by.
+    #[arg(long, value_enum, default_value_t = scene::Side::Left)]
+    pub scene_side: scene::Side,
     /// Model name in the bootstrap and the XML.
     #[arg(long, default_value = "Harvester-GigE-Emulated")]
     pub model: String,
@@ -94,13 +110,23 @@ pub fn serve(args: GigeCameraArgs) -> anyhow::Result<()> {
         format: args.pixel_format,
         fps: args.fps,
     };
-    let shared = Arc::new(Mutex::new(stream::Shared::new(Memory::new(&id))));
+    let mut state = stream::Shared::new(Memory::new(&id));
+    if let Some(crop) = args.scene {
+        state.scene = Some(scene::Scene::render(
+            crop,
+            args.scene_seed,
+            args.scene_side,
+            args.width,
+            args.height,
+        )?);
+    }
+    let shared = Arc::new(Mutex::new(state));
     let stop = Arc::new(AtomicBool::new(false));
     let streamer = {
         let (shared, stop) = (Arc::clone(&shared), Arc::clone(&stop));
         let sock = stream_socket.try_clone()?;
-        let (loss, seed) = (args.loss, args.seed);
-        std::thread::spawn(move || stream::run(shared, sock, loss, seed, stop))
+        let (loss, seed, first) = (args.loss, args.seed, args.first_block_id);
+        std::thread::spawn(move || stream::run(shared, sock, loss, seed, first, stop))
     };
     eprintln!(
         "gige-camera: {} {}x{} {} at {} fps on {gvcp_addr}",

@@ -111,7 +111,15 @@ impl<'a> Server<'a> {
             code::DISCOVERY_CMD => Ok(lock(self.shared).mem.discovery_payload().to_vec()),
             code::PACKETRESEND_CMD => {
                 if let Ok((0, block, first, last)) = gvcp::parse_resend(cmd.flags, cmd.payload) {
-                    stream::resend(self.shared, &self.stream_socket, block, first, last);
+                    let extended = cmd.flags & gvcp::FLAG_EXTENDED_ID != 0;
+                    stream::resend(
+                        self.shared,
+                        &self.stream_socket,
+                        block,
+                        extended,
+                        first,
+                        last,
+                    );
                 }
                 return None; // no acknowledge (spec 16.7)
             }
@@ -249,6 +257,11 @@ impl<'a> Server<'a> {
                 }
             }
             Effect::TestPacket => stream::test_packet(self.shared, &self.stream_socket),
+            Effect::LatchTimestamp => {
+                let mut s = lock(self.shared);
+                let now = s.timestamp();
+                s.mem.latch_timestamp(now);
+            }
         }
     }
 }

@@ -7,6 +7,7 @@
 
 use super::bootstrap::{Memory, feat};
 use super::pattern::{self, Format};
+use super::scene::Scene;
 use drivers::camera::gige::gvcp::reg;
 use drivers::camera::gige::gvsp::{self, Content, ImageLeader};
 use std::collections::VecDeque;
@@ -22,8 +23,9 @@ const HISTORY_TIME: Duration = Duration::from_secs(1);
 const HISTORY_BYTES: usize = 256 << 20;
 /// Packets sent between two pacing checks.
 const PACING_CHUNK: usize = 16;
-/// Share of a frame period its packets are spread over (keeps the host's socket buffer from filling).
-const PACING_SHARE: f64 = 0.6;
+/// Share of a frame period its packets are spread over: most of it, as a camera whose frame rate is
+/// bounded by its link (the MV-CA060-10GC's 17 fps fill about 86 % of gigabit Ethernet).
+const PACING_SHARE: f64 = 0.85;
 
 /// Acquisition state, shared by the GVCP server and the stream thread.
 pub struct Shared {
@@ -31,6 +33,10 @@ pub struct Shared {
     pub acquiring: bool,
     pub triggers: u32,
     history: VecDeque<Arc<SentFrame>>,
+    /// Time zero of the camera's clock (1 GHz ticks, TIMESTAMP_FREQ), for leaders and the latch.
+    epoch: Instant,
+    /// `--scene`: what the sensor sees, streamed instead of the test pattern.
+    pub scene: Option<Scene>,
 }
 
 impl Shared {
@@ -40,7 +46,14 @@ impl Shared {
             acquiring: false,
             triggers: 0,
             history: VecDeque::new(),
+            epoch: Instant::now(),
+            scene: None,
         }
+    }
+
+    /// The camera's clock now, in ticks (nanoseconds).
+    pub fn timestamp(&self) -> u64 {
+        self.epoch.elapsed().as_nanos() as u64
     }
 
     /// Where stream channel 0 sends, if it is open (a zero port closes it, spec 28.x SCP).
@@ -65,6 +78,7 @@ pub fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
 /// One frame as sent, for resends.
 struct SentFrame {
     block_id: u64,
+    extended: bool,
     leader: ImageLeader,
     data: Vec<u8>,
     data_size: usize,
@@ -85,7 +99,7 @@ impl SentFrame {
             p if p == last => Content::Trailer,
             _ => Content::Payload,
         };
-        gvsp::write_header(out, self.block_id, false, pid as u32, content);
+        gvsp::write_header(out, self.block_id, self.extended, pid as u32, content);
         match content {
             Content::Leader => gvsp::write_image_leader(out, &self.leader),
             Content::Trailer => gvsp::write_image_trailer(out, self.leader.height),
@@ -98,14 +112,25 @@ impl SentFrame {
     }
 }
 
-/// Answers PACKETRESEND_CMD: sends packets `first..=last` of block `block` again, if still held. A block
-/// no longer held is not answered (spec 16.7 allows the device to give up).
-pub fn resend(shared: &Mutex<Shared>, socket: &UdpSocket, block: u64, first: u32, last: u32) {
+/// Answers PACKETRESEND_CMD: sends packets `first..=last` of block `block` (a 16-bit id unless
+/// `extended`) again, if still held. A block no longer held is not answered (spec 16.7 allows the
+/// device to give up).
+pub fn resend(
+    shared: &Mutex<Shared>,
+    socket: &UdpSocket,
+    block: u64,
+    extended: bool,
+    first: u32,
+    last: u32,
+) {
     let frame = {
         let s = lock(shared);
         s.history
             .iter()
-            .find(|f| f.block_id & 0xFFFF == block & 0xFFFF)
+            .find(|f| {
+                f.extended == extended
+                    && (f.block_id == block || !extended && f.block_id & 0xFFFF == block & 0xFFFF)
+            })
             .cloned()
     };
     let Some(f) = frame else { return };
@@ -149,20 +174,32 @@ impl Loss {
     }
 }
 
-/// The stream thread: free-running at AcquisitionFrameRate, or one frame per TriggerSoftware.
+/// The block id after `id`: 16-bit ids wrap from 0xFFFF to 1, 64-bit ones skip 0 (spec 24.2: block
+/// id 0 is not used).
+fn next_block_id(id: u64, extended: bool) -> u64 {
+    if extended {
+        id.wrapping_add(1).max(1)
+    } else {
+        id % 0xFFFF + 1
+    }
+}
+
+/// The stream thread: free-running at AcquisitionFrameRate, or one frame per TriggerSoftware. The
+/// first block sent has id `first_block_id` (so that tests reach wrap-arounds quickly).
 pub fn run(
     shared: Arc<Mutex<Shared>>,
     socket: UdpSocket,
     loss: f64,
     seed: u64,
+    first_block_id: u64,
     stop: Arc<AtomicBool>,
 ) {
-    let start = Instant::now();
     let mut loss = Loss {
         rate: loss,
         state: seed,
     };
-    let mut block_id: u64 = 0;
+    // The id before the first one, so that the first increment yields `first_block_id`.
+    let mut block_id: Option<u64> = None;
     let mut frame_no: u64 = 0;
     let mut due: Option<Instant> = None;
     let mut out = Vec::new();
@@ -203,14 +240,14 @@ pub fn run(
                     if s.mem.value(feat::ACQUISITION_MODE) == 1 {
                         s.acquiring = false; // SingleFrame
                     }
-                    block_id = if block_id >= 0xFFFF { 1 } else { block_id + 1 };
-                    Some(make_frame(
-                        &mut s,
-                        block_id,
-                        frame_no,
-                        dest,
-                        start.elapsed(),
-                    ))
+                    let extended = s.mem.extended_ids();
+                    let id = match block_id {
+                        None if extended => first_block_id.max(1),
+                        None => (first_block_id.max(1) - 1) % 0xFFFF + 1,
+                        Some(id) => next_block_id(id, extended),
+                    };
+                    block_id = Some(id);
+                    Some(make_frame(&mut s, id, extended, frame_no, dest))
                 }
                 _ => None,
             };
@@ -234,10 +271,11 @@ pub fn run(
 fn make_frame(
     s: &mut Shared,
     block_id: u64,
+    extended: bool,
     frame_no: u64,
     dest: SocketAddr,
-    t: Duration,
 ) -> Arc<SentFrame> {
+    let timestamp = s.timestamp();
     let format = Format::from_pfnc(s.mem.value(feat::PIXEL_FORMAT)).unwrap_or(Format::Mono8);
     let (w, h) = (s.mem.value(feat::WIDTH), s.mem.value(feat::HEIGHT));
     let mut data = Vec::new();
@@ -253,12 +291,20 @@ fn make_frame(
             data = Arc::try_unwrap(old).map(|f| f.data).unwrap_or_default();
         }
     }
-    pattern::render(&mut data, format, w as usize, h as usize, frame_no);
+    match &s.scene {
+        Some(scene) => {
+            let (ox, oy) = (s.mem.value(feat::OFFSET_X), s.mem.value(feat::OFFSET_Y));
+            let window = (ox as usize, oy as usize, w as usize, h as usize);
+            scene.frame(&mut data, format, window);
+        }
+        None => pattern::render(&mut data, format, w as usize, h as usize, frame_no),
+    }
     let f = Arc::new(SentFrame {
         block_id,
+        extended,
         leader: ImageLeader {
             payload_type: gvsp::PAYLOAD_IMAGE,
-            timestamp: t.as_nanos() as u64,
+            timestamp,
             pixel_format: format.pfnc(),
             width: w,
             height: h,
@@ -301,6 +347,7 @@ mod tests {
     fn packets_cover_the_frame_and_parse() {
         let f = SentFrame {
             block_id: 9,
+            extended: false,
             leader: ImageLeader {
                 payload_type: gvsp::PAYLOAD_IMAGE,
                 timestamp: 1,
@@ -327,6 +374,14 @@ mod tests {
             }
         }
         assert_eq!(data, f.data);
+    }
+
+    #[test]
+    fn block_ids_wrap_and_skip_zero() {
+        assert_eq!(next_block_id(0xFFFE, false), 0xFFFF);
+        assert_eq!(next_block_id(0xFFFF, false), 1);
+        assert_eq!(next_block_id(0xFFFF, true), 0x1_0000);
+        assert_eq!(next_block_id(u64::MAX, true), 1);
     }
 
     #[test]

@@ -59,7 +59,7 @@ fn command(name: &str, value: &str) -> String {
     )
 }
 
-const FEATURES: [&str; 20] = [
+const FEATURES: [&str; 21] = [
     "Width",
     "Height",
     "OffsetX",
@@ -80,6 +80,7 @@ const FEATURES: [&str; 20] = [
     "Gain",
     "GevSCPSPacketSize",
     "TLParamsLocked",
+    "GevGVSPExtendedIDMode",
 ];
 
 /// The XML text for a sensor of `sensor_w` x `sensor_h` pixels.
@@ -166,6 +167,18 @@ pub fn document(model: &str, sensor_w: u32, sensor_h: u32) -> String {
         "TriggerSource",
         "TriggerSourceReg",
         &[("Software", 0)],
+    ));
+    s.push_str(&enumeration(
+        "GevGVSPExtendedIDMode",
+        "GevGVSPExtendedIDModeReg",
+        &[("Off", 0), ("On", 1)],
+    ));
+    // GVSP Configuration bit 1 (MSB-0), spec 28.x.
+    s.push_str(&format!(
+        "<MaskedIntReg Name=\"GevGVSPExtendedIDModeReg\"><Address>0x{:x}</Address><Length>4</Length>\
+         <AccessMode>RW</AccessMode><pPort>Device</pPort><Bit>1</Bit><Sign>Unsigned</Sign>\
+         <Endianess>BigEndian</Endianess></MaskedIntReg>\n",
+        reg::GVSP_CONFIG
     ));
     s.push_str(&command("AcquisitionStart", "AcquisitionStartReg"));
     s.push_str(&command("AcquisitionStop", "AcquisitionStopReg"));

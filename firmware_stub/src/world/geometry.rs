@@ -137,6 +137,8 @@ pub(crate) enum Shape {
         point: V3,
         normal: V3,
     },
+    /// A calibration chessboard's rectangle.
+    Board(super::board::Rectangle),
 }
 
 /// Both roots (smaller first) of `t^2 + 2 b t + c = 0`, if real.
@@ -225,6 +227,7 @@ impl Shape {
                 let t = dot(sub(*point, o), *normal) / denom;
                 within(t, t_max).then_some(t)
             }
+            Shape::Board(rect) => rect.intersect(o, d, t_max),
         }
     }
 
@@ -251,6 +254,7 @@ impl Shape {
             }
             Shape::Ellipse(el) => el.normal,
             Shape::Plane { normal, .. } => *normal,
+            Shape::Board(rect) => rect.normal(),
         }
     }
 
@@ -265,6 +269,7 @@ impl Shape {
             }
             Shape::Ellipse(el) => Some((el.centre, el.a.max(el.b))),
             Shape::Plane { .. } => None,
+            Shape::Board(rect) => Some(rect.bound()),
         }
     }
 
@@ -278,7 +283,7 @@ impl Shape {
                 let (h, rho2) = cy.local(p);
                 (0.0..=cy.length).contains(&h) && rho2 <= cy.radius * cy.radius
             }
-            Shape::Ellipse(_) => false,
+            Shape::Ellipse(_) | Shape::Board(_) => false,
             Shape::Plane { point, normal } => dot(sub(p, *point), *normal) < 0.0,
         }
     }

@@ -6,6 +6,7 @@
 //! from there (see [`RowConfig`]).
 
 mod background;
+mod board;
 mod crops;
 mod geometry;
 mod layout;
@@ -18,6 +19,7 @@ mod sugarcane;
 mod tests;
 mod texture;
 
+pub use board::Chessboard;
 pub(crate) use scene::Object;
 
 use crops::{Built, Fruit, Planting};

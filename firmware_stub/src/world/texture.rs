@@ -136,6 +136,8 @@ pub(crate) enum Pattern {
     Leaf {
         midrib: f64,
     },
+    /// A calibration chessboard, in the board's own coordinates.
+    Checker(super::board::Chessboard),
 }
 
 #[derive(Clone, Debug)]
@@ -191,6 +193,7 @@ impl Material {
                 scale(self.albedo, MIDRIB_SHADE)
             }
             Pattern::Leaf { .. } => self.albedo,
+            Pattern::Checker(board) => scale(self.albedo, board.albedo(local[0], local[1])),
         };
         scale(base, shade)
     }

@@ -2,8 +2,9 @@
 //!
 //! 1. Candidates: the saddle response `Ixy^2 - Ixx Iyy` of the Hessian of the Gaussian-blurred image
 //!    (positive only at saddle points), kept where it is a local maximum, and only where a circle
-//!    around it reads dark, bright, dark, bright (four sign changes), which rejects edges, blobs and
-//!    the L-shaped corners on the board's border.
+//!    around it reads dark, bright, dark, bright (four sign changes) with opposite points alike
+//!    (point symmetry), which rejects edges, blobs, the L-shaped corners on the board's border and
+//!    the junctions of a narrow margin with the board's dark edge.
 //! 2. Grid: from a seed and its two nearest non-collinear neighbours, the grid grows node by node,
 //!    predicting each neighbour from the local step vectors (so perspective is followed), until no
 //!    candidate fits. A grid of exactly `cols x rows` nodes is the board.
@@ -176,7 +177,8 @@ fn candidates(g: &GrayF) -> Vec<Point2<f64>> {
     found.into_iter().map(|(_, p)| p).collect()
 }
 
-/// Four alternations of dark and bright on circles of radius 4 and 6 around `(x, y)`.
+/// Four alternations of dark and bright, point-symmetric, on circles of radius 4 and 6 around
+/// `(x, y)`.
 fn is_x_corner(g: &GrayF, x: f64, y: f64) -> bool {
     [4.0, 6.0].iter().all(|&r| {
         let n = 32;
@@ -195,18 +197,31 @@ fn is_x_corner(g: &GrayF, x: f64, y: f64) -> bool {
         }
         let mid = 0.5 * (lo + hi);
         let band = 0.15 * (hi - lo);
+        let class = |v: f64| {
+            if v > mid + band {
+                1i8
+            } else if v < mid - band {
+                -1
+            } else {
+                0
+            }
+        };
+        // An X-corner is point-symmetric (both board edges pass straight through it): opposite
+        // samples read the same. The junctions on a board's border, where the white margin is narrow
+        // and the board's dark edge shows beyond it, have four alternations too, but a whole
+        // quadrant breaks the symmetry. A few mismatches allow for the integer centre.
+        let mismatched = (0..n / 2)
+            .filter(|&i| class(ring[i]) * class(ring[i + n / 2]) < 0)
+            .count();
+        if mismatched > n / 8 {
+            return false;
+        }
         // Hysteresis: a side changes only when the sample clears the band.
         let mut side = 0i8;
         let mut first = 0i8;
         let mut changes = 0;
         for v in ring.iter().chain(ring.iter()) {
-            let s = if *v > mid + band {
-                1
-            } else if *v < mid - band {
-                -1
-            } else {
-                0
-            };
+            let s = class(*v);
             if s != 0 && s != side {
                 if side != 0 {
                     changes += 1;

@@ -48,6 +48,27 @@ pub fn calibrate_stereo(
     board: Board,
     square: f64,
 ) -> Result<StereoSession, CalibError> {
+    calibrate_stereo_with_progress(left, right, board, square, &|_| {})
+}
+
+/// What [`calibrate_stereo_with_progress`] reports as it goes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Progress {
+    /// One more pair searched for the board (called from the detection threads, in any order).
+    PairDetected,
+    /// Detection is over; the calibration itself (a few seconds) starts.
+    Calibrating,
+}
+
+/// [`calibrate_stereo`], telling `progress` about each pair detected and when the optimisation
+/// starts (for a progress bar; detection takes most of the time).
+pub fn calibrate_stereo_with_progress(
+    left: &[PathBuf],
+    right: &[PathBuf],
+    board: Board,
+    square: f64,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<StereoSession, CalibError> {
     if left.len() != right.len() {
         return Err(CalibError::Degenerate(format!(
             "{} left images but {} right images: they must pair up",
@@ -58,7 +79,11 @@ pub fn calibrate_stereo(
     let found: Vec<(Detection, Detection)> = left
         .par_iter()
         .zip(right)
-        .map(|(l, r)| (detect(l, board), detect(r, board)))
+        .map(|(l, r)| {
+            let found = (detect(l, board), detect(r, board));
+            progress(Progress::PairDetected);
+            found
+        })
         .collect();
     let (mut lv, mut rv, mut used, mut rejected) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut sizes: Option<((u32, u32), (u32, u32))> = None;
@@ -122,7 +147,19 @@ pub fn calibrate_stereo(
             detail,
         });
     };
-    let result = stereo::calibrate(&board_points(board, square), &lv, &rv, sl, sr)?;
+    progress(Progress::Calibrating);
+    let result =
+        stereo::calibrate(&board_points(board, square), &lv, &rv, sl, sr).map_err(|e| match e {
+            CalibError::Degenerate(why) => CalibError::Degenerate(format!(
+                "{why} (the {} pairs from {} / {} to {} / {})",
+                used.len(),
+                used[0].0.display(),
+                used[0].1.display(),
+                used[used.len() - 1].0.display(),
+                used[used.len() - 1].1.display()
+            )),
+            e => e,
+        })?;
     let mut sorted = result.per_view_rms.clone();
     sorted.sort_by(f64::total_cmp);
     let median = sorted[sorted.len() / 2];

@@ -149,6 +149,29 @@ fn pose_from_h(k_inv: &Matrix3<f64>, h: &Matrix3<f64>) -> Isometry3<f64> {
     )
 }
 
+/// Below this largest tilt of the board against the image plane, over all views, the focal length
+/// is not determined: with every board parallel to the image, the homographies are similarities and
+/// Zhang's constraints (section 3.1) leave the scale free, so noise picks a focal length (and the
+/// closed form may still come out positive). OpenCV returns such a value; we refuse.
+const MIN_TILT_DEG: f64 = 5.0;
+
+/// Refuses views that are all nearly parallel to the image plane (see [`MIN_TILT_DEG`]).
+fn check_tilts(poses: &[Isometry3<f64>]) -> Result<(), CalibError> {
+    let tilt = |p: &Isometry3<f64>| {
+        let n = p.rotation * Vector3::z();
+        n.z.abs().min(1.0).acos().to_degrees()
+    };
+    let largest = poses.iter().map(tilt).fold(0.0, f64::max);
+    if largest < MIN_TILT_DEG {
+        return Err(CalibError::Degenerate(format!(
+            "the board is nearly parallel to the image in every view (largest tilt {largest:.1} \
+             degrees, at least {MIN_TILT_DEG} needed): the focal lengths are not determined; tilt \
+             the board by 20-45 degrees in different directions"
+        )));
+    }
+    Ok(())
+}
+
 /// Per-view RMS of `sum |e|^2` over that view's corners.
 fn view_rms(
     k: &Intrinsics,
@@ -229,6 +252,7 @@ pub fn calibrate(
     let poses: Vec<Isometry3<f64>> = (0..views.len())
         .map(|v| vec_to_pose(&sol.x.as_slice()[9 + 6 * v..15 + 6 * v]))
         .collect();
+    check_tilts(&poses)?;
     let (mut total, mut per_view_rms) = (0.0, Vec::new());
     for (pose, img) in poses.iter().zip(views) {
         let (ss, rms) = view_rms(&intrinsics, pose, board, img);
@@ -303,5 +327,24 @@ mod tests {
         let (board, views) = views(&k, &[[0.0, 0.0, 0.0], [0.0, 0.0, 0.3], [0.0, 0.0, -0.4]]);
         let err = calibrate(&board, &views, 640, 480).unwrap_err();
         assert!(matches!(err, CalibError::Degenerate(_)), "{err}");
+        // With detection noise (0.1 px, deterministic) and tilts of at most 4 degrees the closed
+        // form comes out positive; the tilt check still refuses rather than guess a focal length.
+        let small = [
+            [0.06, 0.0, 0.0],
+            [0.0, -0.06, 0.3],
+            [-0.04, 0.05, -0.4],
+            [0.03, 0.03, 1.0],
+        ];
+        let (board, mut noisy) = self::views(&k, &small);
+        for (i, p) in noisy.iter_mut().flatten().enumerate() {
+            let i = i as f64;
+            p.x += 0.1 * (i * 12.9898).sin();
+            p.y += 0.1 * (i * 78.233).cos();
+        }
+        let err = calibrate(&board, &noisy, 640, 480).unwrap_err();
+        assert!(
+            matches!(&err, CalibError::Degenerate(m) if m.contains("largest tilt")),
+            "{err}"
+        );
     }
 }

@@ -111,6 +111,21 @@ impl GigeCamera {
         }
     }
 
+    /// Turns extended (64-bit) block ids on or off (GigE Vision 2.0 GVSP Configuration register,
+    /// through SFNC's `GevGVSPExtendedIDMode` where the XML has it). The receiver reads either form.
+    pub fn set_extended_ids(&mut self, on: bool) -> Result<()> {
+        if self.nodes.has("GevGVSPExtendedIDMode") {
+            return self.set_enum("GevGVSPExtendedIDMode", if on { "On" } else { "Off" });
+        }
+        let v = self.control.read_reg(reg::GVSP_CONFIG)?;
+        let v = if on {
+            v | gvcp::GVSP_CONFIG_64BIT_ID
+        } else {
+            v & !gvcp::GVSP_CONFIG_64BIT_ID
+        };
+        self.control.write_reg(reg::GVSP_CONFIG, v)
+    }
+
     /// Sets up stream channel 0 towards a new local socket and starts continuous acquisition.
     pub fn start_stream(&mut self) -> Result<StreamReceiver> {
         let local_ip: IpAddr = self.control.local_addr()?.ip();

@@ -5,8 +5,9 @@
 //! (spec 16.9) extends the wait by the time it announces without counting as a retry. Privilege
 //! (CCP register, spec 28.x) is taken on [`ControlChannel::take_control`] and kept by a heartbeat thread
 //! that reads the CCP at a third of the camera's heartbeat timeout (spec 15.4); it is released on drop.
+//! A heartbeat that gets no answer marks the camera lost ([`ControlChannel::is_lost`]) until one does.
 
-use super::gvcp::{self, ccp, code, reg, status};
+use super::gvcp::{self, AckOutcome, ccp, code, reg, status};
 use super::{GigeError, Result};
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -72,32 +73,15 @@ impl Link {
                     Err(e) if is_timeout(&e) => break,
                     Err(e) => return Err(e.into()),
                 };
-                let Ok(ack) = gvcp::parse_ack(&self.buf[..n]) else {
-                    continue;
-                };
-                if ack.ack_id != id {
-                    continue; // a late ack of an earlier try
+                match gvcp::interpret_ack(&self.buf[..n], id, name, answer) {
+                    AckOutcome::Ignore => {}
+                    AckOutcome::Pending(ms) => {
+                        deadline = Instant::now()
+                            + Duration::from_millis(u64::from(ms))
+                            + self.timing.timeout;
+                    }
+                    AckOutcome::Done(r) => return r.map(<[u8]>::to_vec),
                 }
-                if ack.answer == code::PENDING_ACK && ack.payload.len() >= 4 {
-                    let ms = gvcp::be16(ack.payload, 2);
-                    deadline =
-                        Instant::now() + Duration::from_millis(u64::from(ms)) + self.timing.timeout;
-                    continue;
-                }
-                if ack.status != status::SUCCESS {
-                    return Err(GigeError::Status {
-                        command: name,
-                        status: ack.status,
-                        name: status::name(ack.status),
-                    });
-                }
-                if ack.answer != answer {
-                    return Err(GigeError::Malformed(format!(
-                        "{name}: answer 0x{:04x}, expected 0x{answer:04x}",
-                        ack.answer
-                    )));
-                }
-                return Ok(ack.payload.to_vec());
             }
         }
         Err(GigeError::NoAnswer(self.peer, self.timing.retries))
@@ -122,6 +106,7 @@ pub struct ControlChannel {
     link: Arc<Mutex<Link>>,
     peer: SocketAddr,
     heartbeat: Option<(Arc<AtomicBool>, JoinHandle<()>)>,
+    lost: Arc<AtomicBool>,
 }
 
 impl ControlChannel {
@@ -147,6 +132,7 @@ impl ControlChannel {
             })),
             peer,
             heartbeat: None,
+            lost: Arc::new(AtomicBool::new(false)),
         })
     }
 
@@ -258,21 +244,36 @@ impl ControlChannel {
             .clamp(300, 60_000);
         let period = Duration::from_millis(u64::from(timeout_ms) / 3);
         let stop = Arc::new(AtomicBool::new(false));
-        let (link, flag) = (Arc::clone(&self.link), Arc::clone(&stop));
+        let (link, flag, lost) = (
+            Arc::clone(&self.link),
+            Arc::clone(&stop),
+            Arc::clone(&self.lost),
+        );
         let handle = std::thread::spawn(move || {
             let mut last = Instant::now();
             while !flag.load(Ordering::Relaxed) {
                 std::thread::sleep(Duration::from_millis(20));
                 if last.elapsed() >= period {
                     let mut l = link.lock().unwrap_or_else(|p| p.into_inner());
-                    // A lost heartbeat is retried at the next period; the camera's timeout is 3 periods.
-                    let _ = l.read_regs(&[reg::CCP]);
+                    // A heartbeat without answer (after the link's retries) means the camera is gone
+                    // or unreachable; one that is answered, that it is back. Our privilege may have
+                    // expired meanwhile: the CCP read says whether we still hold it.
+                    let held = l
+                        .read_regs(&[reg::CCP])
+                        .map(|v| v[0] & (ccp::EXCLUSIVE | ccp::CONTROL) != 0);
+                    lost.store(!matches!(held, Ok(true)), Ordering::Relaxed);
                     last = Instant::now();
                 }
             }
         });
         self.heartbeat = Some((stop, handle));
         Ok(())
+    }
+
+    /// Whether the last heartbeat went unanswered, or found our privilege gone (the camera restarted
+    /// or timed us out): the camera is lost to this channel and must be opened again.
+    pub fn is_lost(&self) -> bool {
+        self.lost.load(Ordering::Relaxed)
     }
 
     /// Stops the heartbeat and gives control back (writes 0 to the CCP).

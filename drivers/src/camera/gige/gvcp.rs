@@ -89,7 +89,13 @@ pub mod reg {
     pub const HEARTBEAT_TIMEOUT: u32 = 0x0938;
     pub const TIMESTAMP_FREQ_HIGH: u32 = 0x093C;
     pub const TIMESTAMP_FREQ_LOW: u32 = 0x0940;
+    /// Timestamp Control: write [`super::TIMESTAMP_LATCH`] to copy the clock into the latched value.
+    pub const TIMESTAMP_CONTROL: u32 = 0x0944;
+    pub const TIMESTAMP_LATCHED_HIGH: u32 = 0x0948;
+    pub const TIMESTAMP_LATCHED_LOW: u32 = 0x094C;
     pub const GVCP_CONFIG: u32 = 0x0954;
+    /// GVSP Configuration (GigE Vision 2.0): [`super::GVSP_CONFIG_64BIT_ID`] turns extended ids on.
+    pub const GVSP_CONFIG: u32 = 0x0960;
     pub const CCP: u32 = 0x0A00;
     pub const SCP0_HOST_PORT: u32 = 0x0D00;
     pub const SCP0_PACKET_SIZE: u32 = 0x0D04;
@@ -105,6 +111,11 @@ pub mod ccp {
 
 /// GVCP capability bit: PACKETRESEND_CMD supported (spec 28.x, bit 29 MSB-0).
 pub const CAP_PACKET_RESEND: u32 = 0x0000_0004;
+/// Timestamp Control bit 30 (MSB-0): latch the current timestamp (bit 31, 0x1, resets the clock).
+pub const TIMESTAMP_LATCH: u32 = 0x0000_0002;
+/// GVSP Configuration bit 1 (MSB-0): 64-bit block ids and 32-bit packet ids on the stream (the
+/// extended-id header, spec 24.2.2), what SFNC's `GevGVSPExtendedIDMode` switches.
+pub const GVSP_CONFIG_64BIT_ID: u32 = 0x4000_0000;
 
 /// Encodes a command: the 8-byte header of spec 15.3.1 followed by `payload`.
 pub fn encode_cmd(flags: u8, command: u16, req_id: u16, payload: &[u8]) -> Vec<u8> {
@@ -196,6 +207,50 @@ pub fn parse_ack(buf: &[u8]) -> Result<Ack<'_>> {
         answer: be16(buf, 2),
         ack_id: be16(buf, 6),
         payload,
+    })
+}
+
+/// What one datagram means to a host waiting for the acknowledge of request `id` to `command`
+/// (spec 15.3: only the ack with the request's id answers it; 16.9: PENDING_ACK extends the wait).
+#[derive(Debug)]
+pub enum AckOutcome<'a> {
+    /// Not the answer: malformed, or the ack of another (earlier) request.
+    Ignore,
+    /// PENDING_ACK: the device needs this many more milliseconds.
+    Pending(u16),
+    /// The answer: its payload, or the error it carries.
+    Done(Result<&'a [u8]>),
+}
+
+/// Interprets `raw` as the acknowledge of request `id`, which expects `answer` (named `name`).
+pub fn interpret_ack<'a>(
+    raw: &'a [u8],
+    id: u16,
+    name: &'static str,
+    answer: u16,
+) -> AckOutcome<'a> {
+    let Ok(ack) = parse_ack(raw) else {
+        return AckOutcome::Ignore;
+    };
+    if ack.ack_id != id {
+        return AckOutcome::Ignore;
+    }
+    if ack.answer == code::PENDING_ACK && ack.payload.len() >= 4 {
+        return AckOutcome::Pending(be16(ack.payload, 2));
+    }
+    AckOutcome::Done(if ack.status != status::SUCCESS {
+        Err(GigeError::Status {
+            command: name,
+            status: ack.status,
+            name: status::name(ack.status),
+        })
+    } else if ack.answer != answer {
+        Err(malformed(format!(
+            "{name}: answer 0x{:04x}, expected 0x{answer:04x}",
+            ack.answer
+        )))
+    } else {
+        Ok(ack.payload)
     })
 }
 

@@ -14,7 +14,9 @@
 //! - [`stream`]: reception into reused buffers, frame assembly by block id, PACKETRESEND (spec 16.7)
 //!   and missing-packet accounting; an incomplete frame is counted and never delivered as good;
 //! - [`pixel`] and [`bayer`]: pixel formats (PFNC) to RGB;
-//! - [`camera`]: a camera as a harvester uses it: open, features, stream, grab.
+//! - [`camera`]: a camera as a harvester uses it: open, features, stream, grab;
+//! - [`session`]: a streaming camera that is reported lost and reconnected when it answers again;
+//! - [`stereo`]: two cameras triggered together, frames paired by timestamp, as a `StereoCamera`.
 
 pub mod bayer;
 pub mod camera;
@@ -24,10 +26,14 @@ pub mod genicam;
 pub mod gvcp;
 pub mod gvsp;
 pub mod pixel;
+pub mod session;
+pub mod stereo;
 pub mod stream;
 
 pub use camera::GigeCamera;
 pub use discovery::{DeviceInfo, discover};
+pub use session::{Session, Setting};
+pub use stereo::GigeStereo;
 pub use stream::{Frame, StreamStats};
 
 /// Why a GigE Vision operation failed.
@@ -39,6 +45,8 @@ pub enum GigeError {
     NoAnswer(std::net::SocketAddr, u32),
     #[error("camera in use: {0}")]
     InUse(String),
+    #[error("camera lost: {0}")]
+    Lost(String),
     #[error("camera refused {command}: status 0x{status:04x} ({name})")]
     Status {
         command: &'static str,

@@ -79,7 +79,7 @@ impl PixelFormat {
         }
     }
 
-    /// Bytes of one image of `w` x `h`.
+    /// Bytes of one image of `w` x `h` (saturating: a leader's 32-bit geometry cannot overflow it).
     pub fn image_bytes(self, w: usize, h: usize) -> usize {
         let bpp = match self {
             Self::Mono8 | Self::Bayer8(_) => 1,
@@ -91,7 +91,7 @@ impl PixelFormat {
             | Self::Yuv422Yuyv => 2,
             Self::Rgb8 | Self::Bgr8 => 3,
         };
-        w * h * bpp
+        w.saturating_mul(h).saturating_mul(bpp)
     }
 
     /// Converts one image to interleaved 8-bit RGB; a short buffer is an error.

@@ -5,20 +5,25 @@
 //! trailer), so one bitmap per block tracks what arrived, whatever was lost (leader and trailer too).
 //! When a block has holes and the camera advertises PACKETRESEND, the missing ranges are asked for again,
 //! up to [`MAX_RESEND_ROUNDS`] times; a block still incomplete after that, or pushed out by newer ones,
-//! is counted as incomplete and its buffer reused. Only complete blocks are delivered.
+//! is counted as incomplete and its buffer reused. Only complete blocks are delivered, in order.
+//!
+//! [`Assembler`] is the whole of that logic on datagrams and a clock, with no socket, so that it can be
+//! fuzzed and tested packet by packet; [`StreamReceiver`] feeds it from a UDP socket.
 
 use super::gvcp::{self, code};
 use super::gvsp::{self, Content};
+use super::pixel::PixelFormat;
 use super::{GigeError, Result};
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
 /// Resend rounds per block before it is given up.
 pub const MAX_RESEND_ROUNDS: u32 = 8;
-/// Blocks assembled at once; an older one is given up when a newer one needs the slot.
-const IN_FLIGHT: usize = 4;
+/// Blocks assembled at once; an older one is given up when a newer one needs the slot. Eight frames
+/// of the MV-CA060-10GC are half a second: a block waiting for resends on a busy host keeps its slot.
+const IN_FLIGHT: usize = 8;
 /// Silence after which a block's holes are asked for again.
-const RESEND_WAIT: Duration = Duration::from_millis(15);
+pub const RESEND_WAIT: Duration = Duration::from_millis(15);
 
 /// A complete frame.
 #[derive(Clone, Debug)]
@@ -42,6 +47,31 @@ pub struct StreamStats {
     pub malformed_packets: u64,
 }
 
+impl std::ops::Add for StreamStats {
+    type Output = Self;
+
+    /// The counters of two streams (or two links of one camera) together.
+    fn add(self, o: Self) -> Self {
+        Self {
+            frames: self.frames + o.frames,
+            incomplete: self.incomplete + o.incomplete,
+            resent_packets: self.resent_packets + o.resent_packets,
+            lost_packets: self.lost_packets + o.lost_packets,
+            resend_requests: self.resend_requests + o.resend_requests,
+            malformed_packets: self.malformed_packets + o.malformed_packets,
+        }
+    }
+}
+
+/// One PACKETRESEND_CMD to send: block, extended-id form, first and last packet id.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ResendRequest {
+    pub block_id: u64,
+    pub extended: bool,
+    pub first: u32,
+    pub last: u32,
+}
+
 struct Block {
     id: u64,
     extended: bool,
@@ -54,31 +84,21 @@ struct Block {
     last_activity: Instant,
 }
 
-/// The receiving side of stream channel 0.
-pub struct StreamReceiver {
-    socket: UdpSocket,
-    control: SocketAddr,
+/// Frame assembly from GVSP datagrams, socket-free.
+pub struct Assembler {
     resend: bool,
     payload_size: usize,
     data_size: usize,
     blocks: Vec<Block>,
     pool: Vec<Vec<u8>>,
     stats: StreamStats,
-    buf: Vec<u8>,
-    resend_id: u16,
     last_done: Option<u64>,
 }
 
-impl StreamReceiver {
-    /// Binds a socket on `local_ip` for a stream of `payload_size` bytes a block in packets of
-    /// `packet_size` bytes (the SCPS value, IP and UDP headers included).
-    pub fn bind(
-        local_ip: std::net::IpAddr,
-        control: SocketAddr,
-        packet_size: usize,
-        payload_size: usize,
-        resend: bool,
-    ) -> Result<Self> {
+impl Assembler {
+    /// An assembler for blocks of `payload_size` bytes in packets of `packet_size` bytes (the SCPS
+    /// value, IP and UDP headers included); `resend` when the camera takes PACKETRESEND_CMD.
+    pub fn new(packet_size: usize, payload_size: usize, resend: bool) -> Result<Self> {
         let data_size = packet_size
             .checked_sub(gvsp::IP_UDP_OVERHEAD + gvsp::HEADER)
             .filter(|&d| d > 0)
@@ -90,28 +110,15 @@ impl StreamReceiver {
                 "payload size {payload_size} out of range"
             )));
         }
-        let sock = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::DGRAM, None)?;
-        // A frame in flight must fit the kernel's buffer; the kernel caps this at net.core.rmem_max.
-        let _ = sock.set_recv_buffer_size(64 << 20);
-        sock.bind(&SocketAddr::new(local_ip, 0).into())?;
         Ok(Self {
-            socket: sock.into(),
-            control,
             resend,
             payload_size,
             data_size,
             blocks: Vec::new(),
             pool: Vec::new(),
             stats: StreamStats::default(),
-            buf: vec![0; 65536],
-            resend_id: 0,
             last_done: None,
         })
-    }
-
-    /// The local address to write into the camera's SCDA/SCP registers.
-    pub fn local_addr(&self) -> Result<SocketAddr> {
-        Ok(self.socket.local_addr()?)
     }
 
     /// Counters so far.
@@ -119,57 +126,29 @@ impl StreamReceiver {
         self.stats
     }
 
+    /// Packets a block has: leader, payload packets, trailer.
+    pub fn packets(&self) -> usize {
+        self.payload_size.div_ceil(self.data_size) + 2
+    }
+
+    /// Payload bytes in one (full) payload packet.
+    pub fn data_size(&self) -> usize {
+        self.data_size
+    }
+
     /// Gives a delivered frame's buffer back for reuse.
     pub fn recycle(&mut self, frame: Frame) {
         self.pool.push(frame.data);
     }
 
-    fn packets(&self) -> usize {
-        self.payload_size.div_ceil(self.data_size) + 2
-    }
-
-    /// Waits up to `timeout` for the next complete frame.
-    pub fn next_frame(&mut self, timeout: Duration) -> Result<Frame> {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(f) = self.take_complete() {
-                return Ok(f);
-            }
-            self.service_resends()?;
-            let now = Instant::now();
-            if now >= deadline {
-                return Err(GigeError::Other(format!(
-                    "no complete frame within {:.3} s",
-                    timeout.as_secs_f64()
-                )));
-            }
-            self.socket
-                .set_read_timeout(Some((deadline - now).min(RESEND_WAIT)))?;
-            let n = match self.socket.recv(&mut self.buf) {
-                Ok(n) => n,
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                    ) =>
-                {
-                    continue;
-                }
-                Err(e) => return Err(e.into()),
-            };
-            self.on_datagram(n);
-        }
-    }
-
-    fn on_datagram(&mut self, n: usize) {
-        let buf = std::mem::take(&mut self.buf);
-        if self.on_packet(&buf[..n]).is_err() {
+    /// Takes one datagram received at `now`; a malformed one is counted and otherwise ignored.
+    pub fn push(&mut self, raw: &[u8], now: Instant) {
+        if self.on_packet(raw, now).is_err() {
             self.stats.malformed_packets += 1;
         }
-        self.buf = buf;
     }
 
-    fn on_packet(&mut self, raw: &[u8]) -> Result<()> {
+    fn on_packet(&mut self, raw: &[u8], now: Instant) -> Result<()> {
         let p = gvsp::parse(raw)?;
         let total = self.packets();
         let pid = p.packet_id as usize;
@@ -181,61 +160,88 @@ impl StreamReceiver {
         if self.last_done.is_some_and(|d| d == p.block_id) {
             return Ok(()); // a late duplicate of a block already delivered or given up
         }
-        let slot = match self.blocks.iter().position(|b| b.id == p.block_id) {
-            Some(i) => i,
-            None => self.open_block(p.block_id, p.extended, total),
-        };
-        let data_size = self.data_size;
-        let payload_size = self.payload_size;
-        let b = &mut self.blocks[slot];
-        if b.got[pid] {
-            return Ok(());
-        }
-        match p.content {
-            Content::Leader => {
-                if pid != 0 {
-                    return Err(GigeError::Malformed(
-                        "leader with a non-zero packet id".into(),
-                    ));
-                }
-                let l = gvsp::parse_image_leader(p.data)?;
-                b.leader = Some(l);
+        // Checked before a block is opened, so that a stray packet never evicts a block in flight.
+        let want = match p.content {
+            Content::Leader if pid != 0 => {
+                return Err(GigeError::Malformed(
+                    "leader with a non-zero packet id".into(),
+                ));
+            }
+            Content::Leader => None,
+            Content::Payload if pid == 0 || pid == total - 1 => {
+                return Err(GigeError::Malformed(format!(
+                    "payload with packet id {pid}"
+                )));
             }
             Content::Payload => {
-                if pid == 0 || pid == total - 1 {
-                    return Err(GigeError::Malformed(format!(
-                        "payload with packet id {pid}"
-                    )));
-                }
-                let at = (pid - 1) * data_size;
-                let want = data_size.min(payload_size - at);
+                let want = self
+                    .data_size
+                    .min(self.payload_size - (pid - 1) * self.data_size);
                 if p.data.len() != want {
                     return Err(GigeError::Malformed(format!(
                         "payload packet {pid} of {} bytes, expected {want}",
                         p.data.len()
                     )));
                 }
-                b.data[at..at + want].copy_from_slice(p.data);
+                Some(want)
             }
-            Content::Trailer => {
-                if pid != total - 1 {
-                    return Err(GigeError::Malformed(format!(
-                        "trailer at packet {pid}, expected {}",
-                        total - 1
-                    )));
-                }
+            Content::Trailer if pid != total - 1 => {
+                return Err(GigeError::Malformed(format!(
+                    "trailer at packet {pid}, expected {}",
+                    total - 1
+                )));
             }
+            Content::Trailer => None,
+        };
+        let leader = match p.content {
+            Content::Leader => Some(self.check_leader(p.data)?),
+            _ => None,
+        };
+        let slot = match self.blocks.iter().position(|b| b.id == p.block_id) {
+            Some(i) => i,
+            None => self.open_block(p.block_id, p.extended, total, now),
+        };
+        let data_size = self.data_size;
+        let b = &mut self.blocks[slot];
+        if b.got[pid] {
+            return Ok(());
+        }
+        if let Some(l) = leader {
+            b.leader = Some(l);
+        }
+        if let Some(want) = want {
+            let at = (pid - 1) * data_size;
+            b.data[at..at + want].copy_from_slice(p.data);
         }
         if b.requested[pid] {
             self.stats.resent_packets += 1;
         }
         b.got[pid] = true;
         b.missing -= 1;
-        b.last_activity = Instant::now();
+        b.last_activity = now;
         Ok(())
     }
 
-    fn open_block(&mut self, id: u64, extended: bool, total: usize) -> usize {
+    /// An image leader whose image fits the block: a known pixel format whose `width x height` image
+    /// is no larger than the payload (spec 25.2.1 fields against the PayloadSize the camera announced).
+    fn check_leader(&self, data: &[u8]) -> Result<gvsp::ImageLeader> {
+        let l = gvsp::parse_image_leader(data)?;
+        let format = PixelFormat::from_pfnc(l.pixel_format)
+            .map_err(|e| GigeError::Malformed(format!("leader: {e}")))?;
+        let need = format.image_bytes(l.width as usize, l.height as usize);
+        if l.width == 0 || l.height == 0 || need > self.payload_size {
+            return Err(GigeError::Malformed(format!(
+                "leader: {}x{} {} needs {need} bytes, the payload is {}",
+                l.width,
+                l.height,
+                format.name(),
+                self.payload_size
+            )));
+        }
+        Ok(l)
+    }
+
+    fn open_block(&mut self, id: u64, extended: bool, total: usize, now: Instant) -> usize {
         if self.blocks.len() >= IN_FLIGHT {
             // The oldest block loses its slot: it stays incomplete.
             let oldest = self.blocks.remove(0);
@@ -252,7 +258,7 @@ impl StreamReceiver {
             data,
             rounds: 0,
             requested: vec![false; total],
-            last_activity: Instant::now(),
+            last_activity: now,
         });
         self.blocks.len() - 1
     }
@@ -264,11 +270,20 @@ impl StreamReceiver {
         self.pool.push(b.data);
     }
 
-    fn take_complete(&mut self) -> Option<Frame> {
-        let i = self.blocks.iter().position(|b| b.missing == 0)?;
-        let b = self.blocks.remove(i);
+    /// The oldest block in flight as a frame, if it is complete. Frames come out in the order their
+    /// blocks began: a newer complete block waits while an older one still waits for resends (at
+    /// most [`MAX_RESEND_ROUNDS`] rounds, or until it loses its slot).
+    pub fn take_complete(&mut self) -> Option<Frame> {
+        if self.blocks.first()?.missing != 0 {
+            return None;
+        }
+        let b = self.blocks.remove(0);
         self.last_done = Some(b.id);
-        let l = b.leader?;
+        let Some(l) = b.leader else {
+            // Unreachable: the leader is packet 0, and a block is complete only with every packet.
+            self.pool.push(b.data);
+            return None;
+        };
         self.stats.frames += 1;
         Some(Frame {
             block_id: b.id,
@@ -280,52 +295,320 @@ impl StreamReceiver {
         })
     }
 
-    /// Asks again for the holes of blocks that went quiet; gives up blocks out of rounds.
-    fn service_resends(&mut self) -> Result<()> {
-        let now = Instant::now();
+    /// The holes of blocks quiet since [`RESEND_WAIT`] before `now`, as resend requests into `out`
+    /// (cleared first); blocks out of rounds, or of a camera without resends, are given up.
+    pub fn resend_requests(&mut self, now: Instant, out: &mut Vec<ResendRequest>) {
+        out.clear();
         let mut i = 0;
         while i < self.blocks.len() {
-            let quiet = now.duration_since(self.blocks[i].last_activity) >= RESEND_WAIT;
-            if !quiet || self.blocks[i].missing == 0 {
+            let b = &self.blocks[i];
+            if b.missing == 0 || now.saturating_duration_since(b.last_activity) < RESEND_WAIT {
                 i += 1;
                 continue;
             }
-            if !self.resend || self.blocks[i].rounds >= MAX_RESEND_ROUNDS {
+            if !self.resend || b.rounds >= MAX_RESEND_ROUNDS {
                 let b = self.blocks.remove(i);
                 self.give_up(b);
                 continue;
             }
-            let requests = {
-                let b = &mut self.blocks[i];
-                b.rounds += 1;
-                b.last_activity = now;
-                let mut ranges = Vec::new();
-                let mut p = 0;
-                while p < b.got.len() {
-                    if b.got[p] {
-                        p += 1;
-                        continue;
-                    }
-                    let first = p;
-                    while p < b.got.len() && !b.got[p] {
-                        b.requested[p] = true;
-                        p += 1;
-                    }
-                    ranges.push((first as u32, (p - 1) as u32));
+            let b = &mut self.blocks[i];
+            b.rounds += 1;
+            b.last_activity = now;
+            let mut p = 0;
+            while p < b.got.len() {
+                if b.got[p] {
+                    p += 1;
+                    continue;
                 }
-                (b.id, b.extended, ranges)
-            };
-            let (id, ext, ranges) = requests;
-            for (first, last) in ranges {
-                self.resend_id = self.resend_id.wrapping_add(1).max(1);
-                let flags = if ext { gvcp::FLAG_EXTENDED_ID } else { 0 };
-                let payload = gvcp::encode_resend(0, id, ext, first, last);
-                let cmd = gvcp::encode_cmd(flags, code::PACKETRESEND_CMD, self.resend_id, &payload);
-                self.socket.send_to(&cmd, self.control)?;
-                self.stats.resend_requests += 1;
+                let first = p;
+                while p < b.got.len() && !b.got[p] {
+                    b.requested[p] = true;
+                    p += 1;
+                }
+                out.push(ResendRequest {
+                    block_id: b.id,
+                    extended: b.extended,
+                    first: first as u32,
+                    last: (p - 1) as u32,
+                });
             }
             i += 1;
         }
+        self.stats.resend_requests += out.len() as u64;
+    }
+}
+
+/// Kernel receive buffer asked for: about ten MV-CA060-10GC frames (6 MiB each).
+const RECV_BUFFER: usize = 64 << 20;
+
+/// Sets SO_RCVBUFFORCE (socket(7)); false where the process lacks the capability.
+fn force_recv_buffer(sock: &socket2::Socket, bytes: usize) -> bool {
+    use std::os::fd::AsRawFd;
+    let v = libc::c_int::try_from(bytes).unwrap_or(libc::c_int::MAX);
+    // SAFETY: a valid socket descriptor, and a pointer to a c_int with its exact size, as
+    // setsockopt(2) takes for SO_RCVBUFFORCE; the kernel only reads it.
+    let rc = unsafe {
+        libc::setsockopt(
+            sock.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_RCVBUFFORCE,
+            (&v as *const libc::c_int).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        )
+    };
+    rc == 0
+}
+
+/// One datagram if one is queued, without waiting (recv(2) with MSG_DONTWAIT).
+fn recv_queued(sock: &UdpSocket, buf: &mut [u8]) -> Result<Option<usize>> {
+    use std::os::fd::AsRawFd;
+    // SAFETY: `buf` is valid for writes of `buf.len()` bytes for the duration of the call.
+    let n = unsafe {
+        libc::recv(
+            sock.as_raw_fd(),
+            buf.as_mut_ptr().cast(),
+            buf.len(),
+            libc::MSG_DONTWAIT,
+        )
+    };
+    if n >= 0 {
+        return Ok(Some(n as usize));
+    }
+    let e = std::io::Error::last_os_error();
+    match e.kind() {
+        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted => Ok(None),
+        _ => Err(e.into()),
+    }
+}
+
+/// The receiving side of stream channel 0.
+pub struct StreamReceiver {
+    socket: UdpSocket,
+    control: SocketAddr,
+    assembler: Assembler,
+    buf: Vec<u8>,
+    requests: Vec<ResendRequest>,
+    resend_id: u16,
+    timeout: Option<Duration>,
+}
+
+impl StreamReceiver {
+    /// Binds a socket on `local_ip` for a stream of `payload_size` bytes a block in packets of
+    /// `packet_size` bytes (the SCPS value, IP and UDP headers included).
+    pub fn bind(
+        local_ip: std::net::IpAddr,
+        control: SocketAddr,
+        packet_size: usize,
+        payload_size: usize,
+        resend: bool,
+    ) -> Result<Self> {
+        let assembler = Assembler::new(packet_size, payload_size, resend)?;
+        let sock = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::DGRAM, None)?;
+        // Several frames in flight must fit the kernel's buffer, so that a receiver held up by a busy
+        // machine loses nothing: SO_RCVBUFFORCE passes net.core.rmem_max where the process may
+        // (CAP_NET_ADMIN), SO_RCVBUF is capped by it otherwise.
+        let want = RECV_BUFFER.max(2 * payload_size);
+        if !force_recv_buffer(&sock, want) {
+            let _ = sock.set_recv_buffer_size(want);
+        }
+        sock.bind(&SocketAddr::new(local_ip, 0).into())?;
+        Ok(Self {
+            socket: sock.into(),
+            control,
+            assembler,
+            buf: vec![0; 65536],
+            requests: Vec::new(),
+            resend_id: 0,
+            timeout: None,
+        })
+    }
+
+    /// The local address to write into the camera's SCDA/SCP registers.
+    pub fn local_addr(&self) -> Result<SocketAddr> {
+        Ok(self.socket.local_addr()?)
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> StreamStats {
+        self.assembler.stats()
+    }
+
+    /// Gives a delivered frame's buffer back for reuse.
+    pub fn recycle(&mut self, frame: Frame) {
+        self.assembler.recycle(frame);
+    }
+
+    /// Waits up to `timeout` for the next complete frame.
+    ///
+    /// Packets already queued in the kernel are read before any decision that depends on time: a
+    /// block only looks quiet when the queue is empty, so a receiver held up by a busy machine never
+    /// asks again for packets that are only waiting to be read.
+    pub fn next_frame(&mut self, timeout: Duration) -> Result<Frame> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(f) = self.assembler.take_complete() {
+                return Ok(f);
+            }
+            if let Some(n) = recv_queued(&self.socket, &mut self.buf)? {
+                self.assembler.push(&self.buf[..n], Instant::now());
+                continue;
+            }
+            let now = Instant::now();
+            self.service_resends(now)?;
+            if now >= deadline {
+                return Err(GigeError::Other(format!(
+                    "no complete frame within {:.3} s",
+                    timeout.as_secs_f64()
+                )));
+            }
+            // One setsockopt per change, not per packet: while packets flow the wait stays the same.
+            let wait = Some((deadline - now).min(RESEND_WAIT));
+            let wait = wait.map(|w| w.max(Duration::from_millis(1)));
+            if wait.map(|w| w.as_millis()) != self.timeout.map(|w| w.as_millis()) {
+                self.socket.set_read_timeout(wait)?;
+                self.timeout = wait;
+            }
+            let n = match self.socket.recv(&mut self.buf) {
+                Ok(n) => n,
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) =>
+                {
+                    continue;
+                }
+                Err(e) => return Err(e.into()),
+            };
+            self.assembler.push(&self.buf[..n], Instant::now());
+        }
+    }
+
+    fn service_resends(&mut self, now: Instant) -> Result<()> {
+        self.assembler.resend_requests(now, &mut self.requests);
+        for r in &self.requests {
+            self.resend_id = self.resend_id.wrapping_add(1).max(1);
+            let flags = if r.extended {
+                gvcp::FLAG_EXTENDED_ID
+            } else {
+                0
+            };
+            let payload = gvcp::encode_resend(0, r.block_id, r.extended, r.first, r.last);
+            let cmd = gvcp::encode_cmd(flags, code::PACKETRESEND_CMD, self.resend_id, &payload);
+            self.socket.send_to(&cmd, self.control)?;
+        }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The packets of one Mono8 block of `payload` bytes in `data_size` pieces.
+    fn block(id: u64, extended: bool, payload: &[u8], data_size: usize) -> Vec<Vec<u8>> {
+        let n = payload.len().div_ceil(data_size);
+        let mut out = Vec::new();
+        for pid in 0..n + 2 {
+            let mut p = Vec::new();
+            let content = match pid {
+                0 => Content::Leader,
+                p if p == n + 1 => Content::Trailer,
+                _ => Content::Payload,
+            };
+            gvsp::write_header(&mut p, id, extended, pid as u32, content);
+            match content {
+                Content::Leader => gvsp::write_image_leader(
+                    &mut p,
+                    &gvsp::ImageLeader {
+                        payload_type: gvsp::PAYLOAD_IMAGE,
+                        timestamp: id,
+                        pixel_format: 0x0108_0001,
+                        width: payload.len() as u32,
+                        height: 1,
+                        offset_x: 0,
+                        offset_y: 0,
+                    },
+                ),
+                Content::Trailer => gvsp::write_image_trailer(&mut p, 1),
+                Content::Payload => {
+                    let at = (pid - 1) * data_size;
+                    p.extend_from_slice(&payload[at..(at + data_size).min(payload.len())]);
+                }
+            }
+            out.push(p);
+        }
+        out
+    }
+
+    const PACKET: usize = 10 + gvsp::IP_UDP_OVERHEAD + gvsp::HEADER;
+
+    #[test]
+    fn out_of_order_duplicates_and_extended_ids_assemble() {
+        let payload: Vec<u8> = (0..95u8).collect();
+        for (id, ext) in [(7, false), (1 << 40, true)] {
+            let mut a = Assembler::new(PACKET, payload.len(), true).unwrap();
+            let mut pk = block(id, ext, &payload, 10);
+            pk.reverse();
+            let now = Instant::now();
+            for p in pk.iter().chain(pk.iter()) {
+                a.push(p, now);
+            }
+            let f = a.take_complete().expect("a complete frame");
+            assert_eq!((f.block_id, f.data), (id, payload.clone()));
+            assert!(
+                a.take_complete().is_none(),
+                "the duplicates made a second frame"
+            );
+        }
+    }
+
+    #[test]
+    fn holes_are_asked_for_and_a_block_out_of_rounds_is_given_up() {
+        let payload = vec![5u8; 95];
+        let mut a = Assembler::new(PACKET, payload.len(), true).unwrap();
+        let pk = block(3, false, &payload, 10);
+        let t0 = Instant::now();
+        for (i, p) in pk.iter().enumerate() {
+            if i != 4 && i != 5 {
+                a.push(p, t0);
+            }
+        }
+        let mut reqs = Vec::new();
+        a.resend_requests(t0, &mut reqs);
+        assert!(reqs.is_empty(), "asked before the block went quiet");
+        a.resend_requests(t0 + RESEND_WAIT, &mut reqs);
+        assert_eq!(
+            reqs,
+            [ResendRequest {
+                block_id: 3,
+                extended: false,
+                first: 4,
+                last: 5
+            }]
+        );
+        let mut t = t0 + RESEND_WAIT;
+        for _ in 0..MAX_RESEND_ROUNDS {
+            t += RESEND_WAIT;
+            a.resend_requests(t, &mut reqs);
+        }
+        assert!(reqs.is_empty());
+        assert!(a.take_complete().is_none());
+        let s = a.stats();
+        assert_eq!((s.incomplete, s.lost_packets, s.frames), (1, 2, 0));
+    }
+
+    #[test]
+    fn a_leader_bigger_than_the_payload_never_completes() {
+        let payload = vec![1u8; 95];
+        let mut a = Assembler::new(PACKET, payload.len(), true).unwrap();
+        let mut pk = block(9, false, &payload, 10);
+        pk[0][8 + 16..8 + 20].copy_from_slice(&96u32.to_be_bytes()); // width 96 > 95 bytes
+        let now = Instant::now();
+        for p in &pk {
+            a.push(p, now);
+        }
+        assert!(a.take_complete().is_none());
+        assert_eq!(a.stats().malformed_packets, 1);
     }
 }

@@ -14,6 +14,9 @@ use super::{GigeError, Result};
 use std::collections::HashMap;
 
 const MAX_DEPTH: u32 = 32;
+/// Node evaluations one top-level call may make: nodes that each refer to another twice would
+/// otherwise take 2^MAX_DEPTH steps (a hostile or broken XML must fail, not hang).
+const MAX_STEPS: u32 = 10_000;
 
 /// Register access the nodes evaluate against (the camera's memory through GVCP).
 pub trait Port {
@@ -53,6 +56,8 @@ impl Node {
 pub struct NodeMap {
     nodes: HashMap<String, Node>,
     local: HashMap<String, f64>,
+    /// Evaluations since the current top-level call began (see [`MAX_STEPS`]).
+    steps: u32,
     pub model: String,
     pub vendor: String,
 }
@@ -95,6 +100,7 @@ impl NodeMap {
         let mut map = Self {
             nodes: HashMap::new(),
             local: HashMap::new(),
+            steps: 0,
             model: root.attribute("ModelName").unwrap_or("").to_string(),
             vendor: root.attribute("VendorName").unwrap_or("").to_string(),
         };
@@ -158,6 +164,11 @@ impl NodeMap {
             );
         }
         Ok(())
+    }
+
+    /// The names of every node, in no particular order.
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.nodes.keys().map(String::as_str)
     }
 
     /// Whether the XML declares `name`.
@@ -260,11 +271,21 @@ impl NodeMap {
 
     /// The (min, max) of an Integer or Float, where it declares them.
     pub fn range(&mut self, name: &str, port: &mut dyn Port) -> Result<(Option<f64>, Option<f64>)> {
+        self.range_at(name, port, 0)
+    }
+
+    fn range_at(
+        &mut self,
+        name: &str,
+        port: &mut dyn Port,
+        depth: u32,
+    ) -> Result<(Option<f64>, Option<f64>)> {
+        let d = self.deeper(depth, name)?;
         let node = self.node(name)?.clone();
         let bound =
             |this: &mut Self, lit: &str, ptr: &str, port: &mut dyn Port| -> Result<Option<f64>> {
                 if let Some(p) = node.get(ptr) {
-                    return this.value(p, port, 1).map(Some);
+                    return this.value(p, port, d).map(Some);
                 }
                 node.get(lit).map(parse_float).transpose()
             };
@@ -276,7 +297,7 @@ impl NodeMap {
             && let Some(p) = node.get("pValue")
             && matches!(self.kind(p)?, "Integer" | "Float")
         {
-            return self.range(p, port);
+            return self.range_at(p, port, d);
         }
         Ok((min, max))
     }
@@ -293,10 +314,16 @@ impl NodeMap {
         Ok(())
     }
 
-    fn deeper(depth: u32, name: &str) -> Result<u32> {
-        if depth >= MAX_DEPTH {
+    /// The depth of a nested evaluation, counted against [`MAX_DEPTH`] and [`MAX_STEPS`]; depth 0
+    /// starts a new top-level call.
+    fn deeper(&mut self, depth: u32, name: &str) -> Result<u32> {
+        if depth == 0 {
+            self.steps = 0;
+        }
+        self.steps += 1;
+        if depth >= MAX_DEPTH || self.steps > MAX_STEPS {
             return Err(gerr(format!(
-                "{name}: nodes refer to each other too deeply (a cycle?)"
+                "{name}: nodes refer to each other too deeply or too often (a cycle?)"
             )));
         }
         Ok(depth + 1)
@@ -310,7 +337,7 @@ impl NodeMap {
         port: &mut dyn Port,
         depth: u32,
     ) -> Result<(u64, usize)> {
-        let d = Self::deeper(depth, name)?;
+        let d = self.deeper(depth, name)?;
         let mut addr: i64 = 0;
         let mut any = false;
         for p in &node.props {
@@ -450,7 +477,7 @@ impl NodeMap {
 
     /// The numeric value of any node that has one.
     fn value(&mut self, name: &str, port: &mut dyn Port, depth: u32) -> Result<f64> {
-        let d = Self::deeper(depth, name)?;
+        let d = self.deeper(depth, name)?;
         let node = self.node(name)?.clone();
         match node.kind.as_str() {
             "Integer" | "Float" | "Enumeration" | "Boolean" => {
@@ -507,7 +534,7 @@ impl NodeMap {
     }
 
     fn set(&mut self, name: &str, v: f64, port: &mut dyn Port, depth: u32) -> Result<()> {
-        let d = Self::deeper(depth, name)?;
+        let d = self.deeper(depth, name)?;
         let node = self.node(name)?.clone();
         if node.get("AccessMode").is_some_and(|m| m.trim() == "RO") {
             return Err(gerr(format!("{name} is read-only")));

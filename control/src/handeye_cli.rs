@@ -1,0 +1,486 @@
+//! `harvester calibrate handeye` and `harvester calibrate points`: the hand-eye transform from robot
+//! stations ([`handeye::calibrate`]) or from probe-touched point pairs ([`handeye::registration`]).
+//!
+//! `handeye --stations FILE.csv` reads one station a row: `g2b_r00 .. g2b_r22 g2b_tx g2b_ty g2b_tz`
+//! (gripper -> base, rotation row-major, metres) and `t2c_r00 .. t2c_tz` (target -> camera); other
+//! columns are ignored. It prints the method, `X` (camera -> gripper, or camera -> base for
+//! eye-to-hand), the rejected stations, per-station residuals, the 95 % error of a point 0.5 m in front
+//! of the camera after conversion to the base frame and go / no-go against `--tolerance-mm`; a degenerate
+//! station set is refused with the motion that would fix it (`"degenerate"` in `--json`).
+//!
+//! `points --pairs FILE.csv` reads `cam_x cam_y cam_z base_x base_y base_z` (metres) and, when present,
+//! `cam_sx cam_sy cam_sz` (1-sigma of the camera point along the camera axes, metres) to weight the
+//! fit; it prints the camera -> base transform, per-point residuals and the predicted target
+//! registration error at the centre of the touched volume and at its corners.
+//!
+//! `--out FILE` writes the transform as JSON: `{"from", "to", "R", "t"}` (metres), which
+//! `harvester probe-touch report --transform` reads.
+
+use anyhow::{Context, bail};
+use handeye::degeneracy::Limits;
+use handeye::nls::Options;
+use handeye::registration::{self, Pair};
+use handeye::{Method, Mode, Station};
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args, Debug)]
+pub struct HandeyeArgs {
+    /// Stations CSV: g2b_r00..g2b_r22, g2b_tx..g2b_tz, t2c_r00..t2c_r22, t2c_tx..t2c_tz (metres).
+    #[arg(long)]
+    pub stations: PathBuf,
+    /// eye-in-hand (camera on the flange) or eye-to-hand (camera fixed in the cell).
+    #[arg(long, default_value = "eye-in-hand", value_parser = parse_mode)]
+    pub mode: Mode,
+    /// nls, tsai, park, horaud, andreff, daniilidis, shah or li.
+    #[arg(long, default_value = "nls", value_parser = parse_method)]
+    pub method: Method,
+    /// Go when the 95 % error of a point 0.5 m in front of the camera is within this, millimetres;
+    /// default: `camera.hand_eye_tolerance_mm` of the configuration.
+    #[arg(long)]
+    pub tolerance_mm: Option<f64>,
+    /// Configuration file (TOML) with the go / no-go tolerance; default: the embedded default.toml.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Write the transform (JSON) here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct PointsArgs {
+    /// Pairs CSV: cam_x, cam_y, cam_z, base_x, base_y, base_z (metres); optional cam_sx, cam_sy, cam_sz.
+    #[arg(long)]
+    pub pairs: PathBuf,
+    /// Write the transform (JSON) here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn parse_mode(s: &str) -> Result<Mode, String> {
+    s.parse()
+}
+
+fn parse_method(s: &str) -> Result<Method, String> {
+    s.parse()
+}
+
+/// A CSV file with a header row, read by column name.
+pub(crate) struct Table {
+    path: PathBuf,
+    header: Vec<String>,
+    /// `(line number, fields)` of every non-empty data row.
+    rows: Vec<(usize, Vec<String>)>,
+}
+
+impl Table {
+    pub(crate) fn read(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        let mut lines = text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty());
+        let Some((_, head)) = lines.next() else {
+            bail!("{}: empty file (expected a header row)", path.display());
+        };
+        let split =
+            |l: &str| -> Vec<String> { l.split(',').map(|f| f.trim().to_string()).collect() };
+        let header = split(head);
+        let mut rows = Vec::new();
+        for (k, l) in lines {
+            let fields = split(l);
+            if fields.len() != header.len() {
+                bail!(
+                    "{}: line {}: {} fields, but the header has {} columns",
+                    path.display(),
+                    k + 1,
+                    fields.len(),
+                    header.len()
+                );
+            }
+            rows.push((k + 1, fields));
+        }
+        Ok(Self {
+            path: path.to_path_buf(),
+            header,
+            rows,
+        })
+    }
+
+    pub(crate) fn len(&self) -> usize {
+        self.rows.len()
+    }
+
+    pub(crate) fn has(&self, col: &str) -> bool {
+        self.header.iter().any(|h| h == col)
+    }
+
+    fn column(&self, col: &str) -> anyhow::Result<usize> {
+        self.header
+            .iter()
+            .position(|h| h == col)
+            .with_context(|| format!("{}: missing column {col}", self.path.display()))
+    }
+
+    /// The finite number in row `row` (0-based data row), column `col`.
+    pub(crate) fn value(&self, row: usize, col: &str) -> anyhow::Result<f64> {
+        let c = self.column(col)?;
+        let (line, fields) = &self.rows[row];
+        let text = &fields[c];
+        let v: f64 = text.parse().map_err(|_| {
+            anyhow::anyhow!(
+                "{}: line {line} (row {row}), column {col}: {text:?} is not a number",
+                self.path.display()
+            )
+        })?;
+        if !v.is_finite() {
+            bail!(
+                "{}: line {line} (row {row}), column {col}: {text} is not finite",
+                self.path.display()
+            );
+        }
+        Ok(v)
+    }
+
+    /// A vector from three columns.
+    pub(crate) fn vector(&self, row: usize, cols: [&str; 3]) -> anyhow::Result<Vector3<f64>> {
+        Ok(Vector3::new(
+            self.value(row, cols[0])?,
+            self.value(row, cols[1])?,
+            self.value(row, cols[2])?,
+        ))
+    }
+
+    /// The pose `prefix_r00 .. prefix_r22, prefix_tx .. prefix_tz` of a row; the rotation must be
+    /// orthonormal with determinant +1 to 1e-6.
+    fn pose(&self, row: usize, prefix: &str) -> anyhow::Result<Isometry3<f64>> {
+        let mut r = Matrix3::zeros();
+        for i in 0..3 {
+            for j in 0..3 {
+                r[(i, j)] = self.value(row, &format!("{prefix}_r{i}{j}"))?;
+            }
+        }
+        let off = (r.transpose() * r - Matrix3::identity()).abs().max();
+        let det = r.determinant();
+        if off > 1e-6 || (det - 1.0).abs() > 1e-6 {
+            bail!(
+                "{}: line {} (row {row}), columns {prefix}_r00..{prefix}_r22: not a rotation \
+                 (max |R^T R - I| = {off:.2e}, det = {det:.6}); give the rotation row-major and orthonormal",
+                self.path.display(),
+                self.rows[row].0
+            );
+        }
+        let t = self.vector(
+            row,
+            [
+                &format!("{prefix}_tx"),
+                &format!("{prefix}_ty"),
+                &format!("{prefix}_tz"),
+            ]
+            .map(|s| s.as_str()),
+        )?;
+        Ok(pose(&r, &t))
+    }
+}
+
+fn pose(r: &Matrix3<f64>, t: &Vector3<f64>) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::from(*t),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r)),
+    )
+}
+
+/// `{"R": rows, "t": [x, y, z]}`.
+pub(crate) fn transform_json(t: &Isometry3<f64>) -> Value {
+    let r = t.rotation.to_rotation_matrix().into_inner();
+    let rows: Vec<Vec<f64>> = r
+        .row_iter()
+        .map(|row| row.iter().copied().collect())
+        .collect();
+    let v = t.translation.vector;
+    json!({"R": rows, "t": [v.x, v.y, v.z]})
+}
+
+/// Writes a transform file: `{"from": "camera", "to": .., "method": .., "R": .., "t": ..}`.
+fn write_transform(path: &Path, t: &Isometry3<f64>, to: &str, method: &str) -> anyhow::Result<()> {
+    let mut j = transform_json(t);
+    j["from"] = json!("camera");
+    j["to"] = json!(to);
+    j["method"] = json!(method);
+    std::fs::write(path, format!("{}\n", serde_json::to_string_pretty(&j)?))
+        .with_context(|| format!("{}: cannot write", path.display()))?;
+    eprintln!("wrote {}", path.display());
+    Ok(())
+}
+
+/// Reads the stations of a CSV file.
+pub fn read_stations(path: &Path) -> anyhow::Result<Vec<Station>> {
+    let table = Table::read(path)?;
+    (0..table.len())
+        .map(|row| {
+            Ok(Station {
+                gripper_to_base: table.pose(row, "g2b")?,
+                target_to_camera: table.pose(row, "t2c")?,
+            })
+        })
+        .collect()
+}
+
+pub fn run_handeye(args: &HandeyeArgs) -> anyhow::Result<()> {
+    let stations = read_stations(&args.stations)?;
+    let tolerance_mm = match args.tolerance_mm {
+        Some(t) => t,
+        None => {
+            let cfg = match &args.config {
+                Some(path) => crate::config::Config::load(path)?,
+                None => crate::config::Config::embedded(),
+            };
+            cfg.validate()?;
+            cfg.camera.hand_eye_tolerance_mm
+        }
+    };
+    if !(tolerance_mm.is_finite() && tolerance_mm > 0.0) {
+        bail!("--tolerance-mm {tolerance_mm}: expected a positive number");
+    }
+    let result = handeye::calibrate(
+        &stations,
+        args.mode,
+        args.method,
+        &Limits::default(),
+        &Options::default(),
+    );
+    let cal = match result {
+        Ok(c) => c,
+        Err(e) => {
+            if args.json {
+                let j = json!({
+                    "method": args.method.name(),
+                    "mode": mode_name(args.mode),
+                    "stations": stations.len(),
+                    "X": Value::Null,
+                    "rejected_stations": [],
+                    "per_station": [],
+                    "point_error_95_mm": Value::Null,
+                    "degenerate": e.to_string(),
+                });
+                println!("{}", serde_json::to_string_pretty(&j)?);
+            }
+            bail!("{}: {e}", args.stations.display());
+        }
+    };
+    let to = args.mode.result_frame();
+    if let Some(out) = &args.out {
+        write_transform(out, &cal.estimate.x, to, args.method.name())?;
+    }
+    let per_station: Vec<Value> = cal
+        .per_station
+        .iter()
+        .enumerate()
+        .map(|(i, r)| {
+            json!({
+                "station": i,
+                "rotation_deg": r.rotation_deg(),
+                "translation_mm": r.translation_mm(),
+                "rejected": cal.rejected.contains(&i),
+            })
+        })
+        .collect();
+    let e95 = cal.point_error_95.map(|e| e * 1e3);
+    let go = e95.map(|_| cal.go(tolerance_mm * 1e-3));
+    if args.json {
+        let j = json!({
+            "method": args.method.name(),
+            "start": cal.start.map(|m| m.name()),
+            "mode": mode_name(args.mode),
+            "stations": stations.len(),
+            "from": "camera",
+            "to": to,
+            "X": transform_json(&cal.estimate.x),
+            "target": transform_json(&cal.estimate.w),
+            "rejected_stations": cal.rejected,
+            "per_station": per_station,
+            "point_error_95_mm": e95,
+            "tolerance_mm": tolerance_mm,
+            "go": go,
+            "degenerate": false,
+        });
+        println!("{}", serde_json::to_string_pretty(&j)?);
+        return Ok(());
+    }
+    let start = cal
+        .start
+        .map(|m| format!(" (started from {})", m.name()))
+        .unwrap_or_default();
+    println!(
+        "{} stations, {}, method {}{start}",
+        stations.len(),
+        mode_name(args.mode),
+        args.method.name()
+    );
+    print_transform(&format!("X (camera -> {to})"), &cal.estimate.x);
+    println!("station  rotation_deg  translation_mm");
+    for (i, r) in cal.per_station.iter().enumerate() {
+        let mark = if cal.rejected.contains(&i) {
+            "  rejected"
+        } else {
+            ""
+        };
+        println!(
+            "{i:>7}  {:>12.4}  {:>14.3}{mark}",
+            r.rotation_deg(),
+            r.translation_mm()
+        );
+    }
+    if cal.rejected.is_empty() {
+        println!("rejected stations: none");
+    } else {
+        println!("rejected stations: {:?}", cal.rejected);
+    }
+    match e95 {
+        Some(e) => println!(
+            "95 % error of a point 0.5 m in front of the camera, in the base frame: {e:.3} mm -> {} (tolerance {} mm)",
+            if e <= tolerance_mm { "GO" } else { "NO-GO" },
+            tolerance_mm
+        ),
+        None => println!("95 % point error: only method nls has an error model"),
+    }
+    Ok(())
+}
+
+fn mode_name(m: Mode) -> &'static str {
+    match m {
+        Mode::EyeInHand => "eye-in-hand",
+        Mode::EyeToHand => "eye-to-hand",
+    }
+}
+
+fn print_transform(label: &str, t: &Isometry3<f64>) {
+    println!("{label}:");
+    let r = t.rotation.to_rotation_matrix().into_inner();
+    let v = t.translation.vector * 1e3;
+    for i in 0..3 {
+        println!(
+            "  [{:>10.6} {:>10.6} {:>10.6}]   t{} = {:>10.3} mm",
+            r[(i, 0)],
+            r[(i, 1)],
+            r[(i, 2)],
+            ["x", "y", "z"][i],
+            v[i]
+        );
+    }
+}
+
+/// Reads point pairs, with per-point covariances when `cam_sx, cam_sy, cam_sz` are all present.
+pub(crate) fn read_pairs(path: &Path) -> anyhow::Result<Vec<Pair>> {
+    let table = Table::read(path)?;
+    let weighted = ["cam_sx", "cam_sy", "cam_sz"].iter().all(|c| table.has(c));
+    (0..table.len())
+        .map(|row| {
+            let camera_cov = if weighted {
+                let s = table.vector(row, ["cam_sx", "cam_sy", "cam_sz"])?;
+                if s.iter().any(|v| *v <= 0.0) {
+                    bail!(
+                        "{}: row {row}, columns cam_sx..cam_sz: sigmas must be positive",
+                        path.display()
+                    );
+                }
+                Some(Matrix3::from_diagonal(&s.component_mul(&s)))
+            } else {
+                None
+            };
+            Ok(Pair {
+                camera: table.vector(row, ["cam_x", "cam_y", "cam_z"])?,
+                base: table.vector(row, ["base_x", "base_y", "base_z"])?,
+                camera_cov,
+            })
+        })
+        .collect()
+}
+
+pub fn run_points(args: &PointsArgs) -> anyhow::Result<()> {
+    let pairs = read_pairs(&args.pairs)?;
+    let reg = registration::register(&pairs)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.pairs.display()))?;
+    if let Some(out) = &args.out {
+        write_transform(out, &reg.transform, "base", "points")?;
+    }
+    // The touched volume: the bounding box of the camera points; its centre and its 8 corners.
+    let lo = pairs
+        .iter()
+        .fold(Vector3::repeat(f64::INFINITY), |a, p| a.inf(&p.camera));
+    let hi = pairs
+        .iter()
+        .fold(Vector3::repeat(f64::NEG_INFINITY), |a, p| a.sup(&p.camera));
+    let centre = (lo + hi) / 2.0;
+    let corners: Vec<Vector3<f64>> = (0..8)
+        .map(|k| {
+            Vector3::new(
+                if k & 1 == 0 { lo.x } else { hi.x },
+                if k & 2 == 0 { lo.y } else { hi.y },
+                if k & 4 == 0 { lo.z } else { hi.z },
+            )
+        })
+        .collect();
+    let tre_centre = reg.predicted_tre(&centre) * 1e3;
+    let tre_corners: Vec<f64> = corners.iter().map(|c| reg.predicted_tre(c) * 1e3).collect();
+    let tre_edges = tre_corners.iter().cloned().fold(0.0, f64::max);
+    let per_point: Vec<Value> = reg
+        .residuals
+        .iter()
+        .enumerate()
+        .map(|(i, r)| json!({"index": i, "residual_mm": [r.x * 1e3, r.y * 1e3, r.z * 1e3], "error_mm": r.norm() * 1e3}))
+        .collect();
+    if args.json {
+        let mut t = transform_json(&reg.transform);
+        t["from"] = json!("camera");
+        t["to"] = json!("base");
+        let j = json!({
+            "pairs": pairs.len(),
+            "weighted": reg.weighted,
+            "transform": t,
+            "per_point": per_point,
+            "fre_rms_mm": reg.fre_rms() * 1e3,
+            "predicted_tre_mm": {
+                "centre": tre_centre,
+                "edges": tre_edges,
+                "corners": tre_corners,
+            },
+        });
+        println!("{}", serde_json::to_string_pretty(&j)?);
+        return Ok(());
+    }
+    println!(
+        "{} pairs, {}",
+        pairs.len(),
+        if reg.weighted {
+            "weighted by the camera-point covariances"
+        } else {
+            "unweighted (Kabsch)"
+        }
+    );
+    print_transform("camera -> base", &reg.transform);
+    println!("point  residual_x_mm  residual_y_mm  residual_z_mm  error_mm");
+    for (i, r) in reg.residuals.iter().enumerate() {
+        let r = r * 1e3;
+        println!(
+            "{i:>5}  {:>13.3}  {:>13.3}  {:>13.3}  {:>8.3}",
+            r.x,
+            r.y,
+            r.z,
+            r.norm()
+        );
+    }
+    println!("fit residual (FRE) RMS {:.3} mm", reg.fre_rms() * 1e3);
+    println!(
+        "predicted target registration error (RMS): centre of the touched volume {tre_centre:.3} mm, its corners up to {tre_edges:.3} mm"
+    );
+    Ok(())
+}

@@ -1,0 +1,98 @@
+//! `region-fit`: the harvester's own region stereo ([`crate::localize::RegionStereo`]: colour regions,
+//! ZNCC along rows with a left-right check, pooling of pieces split by leaves, and a fit of the
+//! crop's surface: sphere, cluster envelope or upright cylinder) behind the detection seam.
+//!
+//! The region matcher finds its targets itself; the detections pick which of them are wanted: each box
+//! takes the fitted target whose region box overlaps it most (intersection over union at least
+//! [`MIN_IOU`]).
+
+use super::{Detections, Localizer, LocateError};
+use crate::localize::{RectifiedPair, RegionStereo, SceneLocalizer};
+use crate::target::Target3d;
+use drivers::crop::Crop;
+
+/// Least overlap of a detection with a fitted target's region box.
+pub const MIN_IOU: f64 = 0.5;
+
+/// The fit's model error, metres, added isotropically to its covariance: what the points' own
+/// scatter does not show (a ribbed tomato is no sphere, a cluster envelope is no shell, a node ring
+/// is no cylinder). Measured as the error spread of `harvester bench localize --scenes 40` that the
+/// fit's covariance left uncovered, per crop.
+fn model_sigma(crop: Crop) -> f64 {
+    match crop {
+        Crop::Tomato => 1.4e-3,
+        Crop::Goji => 1.1e-3,
+        Crop::Sugarcane => 0.8e-3,
+        Crop::Camellia => 0.15e-3,
+    }
+}
+
+/// Region stereo gated by the detections.
+#[derive(Clone, Debug, Default)]
+pub struct RegionFit {
+    pub region: RegionStereo,
+}
+
+fn iou(a: [f64; 4], b: [f64; 4]) -> f64 {
+    let ix = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
+    let iy = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
+    let inter = ix * iy;
+    let area = |r: [f64; 4]| (r[2] - r[0]) * (r[3] - r[1]);
+    inter / (area(a) + area(b) - inter).max(1e-9)
+}
+
+impl Localizer for RegionFit {
+    fn name(&self) -> &'static str {
+        "region-fit"
+    }
+
+    fn locate(
+        &self,
+        pair: &RectifiedPair<'_>,
+        dets: &Detections<'_>,
+    ) -> Vec<Result<Target3d, LocateError>> {
+        let mut found: Vec<(Crop, Vec<Target3d>)> = Vec::new();
+        for d in dets.left {
+            if !found.iter().any(|(c, _)| *c == d.class) {
+                found.push((d.class, self.region.localize(pair, d.class)));
+            }
+        }
+        // One to one, the largest overlaps first, so that a box between two fruit does not take its
+        // neighbour's fit before the neighbour's own box does.
+        let mut pairs: Vec<(f64, usize, usize, usize)> = Vec::new();
+        for (j, d) in dets.left.iter().enumerate() {
+            let k = found.iter().position(|(c, _)| *c == d.class).unwrap_or(0);
+            let b = [d.bbox.x1, d.bbox.y1, d.bbox.x2, d.bbox.y2];
+            for (i, t) in found[k].1.iter().enumerate() {
+                let tb = t.bbox.map(f64::from);
+                let o = iou(b, [tb[0], tb[1], tb[2] + 1.0, tb[3] + 1.0]);
+                if o >= MIN_IOU {
+                    pairs.push((o, j, k, i));
+                }
+            }
+        }
+        pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let mut out: Vec<Result<Target3d, LocateError>> = dets
+            .left
+            .iter()
+            .map(|_| {
+                Err(LocateError::NoMatch(
+                    "no fitted target region overlaps the box".into(),
+                ))
+            })
+            .collect();
+        let mut taken: Vec<Vec<bool>> = found.iter().map(|(_, t)| vec![false; t.len()]).collect();
+        for (_, j, k, i) in pairs {
+            if out[j].is_ok() || taken[k][i] {
+                continue;
+            }
+            taken[k][i] = true;
+            let mut t = found[k].1[i].clone();
+            t.method = "region-fit";
+            let s = model_sigma(dets.left[j].class);
+            t.covariance += nalgebra::Matrix3::identity() * (s * s);
+            out[j] = Ok(t);
+        }
+        out
+    }
+}

@@ -1,0 +1,108 @@
+//! The disparity of one pixel from its summed path costs `S(d)`: winner-takes-all, the uniqueness
+//! ratio and the sub-pixel parabola, as OpenCV's `StereoSGBM` (Hirschmüller 2008 §3.3 picks the
+//! minimum and interpolates it the same way).
+
+use super::disparity::SCALE;
+
+/// The winner of one pixel.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Winner {
+    /// The integer disparity of the minimum.
+    pub d: usize,
+    /// The sub-pixel disparity, fixed point (1/16 px).
+    pub fixed: i16,
+    /// `S(d)`.
+    pub cost: u16,
+}
+
+/// The index of the first `min` in `s`, found a vectorised chunk at a time.
+#[inline(always)]
+fn first_min(s: &[u16], min: u16) -> usize {
+    const LANES: usize = 32;
+    let mut base = 0;
+    for chunk in s.chunks(LANES) {
+        if chunk.iter().fold(u16::MAX, |a, &b| a.min(b)) == min {
+            break;
+        }
+        base += LANES;
+    }
+    base + s[base..].iter().position(|&v| v == min).unwrap_or(0)
+}
+
+/// Picks the disparity among `s` (`s[k]` = cost of disparity `k`, minimum `min`). None when some
+/// disparity more than 1 px from the winner costs less than `min * 100 / (100 - uniqueness)`
+/// (OpenCV's `uniquenessRatio`), or when the costs saturate. The sub-pixel offset is the vertex of the parabola through the
+/// winner and its neighbours, rounded as OpenCV does:
+/// `16 d + ((S(d-1) - S(d+1)) * 16 + den) / (2 den)`, `den = max(S(d-1) + S(d+1) - 2 S(d), 1)`.
+#[inline(always)]
+pub fn winner(s: &[u16], min: u16, uniqueness: u8) -> Option<Winner> {
+    let n = s.len();
+    let best = first_min(s, min);
+    // `S * (100 - ratio) < min * 100` is `S < bound` for integers, in u16 lanes.
+    let k = 100 - uniqueness as u32;
+    let Ok(bound) = u16::try_from((min as u32 * 100).div_ceil(k)) else {
+        return None;
+    };
+    // Counted in u16 lanes too (at most 1024 disparities).
+    let close = |s: &[u16]| s.iter().map(|&v| (v < bound) as u16).sum::<u16>();
+    let rivals = close(s);
+    let near = close(&s[best.saturating_sub(1)..(best + 2).min(n)]);
+    if rivals > near {
+        return None;
+    }
+    let scale = SCALE as i32;
+    let fixed = if best > 0 && best + 1 < n {
+        let (lo, at, hi) = (s[best - 1] as i32, min as i32, s[best + 1] as i32);
+        let den = (lo + hi - 2 * at).max(1);
+        best as i32 * scale + ((lo - hi) * scale + den) / (den * 2)
+    } else {
+        best as i32 * scale
+    };
+    Some(Winner {
+        d: best,
+        fixed: fixed as i16,
+        cost: min,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pick(s: &[u16]) -> Option<Winner> {
+        winner(s, *s.iter().min().unwrap(), 10)
+    }
+
+    #[test]
+    fn picks_the_first_minimum_and_interpolates() {
+        let mut s = vec![500u16; 40];
+        s[20] = 100;
+        s[19] = 140;
+        s[21] = 180;
+        let w = pick(&s).unwrap();
+        assert_eq!(w.d, 20);
+        // Parabola through (19, 140), (20, 100), (21, 180): vertex at 20 - 40 / 240 = 19.83.
+        assert_eq!(w.fixed, 20 * 16 + ((140 - 180) * 16 + 120) / 240);
+        assert!((w.fixed as f32 / 16.0 - 19.833).abs() <= 1.0 / 16.0);
+        s[35] = 100;
+        assert!(pick(&s).is_none(), "a tie far away is not unique");
+        // 111 * 90 < 100 * 100 <= 112 * 90: OpenCV's `S * (100 - ratio) < min * 100`.
+        s[35] = 111;
+        assert!(pick(&s).is_none(), "within the ratio");
+        s[35] = 112;
+        assert_eq!(pick(&s).unwrap().d, 20, "beyond the ratio");
+    }
+
+    #[test]
+    fn first_min_scans_across_chunks() {
+        let mut s = vec![9u16; 70];
+        s[53] = 1;
+        s[69] = 1;
+        assert_eq!(first_min(&s, 1), 53);
+        assert_eq!(pick(&s), None);
+        s[69] = 9;
+        s[0] = 1;
+        s[53] = 9;
+        assert_eq!(pick(&s).unwrap().fixed, 0);
+    }
+}
