@@ -49,10 +49,12 @@ fn each_method_meets_its_bounds_on_the_crop_it_was_made_for() {
         );
         assert!(region.p95_mm.unwrap() < 5.0, "{crop} region-fit p95");
         assert!(region.failures <= 1, "{crop} region-fit failures");
+        assert!(report["dense"].failures <= 2, "{crop} dense failures");
         let (census, lbp) = (&report["census"], &report["lbp-ncc"]);
         match crop {
             Crop::Camellia => {
                 assert!(median(region) < 1.0);
+                assert!(median(&report["dense"]) < 3.0);
                 assert!(median(lbp) < 3.0, "camellia lbp-ncc {:.2}", median(lbp));
                 assert!(
                     median(census) < 3.0,
@@ -60,8 +62,15 @@ fn each_method_meets_its_bounds_on_the_crop_it_was_made_for() {
                     median(census)
                 );
             }
-            Crop::Tomato => assert!(median(census) < 4.0, "tomato census {:.2}", median(census)),
+            Crop::Tomato => {
+                assert!(median(census) < 4.0, "tomato census {:.2}", median(census));
+                assert!(median(&report["dense"]) < 4.0);
+                // The point-cloud fit on SGBM points is biased by millimetres (see the module doc of
+                // perception::locate::sphere); this bounds it until a learned stereo model feeds it.
+                assert!(median(&report["sphere-fit"]) < 10.0);
+            }
             Crop::Sugarcane => {
+                assert!(median(&report["dense"]) < 3.0);
                 assert!(median(lbp) < 4.0, "sugarcane lbp-ncc {:.2}", median(lbp));
                 assert!(
                     median(census) < 4.0,

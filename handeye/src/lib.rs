@@ -46,6 +46,7 @@ pub mod frames;
 pub mod nls;
 pub mod quality;
 pub mod registration;
+pub mod reprojection;
 pub mod rotation;
 pub mod solver;
 pub mod station;

@@ -71,7 +71,7 @@ const MEDIAN_CHI3: f64 = 1.538_2;
 /// Scales never go below these (noise-free data would otherwise divide by round-off).
 const FLOOR: (f64, f64) = (1e-9, 1e-9);
 
-fn perturb(e: &Estimate, d: &DVector<f64>) -> Estimate {
+pub(crate) fn perturb(e: &Estimate, d: &DVector<f64>) -> Estimate {
     let v = |k: usize| Vector3::new(d[k], d[k + 1], d[k + 2]);
     let rx = e.x.rotation.to_rotation_matrix().into_inner() * exp(&v(0));
     let rw = exp(&v(6)) * e.w.rotation.to_rotation_matrix().into_inner();

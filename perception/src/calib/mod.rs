@@ -19,6 +19,7 @@
 pub mod chessboard;
 pub mod homography;
 pub mod lm;
+pub mod pnp;
 pub mod session;
 pub mod stereo;
 pub mod subpix;

@@ -8,6 +8,8 @@
 //!
 //! - [`census::CensusMatch`] (`census`, paper 001, tomato);
 //! - [`lbp_ncc::LbpNcc`] (`lbp-ncc`, paper 004, Camellia);
+//! - [`dense::DenseDepth`] (`dense`, paper 002, goji: SGBM and a robust depth at the target);
+//! - [`sphere::SphereCloud`] (`sphere-fit`, paper 003, tomato: point cloud, voxels, LOF, sphere fit);
 //! - [`region::RegionFit`] (`region-fit`, ours: region stereo and a surface fit, gated by the boxes).
 //!
 //! Box-centre methods measure the front surface of the target on the ray through the box centre; the
@@ -15,9 +17,13 @@
 
 pub mod boxes;
 pub mod census;
+pub mod cloud;
+pub mod dense;
 pub mod lbp_ncc;
 pub mod otsu;
 pub mod region;
+pub mod sift;
+pub mod sphere;
 pub mod uncertainty;
 
 use crate::localize::RectifiedPair;
@@ -51,14 +57,24 @@ pub trait Localizer: Send + Sync {
 }
 
 /// The method names the CLI accepts, in the order the benchmark reports them.
-pub const METHODS: [&str; 3] = ["census", "lbp-ncc", "region-fit"];
+pub const METHODS: [&str; 6] = [
+    "sift-homography",
+    "census",
+    "lbp-ncc",
+    "dense",
+    "sphere-fit",
+    "region-fit",
+];
 
 /// A method by its CLI name.
 pub fn method(name: &str) -> Option<Box<dyn Localizer>> {
     match name {
+        "sift-homography" => Some(Box::new(sift::SiftHomography::default())),
         "census" => Some(Box::new(census::CensusMatch::default())),
         "lbp-ncc" => Some(Box::new(lbp_ncc::LbpNcc::default())),
         "region-fit" => Some(Box::new(region::RegionFit::default())),
+        "dense" => Some(Box::new(dense::DenseDepth::default())),
+        "sphere-fit" => Some(Box::new(sphere::SphereCloud::default())),
         _ => None,
     }
 }
