@@ -94,7 +94,13 @@ fn stations_csv(name: &str, stations: &[(Isometry3<f64>, Isometry3<f64>)]) -> Pa
         text += &(row.join(",") + "\n");
     }
     let path = tmp(name);
-    std::fs::write(&path, text).unwrap();
+    // Tests run in parallel and several write the same fixture: write aside, then rename, so that no
+    // reader ever sees a half-written file.
+    static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let aside = tmp(&format!("{name}.{n}.tmp"));
+    std::fs::write(&aside, text).unwrap();
+    std::fs::rename(&aside, &path).unwrap();
     path
 }
 
