@@ -149,7 +149,12 @@ impl Firmware {
                 .and_then(|()| self.arm.move_linear(&target, limits))
                 .map(|()| self.motion_seq = seq),
             HostMsg::Stop => self.arm.stop(),
-            HostMsg::ProtectiveStop => self.arm.protective_stop(),
+            HostMsg::ProtectiveStop => {
+                // Every latch says why, as the watchdog's does: a protective stop is what an
+                // operator asks about first.
+                eprintln!("protective stop commanded by the host (seq {seq})");
+                self.arm.protective_stop()
+            }
             HostMsg::Reset => self.arm.reset(),
             HostMsg::Tool(cmd) => self.tool(cmd),
             HostMsg::Query => return CtrlMsg::State(Box::new(self.state())),
