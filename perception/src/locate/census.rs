@@ -19,8 +19,8 @@
 use super::otsu::segment_box;
 use super::uncertainty::{add_along, point_covariance};
 use super::{
-    BoxPx, Detections, Localizer, LocateError, box_centre_sigma_px, box_radius_sigma, pair_boxes,
-    radius_from_box, surface_to_centre,
+    Detections, Localizer, LocateError, box_centre_sigma_px, box_radius_sigma, radius_from_box,
+    surface_to_centre,
 };
 use crate::localize::RectifiedPair;
 use crate::target::{QualityFlag, Target3d};
@@ -165,22 +165,15 @@ impl Localizer for CensusMatch {
         let (l, r) = (Gray::from_rgb(pair.left), Gray::from_rgb(pair.right));
         let d_min = rect.f * rect.baseline / self.max_depth;
         let d_max = rect.f * rect.baseline / self.min_depth;
-        let paired = dets
-            .right
-            .map(|right| pair_boxes(dets.left, right, d_min, d_max));
         dets.left
             .iter()
-            .enumerate()
-            .map(|(i, det)| {
+            .zip(super::lbp_ncc::right_boxes(&l, &r, dets, d_min, d_max))
+            .map(|(det, right)| {
+                let (right_box, inferred) = right?;
                 let mut flags = Vec::new();
-                let right_box: BoxPx = match (&paired, dets.right) {
-                    (Some(p), Some(right)) => right[p[i].ok_or(LocateError::NoRightBox)?].bbox,
-                    _ => {
-                        flags.push(QualityFlag::RightBoxInferred);
-                        super::lbp_ncc::transfer_box(&l, &r, &det.bbox, d_min, d_max)
-                            .ok_or(LocateError::NoRightBox)?
-                    }
-                };
+                if inferred {
+                    flags.push(QualityFlag::RightBoxInferred);
+                }
                 let (bcx, bcy) = det.bbox.centre();
                 // Match point: the box centre, or the largest fruit region's centroid when the centre
                 // is covered.

@@ -87,3 +87,19 @@ pub fn target_pixels(pair: &RectifiedPair<'_>, det: &Detection) -> Vec<(u32, u32
         None => Vec::new(),
     }
 }
+
+/// Runs `one` on every left detection over one disparity map of their rows; an error computing the
+/// map is every detection's.
+pub fn per_detection(
+    pair: &RectifiedPair<'_>,
+    dets: &[Detection],
+    one: impl Fn(&Detection, &BandDisparity) -> Result<crate::target::Target3d, LocateError>,
+) -> Vec<Result<crate::target::Target3d, LocateError>> {
+    if dets.is_empty() {
+        return Vec::new();
+    }
+    match band_disparity(pair, dets) {
+        Ok(map) => dets.iter().map(|d| one(d, &map)).collect(),
+        Err(e) => dets.iter().map(|_| Err(e.clone())).collect(),
+    }
+}

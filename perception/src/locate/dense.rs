@@ -9,7 +9,7 @@
 //! over the effective number of independent pixels, one a matching block) its uncertainty. A plain
 //! median depth would put every fruit's centre short by the shape of its front.
 
-use super::cloud::{BandDisparity, band_disparity, target_pixels};
+use super::cloud::{BandDisparity, per_detection, target_pixels};
 use super::uncertainty::add_along;
 use super::{
     Detections, Localizer, LocateError, box_centre_sigma_px, box_radius_sigma, radius_from_box,
@@ -134,12 +134,6 @@ impl Localizer for DenseDepth {
         pair: &RectifiedPair<'_>,
         dets: &Detections<'_>,
     ) -> Vec<Result<Target3d, LocateError>> {
-        if dets.left.is_empty() {
-            return Vec::new();
-        }
-        match band_disparity(pair, dets.left) {
-            Ok(map) => dets.left.iter().map(|d| self.one(pair, d, &map)).collect(),
-            Err(e) => dets.left.iter().map(|_| Err(e.clone())).collect(),
-        }
+        per_detection(pair, dets.left, |d, map| self.one(pair, d, map))
     }
 }

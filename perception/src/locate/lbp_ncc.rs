@@ -182,6 +182,31 @@ pub fn transfer_box(l: &Gray, r: &Gray, b: &BoxPx, d_min: f64, d_max: f64) -> Op
     Some(b.shifted(d))
 }
 
+/// The right box of every left detection: its paired right detection when the detector ran on both
+/// images, else the left box transferred by correlation (`true`: inferred). Shared by the box-centre
+/// matchers (`census`, `lbp-ncc`).
+pub fn right_boxes(
+    l: &Gray,
+    r: &Gray,
+    dets: &Detections<'_>,
+    d_min: f64,
+    d_max: f64,
+) -> Vec<Result<(BoxPx, bool), LocateError>> {
+    let paired = dets
+        .right
+        .map(|right| (right, pair_boxes(dets.left, right, d_min, d_max)));
+    dets.left
+        .iter()
+        .enumerate()
+        .map(|(i, det)| match &paired {
+            Some((right, p)) => Ok((right[p[i].ok_or(LocateError::NoRightBox)?].bbox, false)),
+            None => transfer_box(l, r, &det.bbox, d_min, d_max)
+                .map(|b| (b, true))
+                .ok_or(LocateError::NoRightBox),
+        })
+        .collect()
+}
+
 impl Localizer for LbpNcc {
     fn name(&self) -> &'static str {
         "lbp-ncc"
@@ -196,22 +221,15 @@ impl Localizer for LbpNcc {
         let (l, r) = (Gray::from_rgb(pair.left), Gray::from_rgb(pair.right));
         let d_min = rect.f * rect.baseline / self.max_depth;
         let d_max = rect.f * rect.baseline / self.min_depth;
-        let paired = dets
-            .right
-            .map(|right| pair_boxes(dets.left, right, d_min, d_max));
         dets.left
             .iter()
-            .enumerate()
-            .map(|(i, det)| {
+            .zip(right_boxes(&l, &r, dets, d_min, d_max))
+            .map(|(det, right)| {
+                let (right_box, inferred) = right?;
                 let mut flags = Vec::new();
-                let right_box = match (&paired, dets.right) {
-                    (Some(p), Some(right)) => right[p[i].ok_or(LocateError::NoRightBox)?].bbox,
-                    _ => {
-                        flags.push(QualityFlag::RightBoxInferred);
-                        transfer_box(&l, &r, &det.bbox, d_min, d_max)
-                            .ok_or(LocateError::NoRightBox)?
-                    }
-                };
+                if inferred {
+                    flags.push(QualityFlag::RightBoxInferred);
+                }
                 let t = Rect::centred(&det.bbox, 0.25);
                 let mut s = Rect::centred(&right_box, 0.5);
                 // The region to match must hold the template at least once.

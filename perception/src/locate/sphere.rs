@@ -9,7 +9,7 @@
 //! row: 2 mm voxels (1 mm kept the matcher's streaks, 4 mm left too few points on a 12 mm node), LOF
 //! over 10 neighbours with 1.5 as the outlier threshold (the usual choice; 2.0 kept leaf edges).
 
-use super::cloud::{BandDisparity, band_disparity, target_pixels};
+use super::cloud::{BandDisparity, per_detection, target_pixels};
 use super::uncertainty::add_along;
 use super::{Detection, Detections, Localizer, LocateError, radius_from_box, surface_to_centre};
 use crate::components::Mask;
@@ -247,13 +247,7 @@ impl Localizer for SphereCloud {
         pair: &RectifiedPair<'_>,
         dets: &Detections<'_>,
     ) -> Vec<Result<Target3d, LocateError>> {
-        if dets.left.is_empty() {
-            return Vec::new();
-        }
-        match band_disparity(pair, dets.left) {
-            Ok(map) => dets.left.iter().map(|d| self.one(pair, d, &map)).collect(),
-            Err(e) => dets.left.iter().map(|_| Err(e.clone())).collect(),
-        }
+        per_detection(pair, dets.left, |d, map| self.one(pair, d, map))
     }
 }
 
