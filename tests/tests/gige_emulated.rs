@@ -545,7 +545,7 @@ fn a_lost_camera_is_reported_and_reconnected_when_it_answers_again() {
 #[test]
 fn a_stereo_pair_of_emulated_cameras_triggers_together_and_pairs_by_timestamp() {
     use drivers::camera::gige::GigeStereo;
-    use drivers::camera::{StereoCalibration, StereoCamera};
+    use drivers::camera::{CameraError, StereoCalibration, StereoCamera};
     let args = ["--width", "64", "--height", "48"];
     let (l, r) = (start(free_port(), &args), start(free_port(), &args));
     let tolerance = 0.010;
@@ -558,9 +558,24 @@ fn a_stereo_pair_of_emulated_cameras_triggers_together_and_pairs_by_timestamp() 
         Duration::from_secs(2),
     )
     .unwrap();
-    let mut last = f64::NEG_INFINITY;
-    for n in 0..20u8 {
-        let p = rig.next_pair().unwrap();
+    // A pair whose frames lie further apart than the tolerance is refused, and the next trigger
+    // tries again: a loaded host can delay one camera's trigger. Every trigger makes one frame of
+    // each camera, so the ramp's value is the trigger's number either way.
+    let (mut last, mut triggers, mut refused) = (f64::NEG_INFINITY, 0u8, 0);
+    for _ in 0..20 {
+        let p = loop {
+            let n = triggers;
+            triggers += 1;
+            match rig.next_pair() {
+                Ok(p) => break (n, p),
+                Err(CameraError::Unsynchronised(skew)) if refused < 3 => {
+                    eprintln!("trigger {n}: pair refused, {skew:.4} s apart");
+                    refused += 1;
+                }
+                Err(e) => panic!("trigger {n}: {e}"),
+            }
+        };
+        let (n, p) = p;
         assert_eq!(p.left.dimensions(), (64, 48));
         assert_eq!(p.right.dimensions(), (64, 48));
         // The emulated camera's ramp starts at its frame number: both cameras saw the same trigger.
@@ -573,7 +588,8 @@ fn a_stereo_pair_of_emulated_cameras_triggers_together_and_pairs_by_timestamp() 
     }
     assert_eq!(rig.unpaired(), 0);
     let (ls, rs) = rig.sessions();
-    assert_eq!((ls.stats().frames, rs.stats().frames), (20, 20));
+    let frames = u64::from(triggers);
+    assert_eq!((ls.stats().frames, rs.stats().frames), (frames, frames));
 }
 
 #[test]

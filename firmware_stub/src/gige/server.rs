@@ -14,6 +14,9 @@ use std::time::{Duration, Instant};
 
 /// Most registers in one READREG/WRITEREG (spec 16.3: 540 bytes of payload).
 const MAX_REGS: usize = 135;
+/// Software triggers queued at most; more, while the stream thread lags, are ignored as a camera
+/// ignores a trigger during its readout (trigger overlap off).
+const MAX_QUEUED_TRIGGERS: usize = 16;
 
 /// The host holding the control channel.
 struct Controller {
@@ -247,13 +250,14 @@ impl<'a> Server<'a> {
             Effect::Start => {
                 let mut s = lock(self.shared);
                 s.acquiring = true;
-                s.triggers = 0;
+                s.triggers.clear();
             }
             Effect::Stop => lock(self.shared).acquiring = false,
             Effect::Trigger => {
                 let mut s = lock(self.shared);
-                if s.acquiring {
-                    s.triggers = s.triggers.saturating_add(1);
+                if s.acquiring && s.triggers.len() < MAX_QUEUED_TRIGGERS {
+                    let now = s.timestamp();
+                    s.triggers.push_back(now);
                 }
             }
             Effect::TestPacket => stream::test_packet(self.shared, &self.stream_socket),

@@ -31,7 +31,9 @@ const PACING_SHARE: f64 = 0.85;
 pub struct Shared {
     pub mem: Memory,
     pub acquiring: bool,
-    pub triggers: u32,
+    /// Camera timestamps of the software triggers not yet served, oldest first: a frame is stamped
+    /// when its trigger arrived (the start of exposure), not when the stream thread got to it.
+    pub triggers: VecDeque<u64>,
     history: VecDeque<Arc<SentFrame>>,
     /// Time zero of the camera's clock (1 GHz ticks, TIMESTAMP_FREQ), for leaders and the latch.
     epoch: Instant,
@@ -44,7 +46,7 @@ impl Shared {
         Self {
             mem,
             acquiring: false,
-            triggers: 0,
+            triggers: VecDeque::new(),
             history: VecDeque::new(),
             epoch: Instant::now(),
             scene: None,
@@ -210,33 +212,28 @@ pub fn run(
             let period =
                 Duration::from_secs_f64(1.0 / f64::from(s.mem.float(feat::FRAME_RATE)).max(0.1));
             let dest = s.destination();
-            let ready = match (s.acquiring, dest) {
+            let stamp = match (s.acquiring, dest) {
                 (true, Some(_)) if s.mem.value(feat::TRIGGER_MODE) == 1 => {
                     due = None;
-                    if s.triggers > 0 {
-                        s.triggers -= 1;
-                        true
-                    } else {
-                        false
-                    }
+                    s.triggers.pop_front()
                 }
                 (true, Some(_)) => {
                     let d = *due.get_or_insert(now);
                     if now >= d {
                         // Free-running: the next frame one period later, never in a burst to catch up.
                         due = Some((d + period).max(now));
-                        true
+                        Some(s.timestamp())
                     } else {
-                        false
+                        None
                     }
                 }
                 _ => {
                     due = None;
-                    false
+                    None
                 }
             };
-            let frame = match dest {
-                Some(dest) if ready => {
+            let frame = match (dest, stamp) {
+                (Some(dest), Some(timestamp)) => {
                     if s.mem.value(feat::ACQUISITION_MODE) == 1 {
                         s.acquiring = false; // SingleFrame
                     }
@@ -247,7 +244,7 @@ pub fn run(
                         Some(id) => next_block_id(id, extended),
                     };
                     block_id = Some(id);
-                    Some(make_frame(&mut s, id, extended, frame_no, dest))
+                    Some(make_frame(&mut s, id, extended, frame_no, timestamp, dest))
                 }
                 _ => None,
             };
@@ -273,9 +270,9 @@ fn make_frame(
     block_id: u64,
     extended: bool,
     frame_no: u64,
+    timestamp: u64,
     dest: SocketAddr,
 ) -> Arc<SentFrame> {
-    let timestamp = s.timestamp();
     let format = Format::from_pfnc(s.mem.value(feat::PIXEL_FORMAT)).unwrap_or(Format::Mono8);
     let (w, h) = (s.mem.value(feat::WIDTH), s.mem.value(feat::HEIGHT));
     let mut data = Vec::new();

@@ -22,11 +22,13 @@ pub enum Setting {
     Enum(String),
 }
 
-/// How the camera's clock maps onto the host's: `host_s = ticks / hz + offset_s`.
+/// How the camera's clock maps onto the host's: `host_s = ticks / hz + offset_s`, good to
+/// `uncertainty_s` (half the latch's round trip).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Clock {
     pub hz: f64,
     pub offset_s: f64,
+    pub uncertainty_s: f64,
 }
 
 impl Clock {
@@ -120,6 +122,7 @@ impl Session {
         Ok(Clock {
             hz,
             offset_s: (before + after) / 2.0 - ticks as f64 / hz,
+            uncertainty_s: (after - before) / 2.0,
         })
     }
 
@@ -141,6 +144,11 @@ impl Session {
     /// The stream counters over every link so far.
     pub fn stats(&self) -> StreamStats {
         self.past + self.link.as_ref().map(|l| l.rx.stats()).unwrap_or_default()
+    }
+
+    /// Host time now, seconds since the epoch the session was opened with.
+    pub fn host_now_s(&self) -> f64 {
+        self.epoch.elapsed().as_secs_f64()
     }
 
     /// The current link's clock mapping, if connected.

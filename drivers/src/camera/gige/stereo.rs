@@ -2,16 +2,19 @@
 //! [`StereoCamera`] the perception pipeline reads from.
 //!
 //! Both cameras run with `TriggerMode = On`, `TriggerSource = Software`; each pair is one
-//! `TriggerSoftware` to the left camera and one to the right, back to back. The two cameras keep
+//! `TriggerSoftware` to each camera, sent at once from two threads, so that the skew of a pair is
+//! the difference of two datagrams' paths rather than a control round trip. The two cameras keep
 //! clocks of their own, so frames are paired by their timestamps mapped onto the host's clock
-//! ([`Clock`], from each camera's timestamp latch): a pair is two frames within the pairing tolerance.
-//! A frame left over from an earlier trigger (its partner was lost) is older than the other by about
-//! a trigger period and is dropped for the next frame of its camera. Both stamps of a
-//! [`StereoFrame`] are on the left camera's clock, in seconds, so that their difference is the real
-//! skew of the pair.
+//! ([`Clock`], from each camera's timestamp latch). A frame stamped before this pair's triggers were
+//! sent (less the clock's uncertainty) is left over from an earlier trigger whose partner was lost:
+//! it is dropped for the next frame of its camera. Two frames of this trigger further apart than the
+//! pairing tolerance are refused as [`CameraError::Unsynchronised`] (the caller triggers again);
+//! they are never waited on as if a partner were still to come. Both stamps of a [`StereoFrame`]
+//! are on the left camera's clock, in seconds, so that their difference is the real skew of the
+//! pair.
 
 use super::pixel::PixelFormat;
-use super::session::{Session, Setting};
+use super::session::{Clock, Session, Setting};
 use super::stream::Frame;
 use super::{GigeError, Result};
 use crate::camera::{CameraError, StereoCalibration, StereoCamera, StereoFrame};
@@ -19,7 +22,7 @@ use image::RgbImage;
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
-/// Frames of one camera dropped, at most, while looking for the partner of the other's.
+/// Stale frames of one camera dropped, at most, before a pair is given up.
 const MAX_DROPS: usize = 3;
 
 /// Two software-triggered cameras.
@@ -75,47 +78,59 @@ impl GigeStereo {
         self.unpaired
     }
 
-    /// Host time of a frame of `side`, seconds.
-    fn host_s(side: &Session, f: &Frame) -> Result<f64> {
+    /// Host time of a frame of `side`, seconds, and the clock mapping it came through.
+    fn host_s(side: &Session, f: &Frame) -> Result<(f64, Clock)> {
         side.clock()
-            .map(|c| c.host_s(f.timestamp))
+            .map(|c| (c.host_s(f.timestamp), c))
             .ok_or_else(|| GigeError::Lost(format!("{}: no clock", side.address())))
     }
 
-    /// One frame of `side` and its host time.
-    fn next(
+    /// The first frame of `side` taken at or after host time `sent_s` (its trigger), and its host
+    /// time; older frames are left over from earlier triggers and are dropped.
+    fn fresh(
         side: &mut Session,
+        sent_s: f64,
         timeout: Duration,
+        unpaired: &mut u64,
     ) -> std::result::Result<(Frame, f64), CameraError> {
-        let f = side.next_frame(timeout).map_err(camera_error)?;
-        let t = Self::host_s(side, &f).map_err(camera_error)?;
-        Ok((f, t))
+        for _ in 0..=MAX_DROPS {
+            let f = side.next_frame(timeout).map_err(camera_error)?;
+            let (t, clock) = Self::host_s(side, &f).map_err(camera_error)?;
+            if t >= sent_s - clock.uncertainty_s {
+                return Ok((f, t));
+            }
+            *unpaired += 1;
+            side.recycle(f);
+        }
+        Err(CameraError::Other(format!(
+            "{}: {} frames older than the trigger in a row",
+            side.address(),
+            MAX_DROPS + 1
+        )))
     }
 
-    /// Triggers both cameras and pairs their frames by host time.
+    /// Triggers both cameras at once and pairs their frames by host time.
     fn pair(&mut self) -> std::result::Result<(Frame, f64, Frame, f64), CameraError> {
-        self.left.execute("TriggerSoftware").map_err(camera_error)?;
-        self.right
-            .execute("TriggerSoftware")
+        let sent_s = self.left.host_now_s();
+        let (left, right) = std::thread::scope(|s| {
+            let right = s.spawn(|| self.right.execute("TriggerSoftware"));
+            let left = self.left.execute("TriggerSoftware");
+            (left, right.join())
+        });
+        left.map_err(camera_error)?;
+        right
+            .map_err(|_| CameraError::Other("the right camera's trigger thread panicked".into()))?
             .map_err(camera_error)?;
-        let (mut l, mut tl) = Self::next(&mut self.left, self.timeout)?;
-        let (mut r, mut tr) = Self::next(&mut self.right, self.timeout)?;
-        for drop in 0..=MAX_DROPS {
-            if (tl - tr).abs() <= self.tolerance_s {
-                return Ok((l, tl, r, tr));
-            }
-            if drop == MAX_DROPS {
-                break;
-            }
-            // The older frame belongs to an earlier trigger: its camera has the partner queued.
-            self.unpaired += 1;
-            if tl < tr {
+        let (l, tl) = Self::fresh(&mut self.left, sent_s, self.timeout, &mut self.unpaired)?;
+        let (r, tr) = match Self::fresh(&mut self.right, sent_s, self.timeout, &mut self.unpaired) {
+            Ok(r) => r,
+            Err(e) => {
                 self.left.recycle(l);
-                (l, tl) = Self::next(&mut self.left, self.timeout)?;
-            } else {
-                self.right.recycle(r);
-                (r, tr) = Self::next(&mut self.right, self.timeout)?;
+                return Err(e);
             }
+        };
+        if (tl - tr).abs() <= self.tolerance_s {
+            return Ok((l, tl, r, tr));
         }
         self.left.recycle(l);
         self.right.recycle(r);
