@@ -13,6 +13,7 @@
 pub mod calib;
 pub mod components;
 pub mod detect;
+pub mod ellipsoid_fit;
 pub mod envelope;
 pub mod localize;
 pub mod locate;

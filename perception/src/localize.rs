@@ -3,6 +3,7 @@
 //! ([`crate::locate::region`]).
 
 use crate::components::{Mask, Region, convex_hull};
+use crate::ellipsoid_fit::{Outline, ShapePrior, fit_upright_ellipsoid};
 use crate::envelope::envelope_centre;
 use crate::rectify::Rectification;
 use crate::segment::target_regions;
@@ -53,6 +54,11 @@ pub struct RegionStereo {
     pub min_points: usize,
     /// Disparity uncertainty of one match assumed for the covariance floor, pixels.
     pub sigma_disparity_px: f64,
+    /// The same for a fruit's ellipsoid fit, whose silhouette fixes the shape that the depths alone
+    /// leave open. With the fit's own covariance it is set, with the model error of
+    /// [`crate::locate::region`], to put about 95 % of the errors within two sigma (tomato and
+    /// camellia, seeds 1-40 and 101-120).
+    pub fruit_sigma_disparity_px: f64,
     /// Quantile of implied centre depths for cluster envelopes ([`crate::envelope`]).
     pub envelope_quantile: f64,
 }
@@ -69,6 +75,7 @@ impl Default for RegionStereo {
             min_area: 80,
             min_points: 30,
             sigma_disparity_px: 0.15,
+            fruit_sigma_disparity_px: 0.03,
             envelope_quantile: 0.06,
         }
     }
@@ -77,7 +84,10 @@ impl Default for RegionStereo {
 /// The surface a crop's target shows the camera, which decides how its centre is fitted.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Surface {
-    /// A fruit: a free sphere fit gives centre and radius.
+    /// A fruit: a sphere fit starts an upright ellipsoid fit to the points and the silhouette
+    /// ([`crate::ellipsoid_fit`]), which gives centre and mean radius. Fruit are not spheres (the
+    /// virtual row's tomatoes are ellipsoids with semi-axes within +-5 %), and a sphere through the
+    /// cap the camera sees puts the centre off along the view by up to 4 mm.
     Sphere,
     /// A cluster of berries on a shell: too bumpy and too gappy for a sphere fit, so the envelope's
     /// circle comes from the outline and its depth from the front of the points
@@ -97,6 +107,44 @@ impl Surface {
             Crop::Sugarcane => Surface::UprightStalk,
         }
     }
+}
+
+/// How far a fruit's semi-axes stray from each other ([`crate::ellipsoid_fit`]): the virtual row
+/// draws each of a tomato's from r * U(0.95, 1.05), sd 0.1 / sqrt(12) = 0.029 of r. A 7x7 window
+/// matched at every second pixel shares most of itself with about ten neighbours, hence ten points
+/// a sample (3 and 30 gave mean errors of 0.27 and 0.32 mm against 0.28 mm, tomato seeds 101-120).
+const FRUIT_SHAPE: ShapePrior = ShapePrior {
+    relative_sd: 0.029,
+    points_per_sample: 10.0,
+};
+
+/// Error of the outline's pixels, for the rays' miss distance (0.3 and 1.0 px gave mean errors of
+/// 0.32 and 0.28 mm against 0.28 mm at 0.5 px, tomato seeds 101-120).
+const OUTLINE_SIGMA_PX: f64 = 0.5;
+
+/// Rays through the region's outline (its hull vertices, pixel centres), for a fit whose centre lies
+/// at depth `z`, with [`OUTLINE_SIGMA_PX`]. The outline bounds the fruit's lateral semi-axes, which
+/// with the cap's curvature fix the depth semi-axis; without it the fit fell short along the view
+/// (tomato seeds 1-20: mean error 1.8 mm against 1.7 mm for a sphere). The hull's pixel centres
+/// serve as the silhouette as they are: moved out by -0.25, 0 and +0.25 px they gave mean errors of
+/// 0.48, 0.28 and 0.42 mm (tomato, seeds 101-120), so the colour threshold keeps edge pixels about
+/// half covered.
+fn outline_rays(rp: &RegionPoints, rect: &Rectification, z: f64) -> Option<Outline> {
+    if rp.outline.len() < OUTLINE_MIN_VERTICES {
+        return None;
+    }
+    let to_cam = rect.r1.inverse();
+    let rays = rp
+        .outline
+        .iter()
+        .map(|&(u, v)| {
+            (to_cam * Vector3::new((u - rect.cx) / rect.f, (v - rect.cy) / rect.f, 1.0)).normalize()
+        })
+        .collect();
+    Some(Outline {
+        rays,
+        sigma: OUTLINE_SIGMA_PX * z / rect.f,
+    })
 }
 
 /// Regions down to this fraction of the minimum target area are matched as possible pieces.
@@ -221,10 +269,27 @@ impl RegionStereo {
         surface: Surface,
         merged: bool,
     ) -> Option<Target3d> {
+        let mut floor_px = self.sigma_disparity_px;
         let fit = match surface {
             Surface::Sphere => {
                 let start = start_behind(rp, silhouette_radius(rp, rect, Silhouette::MeanSide)?)?;
-                fit_sphere(&rp.points, self.min_points, None, Some(start))?
+                let sphere = fit_sphere(&rp.points, self.min_points, None, Some(start))?;
+                let up = rect.r1.inverse() * -Vector3::y();
+                let outline = outline_rays(rp, rect, sphere.centre.z);
+                match fit_upright_ellipsoid(
+                    &rp.points,
+                    outline.as_ref(),
+                    &up,
+                    &sphere,
+                    self.min_points,
+                    Some(FRUIT_SHAPE),
+                ) {
+                    Some(e) => {
+                        floor_px = self.fruit_sigma_disparity_px;
+                        e.into()
+                    }
+                    None => sphere,
+                }
             }
             Surface::ClusterEnvelope => {
                 // The envelope's image is a circle: the outline's hull vertices lie on it, also
@@ -282,7 +347,7 @@ impl RegionStereo {
         Some(Target3d {
             centre: fit.centre,
             radius: fit.radius,
-            covariance: fit.covariance + self.depth_floor(&fit.centre, rect),
+            covariance: fit.covariance + depth_floor(&fit.centre, rect, floor_px),
             confidence,
             method: "region-stereo",
             flags,
@@ -290,14 +355,14 @@ impl RegionStereo {
             bbox: rp.bbox,
         })
     }
+}
 
-    /// sigma_Z = Z^2 / (f B) * sigma_d along the viewing direction (a floor for systematic matching
-    /// error that averaging over many points does not remove).
-    fn depth_floor(&self, c: &Point3<f64>, rect: &Rectification) -> Matrix3<f64> {
-        let sigma_z = c.z * c.z / (rect.f * rect.baseline) * self.sigma_disparity_px;
-        let view = c.coords.normalize();
-        view * view.transpose() * (sigma_z * sigma_z)
-    }
+/// sigma_Z = Z^2 / (f B) * sigma_d along the viewing direction, for `sigma_d` pixels of disparity
+/// error (a floor for systematic matching error that averaging over many points does not remove).
+fn depth_floor(c: &Point3<f64>, rect: &Rectification, sigma_d: f64) -> Matrix3<f64> {
+    let sigma_z = c.z * c.z / (rect.f * rect.baseline) * sigma_d;
+    let view = c.coords.normalize();
+    view * view.transpose() * (sigma_z * sigma_z)
 }
 
 /// A front view of a node ring covers too little of the circle to always fix its radius: a free fit

@@ -15,12 +15,14 @@ use drivers::crop::Crop;
 pub const MIN_IOU: f64 = 0.5;
 
 /// The fit's model error, metres, added isotropically to its covariance: what the points' own
-/// scatter does not show (a ribbed tomato is no sphere, a cluster envelope is no shell, a node ring
+/// scatter does not show (a fruit is no exact ellipsoid, a cluster envelope is no shell, a node ring
 /// is no cylinder). Measured as the error spread of `harvester bench localize --scenes 40` that the
-/// fit's covariance left uncovered, per crop.
+/// fit's covariance left uncovered, per crop; for the fruits' ellipsoid fit (with its 0.03 px depth
+/// floor) also on seeds 101-120: within two sigma, tomato 96 % of seeds 1-40 and 93 % of 101-120,
+/// camellia 95 % of both.
 fn model_sigma(crop: Crop) -> f64 {
     match crop {
-        Crop::Tomato => 1.4e-3,
+        Crop::Tomato => 0.05e-3,
         Crop::Goji => 1.1e-3,
         Crop::Sugarcane => 0.8e-3,
         Crop::Camellia => 0.15e-3,
