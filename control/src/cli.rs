@@ -52,6 +52,13 @@ pub struct SimArgs {
     /// Seed of the row, the renderer's noise and everything random.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// The detector's ONNX model (default: the config's `[detect] model`, the shipped
+    /// models/virtual_row.onnx).
+    #[arg(long, conflicts_with = "no_detector")]
+    pub model: Option<PathBuf>,
+    /// Find the targets by colour regions alone, without a detector.
+    #[arg(long)]
+    pub no_detector: bool,
     /// Write the JSON report here.
     #[arg(long)]
     pub report: Option<PathBuf>,
@@ -90,6 +97,12 @@ fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     }
     if let Some(s) = args.seed {
         cfg.sim.seed = s;
+    }
+    if let Some(m) = args.model {
+        cfg.detect.model = Some(m);
+    }
+    if args.no_detector {
+        cfg.detect.model = None;
     }
     cfg.validate()?;
     let report = sim::run(&cfg)?;

@@ -4,6 +4,7 @@
 use drivers::arm::MotionLimits;
 use drivers::crop::Crop;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use perception::detect::DetectorConfig;
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -36,6 +37,10 @@ pub struct Config {
     pub camera: CameraConfig,
     pub sequence: SequenceConfig,
     pub crops: BTreeMap<String, CropConfig>,
+    /// `[detect]`: the detector that finds the targets (`harvester sim`) and its thresholds. Without
+    /// a `model` the targets are found by colour regions alone.
+    #[serde(default)]
+    pub detect: DetectorConfig,
     /// Where the configuration came from, for error messages.
     #[serde(skip)]
     pub source: String,
@@ -156,19 +161,34 @@ pub struct CropConfig {
 }
 
 impl Config {
+    /// The embedded default; its relative paths are from the folder it was built from
+    /// (`control/`), so the shipped model is found from any working directory.
     pub fn embedded() -> Self {
         // The embedded file is checked by a test; failing here is a build defect, not bad input.
-        Self::parse(DEFAULT_TOML, "<embedded default.toml>")
-            .expect("embedded default.toml is valid")
+        let mut cfg = Self::parse(DEFAULT_TOML, "<embedded default.toml>")
+            .expect("embedded default.toml is valid");
+        cfg.resolve_paths(Path::new(env!("CARGO_MANIFEST_DIR")));
+        cfg
     }
 
+    /// Reads a file; its relative paths are from the file's folder.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|reason| ConfigError::Read {
             file: file.clone(),
             reason,
         })?;
-        Self::parse(&text, &file)
+        let mut cfg = Self::parse(&text, &file)?;
+        cfg.resolve_paths(path.parent().unwrap_or(Path::new(".")));
+        Ok(cfg)
+    }
+
+    fn resolve_paths(&mut self, dir: &Path) {
+        if let Some(m) = &self.detect.model
+            && m.is_relative()
+        {
+            self.detect.model = Some(dir.join(m));
+        }
     }
 
     pub fn parse(text: &str, file: &str) -> Result<Self, ConfigError> {
@@ -272,6 +292,15 @@ impl Config {
                 return Err(self.invalid(field, v, "must be positive"));
             }
         }
+        let d = &self.detect;
+        for (field, v) in [("detect.conf", d.conf), ("detect.iou", d.iou)] {
+            if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
+                return Err(self.invalid(field, v, "must be 0 to 1"));
+            }
+        }
+        if d.max_det == 0 {
+            return Err(self.invalid("detect.max_det", d.max_det, "must be at least 1"));
+        }
         for name in self.crops.keys() {
             name.parse::<Crop>()
                 .map_err(|e| self.invalid(&format!("crops.{name}"), name, &e.to_string()))?;
@@ -328,6 +357,25 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.starts_with("y.toml:") && !e.contains('\n'), "{e}");
+    }
+
+    #[test]
+    fn the_model_path_is_read_from_the_config_files_folder() {
+        let dir = std::env::temp_dir().join(format!("harvester-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("row.toml");
+        std::fs::write(&file, DEFAULT_TOML).unwrap();
+        let c = Config::load(&file).unwrap();
+        assert_eq!(
+            c.detect.model,
+            Some(dir.join("../models/virtual_row.onnx")),
+            "relative to the file"
+        );
+        let e = Config::parse(&DEFAULT_TOML.replace("conf = 0.25", "conf = 1.5"), "d.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("detect.conf") && e.contains("1.5"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

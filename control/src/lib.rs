@@ -5,6 +5,7 @@
 
 pub mod arm_cli;
 pub mod bench_cli;
+pub mod bench_detect;
 pub mod bench_localize;
 pub mod calibrate_cli;
 pub mod camera_cli;
@@ -12,6 +13,7 @@ pub mod cli;
 pub mod config;
 pub mod detect_cli;
 pub mod disparity_cli;
+pub mod finder;
 pub mod handeye_cli;
 pub mod locate_cli;
 pub mod planner;

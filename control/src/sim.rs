@@ -13,6 +13,7 @@
 //! reproducible while the state stream and the heartbeat watchdog run on wall time.
 
 use crate::config::{Config, LightSetting, MountKind};
+use crate::finder::Finder;
 use crate::planner::{HandEye, PlannedTarget, Planner, SkippedTarget};
 use crate::report::{ArmLinkReport, Report, TargetRow};
 use crate::sequencer::{Command, Context, Event, Outcome, Phase, State, step};
@@ -30,8 +31,8 @@ use firmware_stub::rig::{Mount, SimRig};
 use firmware_stub::world::{Light, RowConfig, World};
 use handeye::{Base, Point, Transform};
 use nalgebra::{Isometry3, Vector3};
+use perception::Rectification;
 use perception::localize::RectifiedPair;
-use perception::{Rectification, RegionStereo, SceneLocalizer};
 use std::time::Instant;
 
 /// Simulated seconds a capture takes: exposure and transfer, rectification, localisation on the
@@ -62,6 +63,8 @@ pub enum SimError {
     Stuck(f64),
     #[error("arm controller: {0}")]
     Arm(String),
+    #[error("detector: {0}")]
+    Detector(String),
 }
 
 /// The run's record of one attempted or skipped measurement.
@@ -151,7 +154,7 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         },
         capture_tolerance(crop),
     );
-    let localizer = RegionStereo::default();
+    let mut finder = Finder::new(&cfg.detect, crop).map_err(SimError::Detector)?;
     let controller = EmbeddedController::start(
         rig.arm.clone(),
         std::sync::Arc::new(rig.clock.clone()),
@@ -223,7 +226,7 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
                         &mut arm,
                         &mut rig,
                         &rectification,
-                        &localizer,
+                        &mut finder,
                         crop,
                     ));
                     clock.advance(CAPTURE_SIM_S);
@@ -267,7 +270,7 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         attempts,
         clock.now(),
         wall.elapsed().as_secs_f64(),
-        localizer.name(),
+        &finder.name(),
         ended,
     ))
 }
@@ -367,7 +370,7 @@ fn capture(
     arm: &mut SerialArm,
     rig: &mut SimRig,
     rect: &Rectification,
-    localizer: &RegionStereo,
+    finder: &mut Finder,
     crop: Crop,
 ) -> Event {
     let arm = match arm.sampled_state() {
@@ -384,10 +387,13 @@ fn capture(
         left: &left,
         right: &right,
     };
-    Event::Localised {
-        targets: localizer.localize(&pair, crop),
-        flange: arm.flange,
-        joints: arm.joints,
+    match finder.find(&pair, crop) {
+        Ok(targets) => Event::Localised {
+            targets,
+            flange: arm.flange,
+            joints: arm.joints,
+        },
+        Err(e) => Event::CaptureFailed(format!("detection: {e}")),
     }
 }
 

@@ -103,6 +103,12 @@ fn every_crop_meets_its_harvest_bounds() {
 fn bad_input_gives_one_line_and_a_non_zero_exit() {
     let bad_config = tmp("bad.toml");
     std::fs::write(&bad_config, "[sim]\ncrop = \"tomato\"\n").unwrap();
+    let models = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../perception/tests/data/models"
+    );
+    let not_detector = format!("{models}/classifier.onnx");
+    let other_classes = format!("{models}/det.onnx");
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["sim", "--crop", "potato"], "potato"),
         (vec!["sim", "--targets", "0"], "sim.targets"),
@@ -115,6 +121,16 @@ fn bad_input_gives_one_line_and_a_non_zero_exit() {
             vec!["sim", "--config", bad_config.to_str().unwrap()],
             "bad.toml",
         ),
+        (
+            vec!["sim", "--model", "/nonexistent/m.onnx"],
+            "/nonexistent/m.onnx",
+        ),
+        // An ONNX file that is no detector, and a detector whose classes are not the crops.
+        (vec!["sim", "--model", &not_detector], "classifier.onnx"),
+        (
+            vec!["sim", "--crop", "sugarcane", "--model", &other_classes],
+            "have none named sugarcane",
+        ),
     ];
     for (args, needle) in cases {
         let out = harvester(&args);
@@ -126,9 +142,19 @@ fn bad_input_gives_one_line_and_a_non_zero_exit() {
     }
 }
 
-/// The embedded default, edited: the same text users start their own configuration from.
+/// The embedded default, edited: the same text users start their own configuration from. Written
+/// elsewhere, its relative model path would be read from there; it names the shipped model instead.
 fn config_with(edits: &[(&str, &str)], name: &str) -> PathBuf {
-    let mut text = control::config::DEFAULT_TOML.to_string();
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/virtual_row.onnx");
+    let mut text = control::config::DEFAULT_TOML.replace(
+        "model = \"../models/virtual_row.onnx\"",
+        &format!("model = {model:?}"),
+    );
+    assert_ne!(
+        text,
+        control::config::DEFAULT_TOML,
+        "default.toml names no model"
+    );
     for (from, to) in edits {
         assert!(text.contains(from), "default.toml has no {from:?}");
         text = text.replace(from, to);

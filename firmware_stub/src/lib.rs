@@ -9,6 +9,7 @@
 
 pub mod arm;
 pub mod controller;
+pub mod dataset;
 pub mod effector;
 pub mod gige;
 pub mod render;

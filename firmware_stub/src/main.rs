@@ -48,6 +48,8 @@ enum Cmd {
     Arm(firmware_stub::controller::ArmServeArgs),
     /// Serve an emulated GigE Vision camera until killed.
     GigeCamera(firmware_stub::gige::GigeCameraArgs),
+    /// Write a labelled detection data set (left renders, YOLO labels, data.yaml) of the virtual row.
+    Dataset(firmware_stub::dataset::DatasetArgs),
 }
 
 fn looking_forward(p: &[f64]) -> Isometry3<f64> {
@@ -66,6 +68,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Cmd::Arm(args) => firmware_stub::controller::serve(args),
         Cmd::GigeCamera(args) => firmware_stub::gige::serve(args),
+        Cmd::Dataset(args) => firmware_stub::dataset::run(args),
         Cmd::Render {
             crop,
             targets,

@@ -121,6 +121,20 @@ impl StereoRenderer {
         }
     }
 
+    /// Only the left camera's image and id map (the same as [`Self::render`]'s left ones): what a
+    /// monocular detector's data set needs, at half the cost.
+    pub fn render_left(
+        &self,
+        world: &World,
+        left_camera_in_base: &Isometry3<f64>,
+        frame_seed: u64,
+    ) -> (RgbImage, IdMap) {
+        let scene = Scene::new(world);
+        let seed = self.opts.seed ^ frame_seed;
+        let (left, ids) = self.view(&scene, &self.left, left_camera_in_base, Some((seed, 0)));
+        (left.expect("shaded view has an image"), ids)
+    }
+
     /// Only the id maps (left, right): what the visibility tests need, without shading.
     #[cfg(test)]
     fn render_ids(&self, world: &World, left_camera_in_base: &Isometry3<f64>) -> (IdMap, IdMap) {

@@ -59,6 +59,8 @@ pub enum DetectError {
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DetectorConfig {
+    /// The ONNX model, where a command takes it from the configuration (`harvester sim`).
+    pub model: Option<PathBuf>,
     pub runtime: RuntimeConfig,
     /// Confidence threshold (a candidate is kept above it).
     pub conf: f32,
@@ -73,6 +75,7 @@ impl Default for DetectorConfig {
     fn default() -> Self {
         let t = Thresholds::default();
         Self {
+            model: None,
             runtime: RuntimeConfig::default(),
             conf: t.conf,
             iou: t.iou,

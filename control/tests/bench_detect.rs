@@ -1,0 +1,107 @@
+//! `harvester bench detect` end to end: the shipped detector (models/virtual_row.onnx) on a few
+//! held-out renders of each crop, and the inputs it refuses. Needs ONNX Runtime
+//! (scripts/get_onnxruntime.sh, run by scripts/deps.d/onnx.sh).
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn bench(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_harvester"))
+        .args(["bench", "detect"])
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn fails_with(out: &Output, needles: &[&str]) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "should fail: {err}");
+    for n in needles {
+        assert!(err.contains(n), "{n:?} not in: {err}");
+    }
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn the_shipped_detector_finds_every_crop_on_held_out_renders() {
+    let model = root().join("models/virtual_row.onnx");
+    let out = bench(&[
+        "--model",
+        model.to_str().unwrap(),
+        "--images",
+        "2",
+        "--seed",
+        "500",
+        "--width",
+        "640",
+        "--height",
+        "360",
+        "--threads",
+        "1",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["input_size"], serde_json::json!([416, 256]));
+    assert_eq!(r["seeds"], serde_json::json!([500, 501]));
+    let mut targets = 0;
+    for crop in ["tomato", "sugarcane", "goji", "camellia"] {
+        let c = &r["crops"][crop];
+        assert_eq!(c["images"], 2, "{crop}");
+        let n = c["targets"].as_u64().unwrap();
+        assert!(n >= 10, "{crop}: {n} targets in two rows");
+        targets += n;
+        // The bar is mAP50 >= 0.90 a crop; at conf 0.25 sugarcane's precision is the lowest
+        // (0.90 on these two rows, 0.86 over 25 at 1280x720: models/README.md).
+        for (key, least) in [("map50", 0.9), ("recall", 0.9), ("precision", 0.8)] {
+            let v = c[key].as_f64().unwrap();
+            assert!(v >= least, "{crop} {key} {v}");
+        }
+        let (m50, m) = (
+            c["map50"].as_f64().unwrap(),
+            c["map50_95"].as_f64().unwrap(),
+        );
+        assert!(m > 0.0 && m <= m50, "{crop}: mAP50-95 {m}, mAP50 {m50}");
+        let ms = &c["ms_per_frame"];
+        for stage in ["preprocess", "inference", "decode"] {
+            assert!(ms[stage].as_f64().unwrap() > 0.0, "{crop} {stage}");
+        }
+    }
+    assert_eq!(r["all"]["images"], 8);
+    assert_eq!(r["all"]["targets"].as_u64().unwrap(), targets);
+}
+
+#[test]
+fn training_seeds_wrong_classes_and_bad_flags_are_refused() {
+    fails_with(
+        &bench(&["--seed", "99990", "--images", "20"]),
+        &["--seed 99990", "99990-100009", "100000"],
+    );
+    let fixture = root().join("perception/tests/data/models/det.onnx");
+    fails_with(
+        &bench(&[
+            "--model",
+            fixture.to_str().unwrap(),
+            "--images",
+            "1",
+            "--crop",
+            "goji",
+        ]),
+        &["det.onnx", "sugarcane node", "virtual row"],
+    );
+    fails_with(&bench(&["--images", "0"]), &["--images 0"]);
+    fails_with(&bench(&["--crop", "maize"]), &["maize"]);
+    fails_with(
+        &bench(&["--model", "/nowhere/m.onnx"]),
+        &["/nowhere/m.onnx"],
+    );
+}
