@@ -15,6 +15,7 @@
 use anyhow::{Context, bail};
 use drivers::camera::StereoCalibration;
 use drivers::crop::Crop;
+use firmware_stub::dataset::visible_boxes;
 use firmware_stub::render::{IdMap, RenderOptions, StereoRenderer};
 use firmware_stub::world::{Light, RowConfig, World};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
@@ -105,20 +106,6 @@ fn rectify_ids(ids: &IdMap, positions: &[[f32; 2]]) -> Vec<u32> {
 }
 
 /// Box and pixel count of each id in a rectified id map.
-fn boxes_of(ids: &[u32], width: u32) -> BTreeMap<u32, ([u32; 4], usize)> {
-    let mut out: BTreeMap<u32, ([u32; 4], usize)> = BTreeMap::new();
-    for (i, &id) in ids.iter().enumerate() {
-        if id == 0 {
-            continue;
-        }
-        let (x, y) = (i as u32 % width, i as u32 / width);
-        let e = out.entry(id).or_insert(([x, y, x, y], 0));
-        e.0 = [e.0[0].min(x), e.0[1].min(y), e.0[2].max(x), e.0[3].max(y)];
-        e.1 += 1;
-    }
-    out
-}
-
 fn noisy_box(b: [u32; 4], noise: &mut impl FnMut() -> f64) -> BoxPx {
     BoxPx {
         x1: b[0] as f64 - 0.5 + noise(),
@@ -168,8 +155,8 @@ pub fn render_scene(
     );
     let frame = renderer.render(&world, camera, 1);
     let (left, right) = rect.rectify_pair(&frame.left, &frame.right);
-    let ids_l = boxes_of(&rectify_ids(&frame.left_ids, &pos_l), rect.width);
-    let ids_r = boxes_of(&rectify_ids(&frame.right_ids, &pos_r), rect.width);
+    let ids_l = visible_boxes(&rectify_ids(&frame.left_ids, &pos_l), rect.width);
+    let ids_r = visible_boxes(&rectify_ids(&frame.right_ids, &pos_r), rect.width);
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xb0c5);
     // Box-Muller: one Gaussian draw of sigma `box_noise` per call.
     let mut noise = || {

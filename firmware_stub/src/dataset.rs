@@ -21,7 +21,7 @@
 //!
 //! Seeds: the training scenes start at [`TRAINING_SEEDS`]; benchmarks draw held-out scenes below it.
 
-use crate::render::{IdMap, RenderOptions, StereoRenderer};
+use crate::render::{RenderOptions, StereoRenderer};
 use crate::world::{Light, RowConfig, World, WorldError};
 use anyhow::{Context, bail};
 use drivers::camera::{Distortion, Intrinsics, StereoCalibration};
@@ -92,14 +92,15 @@ pub struct Sample {
     pub ignored: Vec<Labelled>,
 }
 
-/// Box (inclusive pixel extents `[x0, y0, x1, y1]`) and pixel count of every non-zero id of an id map.
-pub fn visible_boxes(ids: &IdMap) -> BTreeMap<u32, ([u32; 4], usize)> {
+/// Box (inclusive pixel extents `[x0, y0, x1, y1]`) and pixel count of every non-zero id of an id map
+/// (`ids` row by row, `width` a row: a [`crate::render::IdMap`]'s, or one resampled into a rectified image).
+pub fn visible_boxes(ids: &[u32], width: u32) -> BTreeMap<u32, ([u32; 4], usize)> {
     let mut out: BTreeMap<u32, ([u32; 4], usize)> = BTreeMap::new();
-    for (i, &id) in ids.ids.iter().enumerate() {
+    for (i, &id) in ids.iter().enumerate() {
         if id == 0 {
             continue;
         }
-        let (x, y) = (i as u32 % ids.width, i as u32 / ids.width);
+        let (x, y) = (i as u32 % width, i as u32 / width);
         let e = out.entry(id).or_insert(([x, y, x, y], 0));
         e.0 = [e.0[0].min(x), e.0[1].min(y), e.0[2].max(x), e.0[3].max(y)];
         e.1 += 1;
@@ -202,7 +203,7 @@ impl Generator {
             .expect("every crop is a class");
         let least = MIN_VISIBLE_SHARE * (ids.width * ids.height) as f64;
         let (mut labels, mut ignored) = (Vec::new(), Vec::new());
-        for (id, (b, px)) in visible_boxes(&ids) {
+        for (id, (b, px)) in visible_boxes(&ids.ids, ids.width) {
             let l = Labelled {
                 class,
                 target_id: id as usize - 1,
@@ -342,6 +343,7 @@ pub fn run(args: DatasetArgs) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::render::IdMap;
 
     #[test]
     fn boxes_span_each_ids_pixels_and_count_them() {
@@ -351,7 +353,7 @@ mod tests {
             0, 1, 0, 2,
             3, 0, 0, 2,
         ] };
-        let b = visible_boxes(&ids);
+        let b = visible_boxes(&ids.ids, ids.width);
         assert_eq!(b[&1], ([1, 0, 2, 1], 3));
         assert_eq!(b[&2], ([3, 1, 3, 2], 2));
         assert_eq!(b[&3], ([0, 2, 0, 2], 1));
