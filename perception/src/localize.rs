@@ -49,6 +49,14 @@ pub struct RegionStereo {
     /// Pixels this close to the region edge are not matched: their window would straddle the
     /// target's silhouette, where the disparity jumps.
     pub edge_margin: u32,
+    /// The same for a node ring. Matches near the band's edges fall behind it (their windows take in
+    /// the stalk and the background), which bends the arc and shrinks the fitted cylinder, and its
+    /// centre came out too near along the view. Margins of 2, 3 and 4 px gave mean errors of 1.00,
+    /// 0.89 and 0.96 mm (sugarcane, seeds 101-120; 4 px leaves too few rows of a 10 px band), and
+    /// dropping points within 3 px of the box's sides instead 0.97 mm. A radius prior from the silhouette width
+    /// did worse than the free fit at any offset (1.58-3.31 mm, same seeds): the width's whole
+    /// pixels are too coarse for a ring of 25-40 px.
+    pub stalk_edge_margin: u32,
     /// Smallest target (all its pieces together), pixels, and fewest surface points for a fit.
     pub min_area: usize,
     pub min_points: usize,
@@ -72,6 +80,7 @@ impl Default for RegionStereo {
             step: 2,
             dense_below_area: 4000,
             edge_margin: 2,
+            stalk_edge_margin: 3,
             min_area: 80,
             min_points: 30,
             sigma_disparity_px: 0.15,
@@ -477,7 +486,11 @@ impl SceneLocalizer for RegionStereo {
         let surface = Surface::of(crop);
         // Pieces far smaller than a target are kept until merging decides whether they belong to one.
         let seg = target_regions(pair.left, crop, self.min_area / MIN_PIECE_FRACTION);
-        let inner = seg.mask.erode(self.edge_margin);
+        let margin = match surface {
+            Surface::UprightStalk => self.stalk_edge_margin,
+            _ => self.edge_margin,
+        };
+        let inner = seg.mask.erode(margin);
         let (left, right) =
             rayon::join(|| Gray::from_rgb(pair.left), || Gray::from_rgb(pair.right));
         let parts: Vec<RegionPoints> = seg

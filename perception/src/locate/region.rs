@@ -19,7 +19,8 @@ pub const MIN_IOU: f64 = 0.5;
 /// is no cylinder). Measured as the error spread of `harvester bench localize --scenes 40` that the
 /// fit's covariance left uncovered, per crop; for the fruits' ellipsoid fit (with its 0.03 px depth
 /// floor) also on seeds 101-120: within two sigma, tomato 96 % of seeds 1-40 and 93 % of 101-120,
-/// camellia 95 % of both.
+/// camellia 95 % of both; for the node ring's cylinder fit with its 3 px edge margin, sugarcane 97 %
+/// of seeds 101-120 and 95 % of 121-140 (92 % of 1-40).
 fn model_sigma(crop: Crop) -> f64 {
     match crop {
         Crop::Tomato => 0.05e-3,
