@@ -3,9 +3,11 @@
 //! The first localisation path ([`localize::RegionStereo`]) closes the harvest loop: rectify the pair
 //! ([`rectify`]), segment the targets by colour ([`segment`]), match every target pixel along its
 //! rectified row with zero-mean normalised cross-correlation and sub-pixel refinement ([`zncc`]),
-//! triangulate ([`rectify::Rectification::triangulate`]), and fit a sphere to the target's surface points
-//! ([`sphere_fit`]), which gives the centre of a fruit, of a berry cluster's envelope and of a stalk at a
-//! node ring. The reference papers' pipelines come behind the detection seam [`locate::Localizer`].
+//! triangulate ([`rectify::Rectification::triangulate`]), and fit the surface the crop shows: an upright
+//! ellipsoid to a fruit's points and outline ([`ellipsoid_fit`], started from a sphere,
+//! [`sphere_fit`]), the envelope of a berry cluster ([`envelope`]), a cylinder to a stalk's node ring.
+//! The detector's boxes pick the targets wanted (`region-fit`); the reference papers' pipelines come
+//! behind the same detection seam [`locate::Localizer`].
 //!
 //! Perception never talks to hardware: it takes images and calibrations from `drivers` and returns
 //! points in the (left, unrectified) camera frame, for `handeye` to convert.
