@@ -17,15 +17,10 @@
 //! its centre region ([`super::lbp_ncc::transfer_box`]).
 
 use super::otsu::segment_box;
-use super::uncertainty::{add_along, point_covariance};
-use super::{
-    Detections, Localizer, LocateError, box_centre_sigma_px, box_radius_sigma, radius_from_box,
-    surface_to_centre,
-};
+use super::{Detections, Localizer, LocateError, box_centre_target};
 use crate::localize::RectifiedPair;
 use crate::target::{QualityFlag, Target3d};
 use crate::zncc::Gray;
-use nalgebra::Matrix3;
 
 /// Parameters of the census matcher.
 #[derive(Clone, Debug)]
@@ -219,34 +214,17 @@ impl Localizer for CensusMatch {
                         "disparity {d:.1} px outside the depth range"
                     )));
                 }
-                let z = rect.depth(d);
-                // X and Y from the box centre's ray at the measured depth: the box centre is the
-                // fruit's, the moved point only carries the depth.
-                let surface = rect.triangulate(bcx, bcy, d);
-                let radius = radius_from_box(&det.bbox, z, rect.f, det.class);
-                let centre = surface_to_centre(&surface, radius);
                 let sigma_d = if tied {
                     4.0 * self.sigma_disparity_px
                 } else {
                     self.sigma_disparity_px
                 };
-                let cov: Matrix3<f64> =
-                    point_covariance(rect, bcx, bcy, d, box_centre_sigma_px(&det.bbox), sigma_d);
-                let cov = add_along(&cov, &surface.coords, box_radius_sigma(radius, z, rect.f));
+                // X and Y from the box centre's ray at the measured depth: the box centre is the
+                // fruit's, the moved point only carries the depth.
                 Ok(Target3d {
-                    centre,
-                    radius,
-                    covariance: cov,
                     confidence: if tied { 0.5 } else { 1.0 },
-                    method: "census",
                     flags,
-                    points: 1,
-                    bbox: [
-                        det.bbox.x1 as u32,
-                        det.bbox.y1 as u32,
-                        det.bbox.x2 as u32,
-                        det.bbox.y2 as u32,
-                    ],
+                    ..box_centre_target(rect, &det.bbox, det.class, d, sigma_d, "census")
                 })
             })
             .collect()

@@ -10,11 +10,7 @@
 //! around the peak (in x, the disparity axis) adds the sub-pixel step the lower resolution needs
 //! (measured on the virtual row: mean error down by a third).
 
-use super::uncertainty::{add_along, point_covariance};
-use super::{
-    BoxPx, Detections, Localizer, LocateError, box_centre_sigma_px, box_radius_sigma, pair_boxes,
-    radius_from_box, surface_to_centre,
-};
+use super::{BoxPx, Detections, Localizer, LocateError, box_centre_target, pair_boxes};
 use crate::localize::RectifiedPair;
 use crate::target::{QualityFlag, Target3d};
 use crate::zncc::Gray;
@@ -270,34 +266,18 @@ impl Localizer for LbpNcc {
                         "disparity {d:.1} px outside the depth range"
                     )));
                 }
-                let (bcx, bcy) = det.bbox.centre();
-                let z = rect.depth(d);
-                let surface = rect.triangulate(bcx, bcy, d);
-                let radius = radius_from_box(&det.bbox, z, rect.f, det.class);
-                let centre = surface_to_centre(&surface, radius);
-                let cov = point_covariance(
-                    rect,
-                    bcx,
-                    bcy,
-                    d,
-                    box_centre_sigma_px(&det.bbox),
-                    self.sigma_disparity_px,
-                );
-                let cov = add_along(&cov, &surface.coords, box_radius_sigma(radius, z, rect.f));
                 Ok(Target3d {
-                    centre,
-                    radius,
-                    covariance: cov,
                     confidence: score.clamp(0.0, 1.0),
-                    method: "lbp-ncc",
                     flags,
                     points: t.w * t.h,
-                    bbox: [
-                        det.bbox.x1 as u32,
-                        det.bbox.y1 as u32,
-                        det.bbox.x2 as u32,
-                        det.bbox.y2 as u32,
-                    ],
+                    ..box_centre_target(
+                        rect,
+                        &det.bbox,
+                        det.class,
+                        d,
+                        self.sigma_disparity_px,
+                        "lbp-ncc",
+                    )
                 })
             })
             .collect()

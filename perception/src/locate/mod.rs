@@ -105,6 +105,39 @@ pub fn box_radius_sigma(radius: f64, depth: f64, f: f64) -> f64 {
     0.05 * radius + depth / f
 }
 
+/// The target of the box-centre methods (census, lbp-ncc, sift-homography): the front surface on the
+/// box centre's ray at disparity `d`, its centre one box-derived radius further, and the covariance of
+/// the box centre's position, the disparity (`sigma_d`, pixels) and the radius. Confidence 1, one
+/// point and no flags, for the caller to set.
+pub fn box_centre_target(
+    rect: &crate::Rectification,
+    b: &BoxPx,
+    class: Crop,
+    d: f64,
+    sigma_d: f64,
+    method: &'static str,
+) -> Target3d {
+    let (bcx, bcy) = b.centre();
+    let z = rect.depth(d);
+    let surface = rect.triangulate(bcx, bcy, d);
+    let radius = radius_from_box(b, z, rect.f, class);
+    let cov = uncertainty::point_covariance(rect, bcx, bcy, d, box_centre_sigma_px(b), sigma_d);
+    Target3d {
+        centre: surface_to_centre(&surface, radius),
+        radius,
+        covariance: uncertainty::add_along(
+            &cov,
+            &surface.coords,
+            box_radius_sigma(radius, z, rect.f),
+        ),
+        confidence: 1.0,
+        method,
+        flags: Vec::new(),
+        points: 1,
+        bbox: [b.x1 as u32, b.y1 as u32, b.x2 as u32, b.y2 as u32],
+    }
+}
+
 /// The centre of a target whose front surface point on a viewing ray is `surface`: one radius further
 /// along the same ray.
 pub fn surface_to_centre(surface: &Point3<f64>, radius: f64) -> Point3<f64> {

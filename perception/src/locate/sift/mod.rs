@@ -32,11 +32,7 @@ mod matching;
 mod ransac;
 mod scale_space;
 
-use super::uncertainty::{add_along, point_covariance};
-use super::{
-    BoxPx, Detection, Detections, Localizer, LocateError, box_centre_sigma_px, box_radius_sigma,
-    pair_boxes, radius_from_box, surface_to_centre,
-};
+use super::{BoxPx, Detection, Detections, Localizer, LocateError, box_centre_target, pair_boxes};
 use crate::localize::RectifiedPair;
 use crate::target::{QualityFlag, Target3d};
 use image::RgbImage;
@@ -212,21 +208,11 @@ impl SiftHomography {
         }
         let sigma_h = fit.map_sigma_x((bcx, bcy));
         let sigma_d = (sigma_h * sigma_h + self.sigma_model_px * self.sigma_model_px).sqrt();
-        let z = rect.depth(d);
-        let surface = rect.triangulate(bcx, bcy, d);
-        let radius = radius_from_box(&b, z, rect.f, det.class);
-        let centre = surface_to_centre(&surface, radius);
-        let cov = point_covariance(rect, bcx, bcy, d, box_centre_sigma_px(&b), sigma_d);
-        let cov = add_along(&cov, &surface.coords, box_radius_sigma(radius, z, rect.f));
         Ok(Target3d {
-            centre,
-            radius,
-            covariance: cov,
             confidence: fit.inliers.len() as f64 / matches.len() as f64,
-            method: "sift-homography",
             flags,
             points: fit.inliers.len(),
-            bbox: [b.x1 as u32, b.y1 as u32, b.x2 as u32, b.y2 as u32],
+            ..box_centre_target(rect, &b, det.class, d, sigma_d, "sift-homography")
         })
     }
 }
