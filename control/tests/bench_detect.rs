@@ -2,29 +2,19 @@
 //! held-out renders of each crop, and the inputs it refuses. Needs ONNX Runtime
 //! (scripts/get_onnxruntime.sh, run by scripts/deps.d/onnx.sh).
 
+mod common;
+
+use common::fails_with;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
 fn bench(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_harvester"))
-        .args(["bench", "detect"])
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn fails_with(out: &Output, needles: &[&str]) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "should fail: {err}");
-    for n in needles {
-        assert!(err.contains(n), "{n:?} not in: {err}");
-    }
-    assert!(!err.contains("panicked"), "{err}");
+    common::harvester(&[&["bench", "detect"], args].concat())
 }
 
 #[test]

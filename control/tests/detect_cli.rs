@@ -2,6 +2,9 @@
 //! layouts users export, scripts/yolo_fixtures.py), the reference decoder scripts/yolo_reference.py
 //! for the numbers, and every bad input giving one clear line and a non-zero exit.
 
+mod common;
+
+use common::fails_with;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -23,24 +26,11 @@ fn image() -> PathBuf {
 }
 
 fn harvester(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_harvester"))
-        .arg("detect")
-        .args(args)
-        .output()
-        .unwrap()
+    common::harvester(&[&["detect"], args].concat())
 }
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
-}
-
-fn fails_with(out: &Output, needles: &[&str]) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "should fail: {err}");
-    for n in needles {
-        assert!(err.contains(n), "{n:?} not in: {err}");
-    }
-    assert!(!err.contains("panicked"), "{err}");
 }
 
 #[test]

@@ -2,17 +2,12 @@
 //! CSV files written from the OpenCV reference fixture of the `handeye` crate, and its errors on bad
 //! input.
 
-use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+mod common;
+
+use common::{harvester, isometry_from_json, pose_cells};
+use nalgebra::{Isometry3, Point3, Vector3};
 use serde_json::Value;
 use std::path::PathBuf;
-use std::process::{Command, Output};
-
-fn harvester(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_harvester"))
-        .args(args)
-        .output()
-        .expect("the harvester binary runs")
-}
 
 fn tmp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("harvester-handeye-{}", std::process::id()));
@@ -38,37 +33,6 @@ fn case(name: &str) -> Value {
         .clone()
 }
 
-fn pose(v: &Value) -> Isometry3<f64> {
-    let r: Vec<f64> = v["R"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .flat_map(|row| row.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()))
-        .collect();
-    let t: Vec<f64> = v["t"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect();
-    Isometry3::from_parts(
-        Translation3::new(t[0], t[1], t[2]),
-        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
-            Matrix3::from_row_slice(&r),
-        )),
-    )
-}
-
-fn cells(p: &Isometry3<f64>) -> Vec<String> {
-    let r = p.rotation.to_rotation_matrix().into_inner();
-    let t = p.translation.vector;
-    let mut out: Vec<String> = (0..9)
-        .map(|k| format!("{:.17e}", r[(k / 3, k % 3)]))
-        .collect();
-    out.extend(t.iter().map(|v| format!("{v:.17e}")));
-    out
-}
-
 fn header() -> String {
     let mut cols = vec!["note".to_string()];
     for p in ["g2b", "t2c"] {
@@ -89,8 +53,8 @@ fn stations_csv(name: &str, stations: &[(Isometry3<f64>, Isometry3<f64>)]) -> Pa
     let mut text = header() + "\n";
     for (k, (g, c)) in stations.iter().enumerate() {
         let mut row = vec![format!("pose{k}")];
-        row.extend(cells(g));
-        row.extend(cells(c));
+        row.extend(pose_cells(g));
+        row.extend(pose_cells(c));
         text += &(row.join(",") + "\n");
     }
     let path = tmp(name);
@@ -110,7 +74,7 @@ fn fixture_csv(case_name: &str) -> PathBuf {
         .as_array()
         .unwrap()
         .iter()
-        .map(|s| (pose(&s["g2b"]), pose(&s["t2c"])))
+        .map(|s| (isometry_from_json(&s["g2b"]), isometry_from_json(&s["t2c"])))
         .collect();
     stations_csv(&format!("{case_name}.csv"), &st)
 }
@@ -177,7 +141,7 @@ fn every_method_agrees_with_opencv_through_the_cli_in_both_modes() {
             } else {
                 &c["opencv"][m]["X"]
             };
-            let d = max_diff(&pose(&j["X"]), &pose(reference));
+            let d = max_diff(&isometry_from_json(&j["X"]), &isometry_from_json(reference));
             assert!(d < 1e-6, "{name} {m}: {d:e}");
             if m == "nls" {
                 let e = j["point_error_95_mm"].as_f64().unwrap();
@@ -215,7 +179,10 @@ fn the_text_report_and_the_transform_file() {
     let written: Value =
         serde_json::from_str(&std::fs::read_to_string(&out_file).unwrap()).unwrap();
     assert_eq!(written["to"], "base");
-    let d = max_diff(&pose(&written), &pose(&case("eye_to_hand")["truth"]["X"]));
+    let d = max_diff(
+        &isometry_from_json(&written),
+        &isometry_from_json(&case("eye_to_hand")["truth"]["X"]),
+    );
     assert!(d < 1e-6, "{d:e}");
 }
 
@@ -284,21 +251,21 @@ fn bad_station_files_name_the_row_and_column() {
         "{e}"
     );
 
-    let mut nan: Vec<String> = lines.iter().map(|s| s.to_string()).collect();
-    let mut f: Vec<String> = nan[2].split(',').map(String::from).collect();
-    f[22] = "NaN".into(); // t2c_tx
-    nan[2] = f.join(",");
-    let e = run(&write("nan.csv", nan.join("\n")));
+    // The stations file with field `col` of line `line` replaced.
+    let with_field = |line: usize, col: usize, value: &str| {
+        let mut all: Vec<String> = lines.iter().map(|s| s.to_string()).collect();
+        let mut f: Vec<&str> = all[line].split(',').collect();
+        f[col] = value;
+        all[line] = f.join(",");
+        all.join("\n")
+    };
+    let e = run(&write("nan.csv", with_field(2, 22, "NaN"))); // t2c_tx
     assert!(
         e.contains("row 1") && e.contains("t2c_tx") && e.contains("not finite"),
         "{e}"
     );
 
-    let mut skew: Vec<String> = lines.iter().map(|s| s.to_string()).collect();
-    let mut f: Vec<String> = skew[4].split(',').map(String::from).collect();
-    f[1] = "0.5".into(); // g2b_r00
-    skew[4] = f.join(",");
-    let e = run(&write("skew.csv", skew.join("\n")));
+    let e = run(&write("skew.csv", with_field(4, 1, "0.5"))); // g2b_r00
     assert!(
         e.contains("row 3") && e.contains("g2b_r00..g2b_r22") && e.contains("not a rotation"),
         "{e}"
@@ -394,7 +361,7 @@ fn points_recovers_the_transform_and_probe_touch_reports_the_table() {
     ]);
     assert_eq!(j["weighted"], false);
     assert_eq!(j["per_point"].as_array().unwrap().len(), 12);
-    assert!(max_diff(&pose(&j["transform"]), &t) < 1e-9);
+    assert!(max_diff(&isometry_from_json(&j["transform"]), &t) < 1e-9);
     assert!(j["fre_rms_mm"].as_f64().unwrap() < 1e-6);
     assert!(
         j["predicted_tre_mm"]["edges"].as_f64().unwrap()
@@ -409,7 +376,7 @@ fn points_recovers_the_transform_and_probe_touch_reports_the_table() {
         "--json",
     ]);
     assert_eq!(jw["weighted"], true);
-    assert!(max_diff(&pose(&jw["transform"]), &t) < 1e-9);
+    assert!(max_diff(&isometry_from_json(&jw["transform"]), &t) < 1e-9);
 
     // Touched points off by known amounts: dX, dY, dZ are measured minus touched.
     let offsets: Vec<Vector3<f64>> = (0..12)

@@ -6,16 +6,18 @@
 //! The binary reads the PNGs, the robot poses and the calibration file, reports the image without a
 //! board and skips it, and recovers the transform within 1.5 mm and 0.3 degrees.
 
+mod common;
+
+use common::{harvester, isometry_from_json, pose_cells};
 use drivers::camera::StereoCalibration;
 use drivers::camera::files::{self, Format};
 use firmware_stub::render::{RenderOptions, StereoRenderer};
 use firmware_stub::world::{Chessboard, World};
-use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 const BOARD: Chessboard = Chessboard {
     cols: 9,
@@ -41,13 +43,6 @@ const VIEWS: [[f64; 6]; 10] = [
 
 /// The image without the board comes fifth in name order.
 const NO_BOARD_AT: usize = 4;
-
-fn harvester(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_harvester"))
-        .args(args)
-        .output()
-        .expect("the harvester binary runs")
-}
 
 fn tmp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("harvester-handeye-images-{}", std::process::id()));
@@ -90,15 +85,6 @@ fn in_view(cam: &drivers::camera::Intrinsics, board_in_cam: &Isometry3<f64>) -> 
         })
 }
 
-fn pose_cells(p: &Isometry3<f64>) -> Vec<String> {
-    let r = p.rotation.to_rotation_matrix().into_inner();
-    let mut out: Vec<String> = (0..9)
-        .map(|k| format!("{:.17e}", r[(k / 3, k % 3)]))
-        .collect();
-    out.extend(p.translation.vector.iter().map(|v| format!("{v:.17e}")));
-    out
-}
-
 fn poses_csv(path: &Path, poses: &[Isometry3<f64>]) {
     let mut cols = vec!["image".to_string()];
     for i in 0..3 {
@@ -112,27 +98,6 @@ fn poses_csv(path: &Path, poses: &[Isometry3<f64>]) {
         text += &format!("img_{k:02}.png,{}\n", pose_cells(p).join(","));
     }
     std::fs::write(path, text).unwrap();
-}
-
-fn transform(v: &Value) -> Isometry3<f64> {
-    let r: Vec<f64> = v["R"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .flat_map(|row| row.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()))
-        .collect();
-    let t: Vec<f64> = v["t"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect();
-    Isometry3::from_parts(
-        Translation3::new(t[0], t[1], t[2]),
-        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
-            Matrix3::from_row_slice(&r),
-        )),
-    )
 }
 
 /// A standard normal sample (Box-Muller).
@@ -235,7 +200,7 @@ fn run_json(dir: &Path, method: &str, extra: &[&str]) -> Value {
 
 /// The X error of a result against the truth: millimetres and degrees.
 fn error(j: &Value, truth: &Isometry3<f64>) -> (f64, f64) {
-    let x = transform(&j["X"]);
+    let x = isometry_from_json(&j["X"]);
     (
         (x.translation.vector - truth.translation.vector).norm() * 1e3,
         x.rotation.angle_to(&truth.rotation).to_degrees(),

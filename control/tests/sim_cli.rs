@@ -1,14 +1,9 @@
 //! `harvester sim` end to end, as a user runs it: the binary, its report, its errors.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
+mod common;
 
-fn harvester(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_harvester"))
-        .args(args)
-        .output()
-        .expect("the harvester binary runs")
-}
+use common::harvester;
+use std::path::PathBuf;
 
 fn tmp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("harvester-test-{}", std::process::id()));
