@@ -20,11 +20,14 @@ pub const MIN_IOU: f64 = 0.5;
 /// fit's covariance left uncovered, per crop; for the fruits' ellipsoid fit (with its 0.03 px depth
 /// floor) also on seeds 101-120: within two sigma, tomato 96 % of seeds 1-40 and 93 % of 101-120,
 /// camellia 95 % of both; for the node ring's cylinder fit with its 3 px edge margin, sugarcane 97 %
-/// of seeds 101-120 and 95 % of 121-140 (92 % of 1-40).
+/// of seeds 101-120 and 95 % of 121-140 (92 % of 1-40); for the cluster envelope, goji 94 % of seeds
+/// 101-140 and 93 % of 1-40 (1.1, 1.4 and 1.8 mm gave 83, 91 and 96 % of 101-140): the envelope's
+/// depth follows the front-most berry's tip, which strays by a berry's spread in shell distance and
+/// size from the mean the truth takes.
 fn model_sigma(crop: Crop) -> f64 {
     match crop {
         Crop::Tomato => 0.05e-3,
-        Crop::Goji => 1.1e-3,
+        Crop::Goji => 1.6e-3,
         Crop::Sugarcane => 0.8e-3,
         Crop::Camellia => 0.15e-3,
     }
