@@ -115,15 +115,32 @@ fn fit_ball(
 ) -> Option<Ball> {
     let d = points.first()?.len();
     let min_points = min_points.max(d + 2);
-    let mut idx: Vec<usize> = (0..points.len()).collect();
+    let all: Vec<usize> = (0..points.len()).collect();
+    if all.len() < min_points {
+        return None;
+    }
+    let residual = |c: &DVector<f64>, r: f64, i: usize| ((&points[i] - c).norm() - r).abs();
+    let (mut c, mut r, mut idx) = match start {
+        // A start knows the size: points further off its sphere than its radius lie on something
+        // else (a leaf in front, the background behind). A first Gauss-Newton step that takes them
+        // in can settle on a far larger, shallower sphere through the cap, which trimming does not
+        // leave again (camellia seed 6: 1 % such points gave a 51 mm sphere for a 24 mm fruit).
+        Some((c, r)) => {
+            let near: Vec<usize> = all
+                .iter()
+                .copied()
+                .filter(|&i| residual(&c, r, i) < r)
+                .collect();
+            (c, r, near)
+        }
+        None => {
+            let (c, r) = algebraic(points, &all)?;
+            (c, r, all)
+        }
+    };
     if idx.len() < min_points {
         return None;
     }
-    let (mut c, mut r) = match start {
-        Some(s) => s,
-        None => algebraic(points, &idx)?,
-    };
-    let residual = |c: &DVector<f64>, r: f64, i: usize| ((&points[i] - c).norm() - r).abs();
     let mut normal = DMatrix::zeros(d + 1, d + 1);
     for _ in 0..4 {
         (c, r, normal) = geometric(points, &idx, c, r, prior);
@@ -334,6 +351,26 @@ mod tests {
         };
         let fit = fit_cylinder(&pts, &-Vector3::y(), 20, None, Some(start)).unwrap();
         assert!(fit.centre.z > 0.44, "{:?}", fit.centre);
+    }
+
+    #[test]
+    fn a_start_keeps_far_off_points_out_of_the_first_step() {
+        // A 24 mm fruit's cap with 0.3 mm of noise, and 2 % of matches 60-70 mm in front of it or
+        // behind it (a leaf, the background), as in camellia seed 6 of the bench.
+        // The wrong matches lie on the rays of rim pixels, most of them on one side, as there.
+        let c = Point3::new(-0.25, 0.09, 0.47);
+        let mut pts = cap(c, 0.024, 1500, 0.0003);
+        let rim: Vec<Point3<f64>> = pts.iter().filter(|p| p.x < c.x - 0.018).copied().collect();
+        let far_rim: Vec<Point3<f64>> = pts.iter().filter(|p| p.x > c.x + 0.018).copied().collect();
+        pts.extend(rim.iter().step_by(rim.len() / 24).map(|p| p * 1.15));
+        pts.extend(far_rim.iter().step_by(far_rim.len() / 6).map(|p| p * 0.87));
+        let start = Start {
+            centre: c + Vector3::new(0.002, -0.001, 0.003),
+            radius: 0.022,
+        };
+        let fit = fit_sphere(&pts, 30, None, Some(start)).unwrap();
+        assert!((fit.centre - c).norm() < 0.001, "{:?}", fit.centre);
+        assert!((fit.radius - 0.024).abs() < 0.001, "{}", fit.radius);
     }
 
     #[test]
