@@ -21,11 +21,14 @@ use firmware_stub::world::{Light, RowConfig, World};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
 use perception::Rectification;
 use perception::localize::RectifiedPair;
+use perception::locate::cloud::DenseSource;
 use perception::locate::{self, BoxPx, Detection, Detections};
+use perception::stereo_model::StereoModel;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::collections::BTreeMap;
+use std::sync::Arc;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
@@ -45,6 +48,10 @@ pub struct BenchLocalizeArgs {
     /// Comma-separated methods (default: all).
     #[arg(long)]
     pub methods: Option<String>,
+    /// A learned stereo model (ONNX, the contract of `harvester locate --stereo-model`) for the
+    /// disparity map of dense and sphere-fit, in place of SGBM.
+    #[arg(long)]
+    pub stereo_model: Option<std::path::PathBuf>,
     /// Print one JSON object keyed by crop, then method.
     #[arg(long)]
     pub json: bool,
@@ -309,10 +316,14 @@ pub fn run(args: BenchLocalizeArgs) -> anyhow::Result<()> {
         Some(m) => m.split(',').map(|s| s.trim().to_string()).collect(),
         None => locate::METHODS.iter().map(|s| s.to_string()).collect(),
     };
+    let source = match &args.stereo_model {
+        Some(path) => DenseSource::Model(Arc::new(StereoModel::load(path)?)),
+        None => DenseSource::Sgbm,
+    };
     let methods = names
         .iter()
         .map(|n| {
-            locate::method(n).ok_or_else(|| {
+            locate::method_with(n, &source).ok_or_else(|| {
                 anyhow::anyhow!(
                     "--methods: unknown method {n:?} (expected one of: {})",
                     locate::METHODS.join(", ")

@@ -10,9 +10,12 @@ use drivers::camera::files::{self, ZedResolution};
 use drivers::crop::Crop;
 use perception::Rectification;
 use perception::localize::RectifiedPair;
+use perception::locate::cloud::DenseSource;
 use perception::locate::{self, BoxPx, Detection, Detections};
+use perception::stereo_model::StereoModel;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 #[derive(clap::Args, Debug)]
 pub struct LocateArgs {
@@ -36,9 +39,13 @@ pub struct LocateArgs {
     /// without them the right boxes are inferred by correlation).
     #[arg(long)]
     pub right_boxes: Option<PathBuf>,
-    /// census | lbp-ncc | region-fit
+    /// sift-homography | census | dense | sphere-fit | lbp-ncc | region-fit
     #[arg(long, default_value = "lbp-ncc")]
     pub method: String,
+    /// A learned stereo model (ONNX: inputs left, right [1,3,H,W]; output disparity [1,1,H,W]) for
+    /// the disparity map of dense and sphere-fit, in place of SGBM.
+    #[arg(long)]
+    pub stereo_model: Option<PathBuf>,
     /// Print one JSON array.
     #[arg(long)]
     pub json: bool,
@@ -108,7 +115,16 @@ fn read_image(path: &Path) -> anyhow::Result<image::RgbImage> {
 }
 
 pub fn run(args: LocateArgs) -> anyhow::Result<()> {
-    let method = locate::method(&args.method).ok_or_else(|| {
+    let source = match &args.stereo_model {
+        Some(path) if !matches!(args.method.as_str(), "dense" | "sphere-fit") => bail!(
+            "--stereo-model {}: only dense and sphere-fit use a disparity map, not {}",
+            path.display(),
+            args.method
+        ),
+        Some(path) => DenseSource::Model(Arc::new(StereoModel::load(path)?)),
+        None => DenseSource::Sgbm,
+    };
+    let method = locate::method_with(&args.method, &source).ok_or_else(|| {
         anyhow::anyhow!(
             "--method {:?}: unknown (expected one of: {})",
             args.method,

@@ -16,6 +16,7 @@ fn bench(crop: Crop) -> std::collections::BTreeMap<String, control::bench_locali
         seed: 5,
         box_noise: 1.0,
         methods: None,
+        stereo_model: None,
         json: false,
     };
     let methods: Vec<_> = locate::METHODS

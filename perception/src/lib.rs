@@ -23,6 +23,7 @@ pub mod rectify;
 pub mod segment;
 pub mod sgbm;
 pub mod sphere_fit;
+pub mod stereo_model;
 pub mod target;
 pub mod zncc;
 

@@ -1,17 +1,30 @@
-//! What the dense methods share: one SGBM disparity map over the rows the boxes cover, and each
-//! box's target pixels (the detector's instance mask, or Otsu's split of the box by the crop's colour
-//! when the detector gives boxes only).
+//! What the dense methods share: one disparity map over the rows the boxes cover (our SGBM, or a
+//! learned stereo model through ONNX Runtime, [`DenseSource`]), and each box's target pixels (the
+//! detector's instance mask, or Otsu's split of the box by the crop's colour when the detector gives
+//! boxes only).
 
 use super::otsu::segment_box;
 use super::{Detection, LocateError};
 use crate::localize::RectifiedPair;
 use crate::sgbm::{Disparity, Planes, Sgbm};
+use crate::stereo_model::StereoModel;
 use image::RgbImage;
+use std::sync::Arc;
 
 /// Nearest depth the dense methods search, metres: it sets the number of disparities.
 pub const MIN_DEPTH_M: f64 = 0.3;
 /// SGBM block size (OpenCV's 3WAY setting of the goji paper's comparison).
 const BLOCK: usize = 5;
+
+/// Where the dense methods' disparity map comes from.
+#[derive(Clone, Debug, Default)]
+pub enum DenseSource {
+    /// Our SGBM ([`crate::sgbm`]).
+    #[default]
+    Sgbm,
+    /// A learned stereo model (papers 002 and 003, [`crate::stereo_model`]).
+    Model(Arc<StereoModel>),
+}
 
 /// A disparity map of rows `y0..y0 + map.height()` of the rectified pair.
 pub struct BandDisparity {
@@ -34,11 +47,13 @@ fn rows(img: &RgbImage, y0: u32, y1: u32) -> RgbImage {
     image::imageops::crop_imm(img, 0, y0, img.width(), y1 - y0).to_image()
 }
 
-/// SGBM (OpenCV's recommended penalties, [`Sgbm::new`]) over the rows the boxes span, with a margin of
-/// a block, and disparities down to [`MIN_DEPTH_M`].
+/// The disparity over the rows the boxes span, with a margin of two blocks: SGBM (OpenCV's
+/// recommended penalties, [`Sgbm::new`]) with disparities down to [`MIN_DEPTH_M`], or the stereo
+/// model on the same rows.
 pub fn band_disparity(
     pair: &RectifiedPair<'_>,
     dets: &[Detection],
+    source: &DenseSource,
 ) -> Result<BandDisparity, LocateError> {
     let (w, h) = pair.left.dimensions();
     let rect = pair.rectification;
@@ -57,12 +72,18 @@ pub fn band_disparity(
     if y1 <= y0 + 3 {
         return Err(LocateError::BadBox);
     }
-    let d = ((rect.f * rect.baseline / MIN_DEPTH_M) / 16.0).ceil() as usize * 16;
-    let sgbm = Sgbm::new(d.min(w as usize - 16), BLOCK, 3);
     let (l, r) = (rows(pair.left, y0, y1), rows(pair.right, y0, y1));
-    let map = sgbm
-        .compute(&Planes::from_rgb(&l), &Planes::from_rgb(&r))
-        .map_err(|e| LocateError::NoMatch(format!("dense disparity: {e}")))?;
+    let map = match source {
+        DenseSource::Sgbm => {
+            let d = ((rect.f * rect.baseline / MIN_DEPTH_M) / 16.0).ceil() as usize * 16;
+            let sgbm = Sgbm::new(d.min(w as usize - 16), BLOCK, 3);
+            sgbm.compute(&Planes::from_rgb(&l), &Planes::from_rgb(&r))
+                .map_err(|e| LocateError::NoMatch(format!("dense disparity: {e}")))?
+        }
+        DenseSource::Model(model) => model
+            .compute(&l, &r)
+            .map_err(|e| LocateError::NoMatch(format!("stereo model: {e}")))?,
+    };
     Ok(BandDisparity {
         y0: y0 as usize,
         map,
@@ -93,12 +114,13 @@ pub fn target_pixels(pair: &RectifiedPair<'_>, det: &Detection) -> Vec<(u32, u32
 pub fn per_detection(
     pair: &RectifiedPair<'_>,
     dets: &[Detection],
+    source: &DenseSource,
     one: impl Fn(&Detection, &BandDisparity) -> Result<crate::target::Target3d, LocateError>,
 ) -> Vec<Result<crate::target::Target3d, LocateError>> {
     if dets.is_empty() {
         return Vec::new();
     }
-    match band_disparity(pair, dets) {
+    match band_disparity(pair, dets, source) {
         Ok(map) => dets.iter().map(|d| one(d, &map)).collect(),
         Err(e) => dets.iter().map(|_| Err(e.clone())).collect(),
     }

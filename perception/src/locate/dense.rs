@@ -1,7 +1,7 @@
 //! `dense`: the goji paper's (002) way: a dense disparity map, and a robust depth at the target.
 //!
-//! The map is our SGBM ([`crate::sgbm`]; the paper compares CREStereo, SGBM and UniMatch, and a learned
-//! model comes through the same place once the ONNX seam serves stereo models). At the target, every
+//! The map is our SGBM ([`crate::sgbm`]) or, as the paper's CREStereo and UniMatch, a learned stereo
+//! model exported to ONNX ([`crate::stereo_model`], `--stereo-model`). At the target, every
 //! target pixel of the box core (the middle of the box, where the surface faces the camera) gives,
 //! with the radius from the box, an implied centre range along the box-centre ray: the pixel's range
 //! plus the depth of the surface behind it, sqrt(r^2 - rho^2) for a lateral offset rho (horizontal
@@ -9,7 +9,7 @@
 //! over the effective number of independent pixels, one a matching block) its uncertainty. A plain
 //! median depth would put every fruit's centre short by the shape of its front.
 
-use super::cloud::{BandDisparity, per_detection, target_pixels};
+use super::cloud::{BandDisparity, DenseSource, per_detection, target_pixels};
 use super::uncertainty::add_along;
 use super::{
     Detections, Localizer, LocateError, box_centre_sigma_px, box_radius_sigma, radius_from_box,
@@ -25,6 +25,8 @@ pub struct DenseDepth {
     pub core: f64,
     /// Fewest valid core pixels for a depth.
     pub min_pixels: usize,
+    /// The disparity map: SGBM, or a learned stereo model.
+    pub source: DenseSource,
 }
 
 impl Default for DenseDepth {
@@ -32,6 +34,7 @@ impl Default for DenseDepth {
         Self {
             core: 0.6,
             min_pixels: 20,
+            source: DenseSource::Sgbm,
         }
     }
 }
@@ -134,6 +137,8 @@ impl Localizer for DenseDepth {
         pair: &RectifiedPair<'_>,
         dets: &Detections<'_>,
     ) -> Vec<Result<Target3d, LocateError>> {
-        per_detection(pair, dets.left, |d, map| self.one(pair, d, map))
+        per_detection(pair, dets.left, &self.source, |d, map| {
+            self.one(pair, d, map)
+        })
     }
 }

@@ -8,7 +8,8 @@
 //!
 //! - [`census::CensusMatch`] (`census`, paper 001, tomato);
 //! - [`lbp_ncc::LbpNcc`] (`lbp-ncc`, paper 004, Camellia);
-//! - [`dense::DenseDepth`] (`dense`, paper 002, goji: SGBM and a robust depth at the target);
+//! - [`dense::DenseDepth`] (`dense`, paper 002, goji: SGBM, or a learned stereo model
+//!   ([`cloud::DenseSource`]), and a robust depth at the target);
 //! - [`sphere::SphereCloud`] (`sphere-fit`, paper 003, tomato: point cloud, voxels, LOF, sphere fit);
 //! - [`region::RegionFit`] (`region-fit`, ours: region stereo and a surface fit, gated by the boxes).
 //!
@@ -68,13 +69,24 @@ pub const METHODS: [&str; 6] = [
 
 /// A method by its CLI name.
 pub fn method(name: &str) -> Option<Box<dyn Localizer>> {
+    method_with(name, &cloud::DenseSource::Sgbm)
+}
+
+/// A method by its CLI name, `dense` and `sphere-fit` on the disparity map of `source`.
+pub fn method_with(name: &str, source: &cloud::DenseSource) -> Option<Box<dyn Localizer>> {
     match name {
         "sift-homography" => Some(Box::new(sift::SiftHomography::default())),
         "census" => Some(Box::new(census::CensusMatch::default())),
         "lbp-ncc" => Some(Box::new(lbp_ncc::LbpNcc::default())),
         "region-fit" => Some(Box::new(region::RegionFit::default())),
-        "dense" => Some(Box::new(dense::DenseDepth::default())),
-        "sphere-fit" => Some(Box::new(sphere::SphereCloud::default())),
+        "dense" => Some(Box::new(dense::DenseDepth {
+            source: source.clone(),
+            ..Default::default()
+        })),
+        "sphere-fit" => Some(Box::new(sphere::SphereCloud {
+            source: source.clone(),
+            ..Default::default()
+        })),
         _ => None,
     }
 }

@@ -9,7 +9,7 @@
 //! row: 2 mm voxels (1 mm kept the matcher's streaks, 4 mm left too few points on a 12 mm node), LOF
 //! over 10 neighbours with 1.5 as the outlier threshold (the usual choice; 2.0 kept leaf edges).
 
-use super::cloud::{BandDisparity, per_detection, target_pixels};
+use super::cloud::{BandDisparity, DenseSource, per_detection, target_pixels};
 use super::uncertainty::add_along;
 use super::{Detection, Detections, Localizer, LocateError, radius_from_box, surface_to_centre};
 use crate::components::Mask;
@@ -37,6 +37,8 @@ pub struct SphereCloud {
     pub radius_prior_weight: f64,
     /// Mask pixels this close to its edge are left out.
     pub edge_margin_px: u32,
+    /// The disparity map: SGBM, or a learned stereo model (the paper's RAFT-Stereo).
+    pub source: DenseSource,
 }
 
 impl Default for SphereCloud {
@@ -49,6 +51,7 @@ impl Default for SphereCloud {
             sigma_disparity_px: 0.15,
             radius_prior_weight: 1.0,
             edge_margin_px: 3,
+            source: DenseSource::Sgbm,
         }
     }
 }
@@ -214,7 +217,7 @@ impl SphereCloud {
         // the front, which biases the fitted centre by millimetres (measured on the virtual row,
         // `harvester bench localize`: median errors 3-9 mm against the fit's own sub-millimetre
         // covariance). The paper's RAFT-Stereo disparities do not have this; a learned stereo model
-        // through the ONNX seam is the way to better clouds.
+        // through the ONNX seam (`source`, [`crate::stereo_model`]) is the way to better clouds.
         let cov = cov + nalgebra::Matrix3::identity() * (MODEL_SIGMA_M * MODEL_SIGMA_M);
         let mut flags = Vec::new();
         if fit.inliers.len() < 4 * self.min_points {
@@ -247,7 +250,9 @@ impl Localizer for SphereCloud {
         pair: &RectifiedPair<'_>,
         dets: &Detections<'_>,
     ) -> Vec<Result<Target3d, LocateError>> {
-        per_detection(pair, dets.left, |d, map| self.one(pair, d, map))
+        per_detection(pair, dets.left, &self.source, |d, map| {
+            self.one(pair, d, map)
+        })
     }
 }
 
