@@ -2,6 +2,7 @@
 //! fit, low-contrast and edge responses rejected, and a dominant gradient orientation each (Lowe 2004,
 //! Sec. 3-5).
 
+use super::gradient::Gradient;
 use super::scale_space::{Plane, ScaleSpace};
 use std::f32::consts::TAU;
 
@@ -108,33 +109,36 @@ fn refine(
     None
 }
 
-/// Orientations of a keypoint: peaks of the 36-bin gradient histogram within 80 % of the highest,
-/// interpolated by a parabola (Lowe Sec. 5).
-fn orientations(img: &Plane, x: f32, y: f32, scale: f32) -> Vec<f32> {
+/// Orientations of a keypoint: peaks of the 36-bin histogram of the gradients `g` within 3 sigma
+/// (sigma 1.5 times the keypoint's scale), weighted by magnitude and the Gaussian, that reach 80 % of
+/// the highest, interpolated by a parabola (Lowe Sec. 5). The Gaussian is separable, so its weights
+/// are a product of two tabulated rows.
+fn orientations(g: &Gradient, x: f32, y: f32, scale: f32) -> Vec<f32> {
     const BINS: usize = 36;
     let sigma = 1.5 * scale;
-    let radius = (3.0 * sigma).round() as i64;
-    let (cx, cy) = (x.round() as i64, y.round() as i64);
-    let mut hist = [0f32; BINS];
-    for dy in -radius..=radius {
-        let yy = cy + dy;
-        if yy < 1 || yy >= img.height as i64 - 1 {
-            continue;
-        }
-        for dx in -radius..=radius {
-            let xx = cx + dx;
-            if xx < 1 || xx >= img.width as i64 - 1 {
-                continue;
-            }
-            let (xu, yu) = (xx as usize, yy as usize);
-            let gx = img.at(xu + 1, yu) - img.at(xu - 1, yu);
-            let gy = img.at(xu, yu - 1) - img.at(xu, yu + 1);
-            let wgt = (-((dx * dx + dy * dy) as f32) / (2.0 * sigma * sigma)).exp();
-            let angle = gy.atan2(gx).rem_euclid(TAU);
-            let bin = ((angle / TAU * BINS as f32).round() as usize) % BINS;
-            hist[bin] += wgt * (gx * gx + gy * gy).sqrt();
+    // Rounding of positive values: x and y lie inside the border.
+    let radius = (3.0 * sigma + 0.5) as i64;
+    let (cx, cy) = ((x + 0.5) as i64, (y + 0.5) as i64);
+    let weight: Vec<f32> = (-radius..=radius)
+        .map(|d| (-((d * d) as f32) / (2.0 * sigma * sigma)).exp())
+        .collect();
+    // One bin more for the angles that round up to 2 pi, folded onto bin 0 below.
+    let mut hist = [0f32; BINS + 1];
+    let bins_per_rad = BINS as f32 / TAU;
+    // The gradient's border holds no difference: rows and columns 1..len - 1 only.
+    let (y0, y1) = ((cy - radius).max(1), (cy + radius).min(g.height as i64 - 2));
+    let (x0, x1) = ((cx - radius).max(1), (cx + radius).min(g.width as i64 - 2));
+    for yy in y0..=y1 {
+        let wy = weight[(yy - cy + radius) as usize];
+        let row = yy as usize * g.width;
+        for xx in x0..=x1 {
+            let wgt = wy * weight[(xx - cx + radius) as usize];
+            let k = row + xx as usize;
+            let bin = (g.ori[k] * bins_per_rad + 0.5) as i32 as usize;
+            hist[bin.min(BINS)] += wgt * g.mag[k];
         }
     }
+    hist[0] += hist[BINS];
     // Smoothing by [1 4 6 4 1] / 16, circular.
     let smooth: Vec<f32> = (0..BINS)
         .map(|i| {
@@ -163,6 +167,48 @@ fn orientations(img: &Plane, x: f32, y: f32, scale: f32) -> Vec<f32> {
         .collect()
 }
 
+/// Whether the DoG sample (x, y) of `cur`, not 0, is above all 26 neighbours in its own and the
+/// adjacent scales (when positive) or below all of them (when negative), Lowe Sec. 3.1. The sign
+/// folds both into one test (a product by 1 or -1 is exact); the own scale rejects most samples, so
+/// it goes first.
+fn is_extremum(prev: &Plane, cur: &Plane, next: &Plane, x: usize, y: usize) -> bool {
+    let w = cur.width;
+    let i = y * w + x;
+    let s = if cur.data[i] > 0.0 { 1.0 } else { -1.0 };
+    let v = s * cur.data[i];
+    let beaten = |p: &Plane, own: bool| {
+        [i - w - 1, i - 1, i + w - 1]
+            .iter()
+            .enumerate()
+            .all(|(k, &r)| {
+                let t = &p.data[r..r + 3];
+                v > s * t[0] && v > s * t[2] && ((own && k == 1) || v > s * t[1])
+            })
+    };
+    beaten(cur, true) && beaten(prev, false) && beaten(next, false)
+}
+
+/// The columns in `x0..x1` (inside the row) of `row` where |DoG| exceeds `pre` (Lowe's pre-test,
+/// half the contrast threshold) and the sample is above (when positive) or below (when negative)
+/// both its neighbours in the row, the first two of the 26 comparisons of [`is_extremum`]; eight
+/// samples at a time, so that the tests vectorise: most of a patch's samples fail them.
+fn candidates(row: &[f32], x0: usize, x1: usize, pre: f32, out: &mut Vec<usize>) {
+    let pass = |l: f32, v: f32, r: f32| {
+        (v.abs() > pre) & (((v > 0.0) & (v > l) & (v > r)) | ((v < 0.0) & (v < l) & (v < r)))
+    };
+    out.clear();
+    let mut x = x0;
+    while x + 8 <= x1 {
+        let s: &[f32; 10] = row[x - 1..x + 9].try_into().expect("a block");
+        let hits: [bool; 8] = std::array::from_fn(|l| pass(s[l], s[l + 1], s[l + 2]));
+        if hits.iter().fold(false, |a, &h| a | h) {
+            out.extend((0..8).filter(|&l| hits[l]).map(|l| x + l));
+        }
+        x += 8;
+    }
+    out.extend((x..x1).filter(|&i| pass(row[i - 1], row[i], row[i + 1])));
+}
+
 /// Every oriented keypoint of the scale space whose position lies in `keep` (patch pixels, x0 y0 x1
 /// y1), in scan order.
 pub fn detect(ss: &ScaleSpace, p: &DetectParams, keep: [f64; 4]) -> Vec<Keypoint> {
@@ -177,30 +223,17 @@ pub fn detect(ss: &ScaleSpace, p: &DetectParams, keep: [f64; 4]) -> Vec<Keypoint
         let step = ss.octave_step(o);
         for i in 1..=s {
             let (prev, cur, next) = (&dog[i - 1], &dog[i], &dog[i + 1]);
+            let mut cols = Vec::new();
             for y in p.border..h - p.border {
-                for x in p.border..w - p.border {
-                    let v = cur.at(x, y);
-                    if v.abs() <= pre {
-                        continue;
-                    }
-                    let mut is_max = v > 0.0;
-                    let mut is_min = v < 0.0;
-                    'n: for img in [prev, cur, next] {
-                        for yy in y - 1..=y + 1 {
-                            for xx in x - 1..=x + 1 {
-                                let n = img.at(xx, yy);
-                                if std::ptr::eq(img, cur) && (xx, yy) == (x, y) {
-                                    continue;
-                                }
-                                is_max &= v > n;
-                                is_min &= v < n;
-                                if !is_max && !is_min {
-                                    break 'n;
-                                }
-                            }
-                        }
-                    }
-                    if !is_max && !is_min {
+                candidates(
+                    &cur.data[y * w..(y + 1) * w],
+                    p.border,
+                    w - p.border,
+                    pre,
+                    &mut cols,
+                );
+                for &x in &cols {
+                    if !is_extremum(prev, cur, next, x, y) {
                         continue;
                     }
                     let Some((rx, ry, layer, ds, response)) = refine(dog, x, y, i, s, p) else {
@@ -211,7 +244,7 @@ pub fn detect(ss: &ScaleSpace, p: &DetectParams, keep: [f64; 4]) -> Vec<Keypoint
                         continue;
                     }
                     let scale_octave = ss.params.sigma0 * 2f32.powf((layer as f32 + ds) / s as f32);
-                    for angle in orientations(&ss.gauss[o][layer], rx, ry, scale_octave) {
+                    for angle in orientations(ss.gradient(o, layer), rx, ry, scale_octave) {
                         out.push(Keypoint {
                             x: px,
                             y: py,
@@ -267,6 +300,24 @@ pub(crate) mod tests {
             }
         }
         p
+    }
+
+    #[test]
+    fn candidates_are_the_samples_that_pass_the_row_tests() {
+        let row: Vec<f32> = (0..45)
+            .map(|i| (((i * 29 + 7) % 17) as f32 - 8.0) / 100.0)
+            .collect();
+        let pre = 0.02;
+        let mut got = Vec::new();
+        candidates(&row, 3, 42, pre, &mut got);
+        let want: Vec<usize> = (3..42)
+            .filter(|&x| {
+                let (l, v, r) = (row[x - 1], row[x], row[x + 1]);
+                v.abs() > pre && ((v > l && v > r) || (v < l && v < r))
+            })
+            .collect();
+        assert!(!want.is_empty());
+        assert_eq!(got, want);
     }
 
     #[test]

@@ -31,8 +31,16 @@ pub struct MatchParams {
     pub d_max: f64,
 }
 
+/// Squared distance, summed in eight lanes (so that it vectorises) and then across them.
 fn dist2(a: &Descriptor, b: &Descriptor) -> f32 {
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+    let mut acc = [0f32; 8];
+    for (x, y) in a.chunks_exact(8).zip(b.chunks_exact(8)) {
+        for l in 0..8 {
+            let d = x[l] - y[l];
+            acc[l] += d * d;
+        }
+    }
+    acc.iter().sum()
 }
 
 /// The matches of `left` among `right` that pass the ratio test and the epipolar constraint.

@@ -1,7 +1,11 @@
 //! The Gaussian scale space of an image patch and its difference-of-Gaussian (DoG) stack (Lowe 2004,
 //! Sec. 3): octaves of `layers + 3` images blurred by sigma0 k^i, k = 2^(1/layers), each octave
-//! starting from the previous one's image of twice sigma0 taken every second pixel.
+//! starting from the previous one's image of twice sigma0 taken every second pixel. The gradients of
+//! the images keypoints are found at (1..=layers) are kept with it ([`Gradient`]). The blur is
+//! separable and its kernel symmetric; the doubled first octave interpolates halfway samples
+//! directly (the same values as the bilinear weights 1/2, 1/2).
 
+use super::gradient::Gradient;
 use image::RgbImage;
 
 /// A grey image, values in 0..1, row-major.
@@ -57,63 +61,120 @@ impl Plane {
         out
     }
 
-    /// Twice the size, bilinear (Lowe's doubled first octave).
+    /// Twice the size, bilinear (Lowe's doubled first octave): even samples are the source's, odd
+    /// ones halfway between two (the last row and column repeat).
     fn doubled(&self) -> Plane {
-        let (w, h) = (self.width * 2, self.height * 2);
-        let mut out = Plane::new(w, h);
-        for y in 0..h {
-            let fy = (y as f32 * 0.5).min((self.height - 1) as f32);
-            let (y0, ty) = (fy as usize, fy.fract());
-            let y1 = (y0 + 1).min(self.height - 1);
-            for x in 0..w {
-                let fx = (x as f32 * 0.5).min((self.width - 1) as f32);
-                let (x0, tx) = (fx as usize, fx.fract());
-                let x1 = (x0 + 1).min(self.width - 1);
-                let top = self.at(x0, y0) * (1.0 - tx) + self.at(x1, y0) * tx;
-                let bottom = self.at(x0, y1) * (1.0 - tx) + self.at(x1, y1) * tx;
-                out.data[y * w + x] = top * (1.0 - ty) + bottom * ty;
-            }
+        let (sw, sh) = (self.width, self.height);
+        let (w, h) = (sw * 2, sh * 2);
+        // Rows doubled along x first, then rows interpolated between them.
+        let wide: Vec<Vec<f32>> = self
+            .data
+            .chunks_exact(sw)
+            .map(|row| {
+                let mut out = Vec::with_capacity(w);
+                for x in 0..sw {
+                    let next = row[(x + 1).min(sw - 1)];
+                    out.push(row[x]);
+                    out.push(row[x] * 0.5 + next * 0.5);
+                }
+                out
+            })
+            .collect();
+        let mut data = Vec::with_capacity(w * h);
+        for y in 0..sh {
+            let (top, bottom) = (&wide[y], &wide[(y + 1).min(sh - 1)]);
+            data.extend_from_slice(top);
+            data.extend(top.iter().zip(bottom).map(|(t, b)| t * 0.5 + b * 0.5));
         }
-        out
+        Plane {
+            width: w,
+            height: h,
+            data,
+        }
     }
 
-    /// Separable Gaussian blur of standard deviation `sigma`, borders replicated.
+    /// Separable Gaussian blur of standard deviation `sigma`, borders replicated. The kernel is
+    /// symmetric, so each pair of taps at +-k takes one product; the outputs are summed in blocks
+    /// held in registers.
     pub fn blurred(&self, sigma: f32) -> Plane {
-        let r = (3.0 * sigma).ceil().max(1.0) as i64;
-        let kernel: Vec<f32> = (-r..=r)
-            .map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp())
+        let r = (3.0 * sigma).ceil().max(1.0) as usize;
+        let kernel: Vec<f32> = (0..=r)
+            .map(|i| (-((i * i) as f32) / (2.0 * sigma * sigma)).exp())
             .collect();
-        let norm: f32 = kernel.iter().sum();
+        let norm: f32 = kernel[0] + 2.0 * kernel[1..].iter().sum::<f32>();
         let kernel: Vec<f32> = kernel.iter().map(|k| k / norm).collect();
-        let (w, h) = (self.width as i64, self.height as i64);
-        let mut tmp = Plane::new(self.width, self.height);
-        // Each row padded by r replicated pixels a side, so the inner loop reads without bounds.
-        let mut padded = vec![0f32; self.width + 2 * r as usize];
-        for y in 0..h {
-            let row = &self.data[(y * w) as usize..((y + 1) * w) as usize];
-            let (first, last) = (row[0], row[row.len() - 1]);
-            padded[..r as usize].fill(first);
-            padded[r as usize..r as usize + row.len()].copy_from_slice(row);
-            padded[r as usize + row.len()..].fill(last);
-            let dst = &mut tmp.data[(y * w) as usize..((y + 1) * w) as usize];
-            for (k, kv) in kernel.iter().enumerate() {
-                for (d, s) in dst.iter_mut().zip(&padded[k..k + row.len()]) {
-                    *d += kv * s;
-                }
+        let (w, h) = (self.width, self.height);
+        let mut tmp = Vec::with_capacity(w * h);
+        // Each row padded by r replicated pixels a side, so the taps read without bounds.
+        let mut padded = vec![0f32; w + 2 * r];
+        for row in self.data.chunks_exact(w) {
+            padded[..r].fill(row[0]);
+            padded[r..r + w].copy_from_slice(row);
+            padded[r + w..].fill(row[w - 1]);
+            symmetric_taps(&mut tmp, w, &kernel, |d| {
+                &padded[(r as isize + d) as usize..][..w]
+            });
+        }
+        let mut data = Vec::with_capacity(w * h);
+        for y in 0..h as isize {
+            symmetric_taps(&mut data, w, &kernel, |d| {
+                let yy = (y + d).clamp(0, h as isize - 1) as usize;
+                &tmp[yy * w..(yy + 1) * w]
+            });
+        }
+        Plane {
+            width: w,
+            height: h,
+            data,
+        }
+    }
+}
+
+/// Appends `kernel[0] line(0) + sum over k of kernel[k] (line(-k) + line(k))` to `out`, where
+/// `line(d)` is the input (`w` values) shifted by d (a row's pixels, or a row of rows), in blocks
+/// of outputs held in registers; the last block overlaps the one before where `w` is not a
+/// multiple of the block.
+fn symmetric_taps<'a>(
+    out: &mut Vec<f32>,
+    w: usize,
+    kernel: &[f32],
+    line: impl Fn(isize) -> &'a [f32],
+) {
+    const B: usize = 16;
+    let lines: Vec<(&[f32], &[f32])> = (1..kernel.len() as isize)
+        .map(|k| (line(-k), line(k)))
+        .collect();
+    let centre = line(0);
+    if w < B {
+        out.extend((0..w).map(|i| {
+            kernel[1..]
+                .iter()
+                .zip(&lines)
+                .fold(kernel[0] * centre[i], |acc, (kv, (lo, hi))| {
+                    acc + kv * (lo[i] + hi[i])
+                })
+        }));
+        return;
+    }
+    let block = |x: usize| {
+        let c: &[f32; B] = centre[x..x + B].try_into().expect("a block");
+        let mut acc = c.map(|v| kernel[0] * v);
+        for (kv, (lo, hi)) in kernel[1..].iter().zip(&lines) {
+            let lo: &[f32; B] = lo[x..x + B].try_into().expect("a block");
+            let hi: &[f32; B] = hi[x..x + B].try_into().expect("a block");
+            for l in 0..B {
+                acc[l] += kv * (lo[l] + hi[l]);
             }
         }
-        let mut out = Plane::new(self.width, self.height);
-        for y in 0..h {
-            let dst = &mut out.data[(y * w) as usize..((y + 1) * w) as usize];
-            for (k, kv) in kernel.iter().enumerate() {
-                let yy = (y + k as i64 - r).clamp(0, h - 1);
-                let src = &tmp.data[(yy * w) as usize..((yy + 1) * w) as usize];
-                for (d, s) in dst.iter_mut().zip(src) {
-                    *d += kv * s;
-                }
-            }
-        }
-        out
+        acc
+    };
+    let mut x = 0;
+    while x + B <= w {
+        out.extend_from_slice(&block(x));
+        x += B;
+    }
+    if x < w {
+        out.extend_from_slice(&block(w - B)[B - (w - x)..]);
     }
 }
 
@@ -141,13 +202,14 @@ impl Default for ScaleParams {
     }
 }
 
-/// The Gaussian and DoG stacks of every octave.
+/// The DoG stack of every octave and the gradients of its Gaussian images (the Gaussian images
+/// `gauss[o][i]`, i in 0..layers + 3, are needed no further).
 pub struct ScaleSpace {
     pub params: ScaleParams,
-    /// `gauss[o][i]`, i in 0..layers + 3.
-    pub gauss: Vec<Vec<Plane>>,
     /// `dog[o][i] = gauss[o][i + 1] - gauss[o][i]`, i in 0..layers + 2.
     pub dog: Vec<Vec<Plane>>,
+    /// `grad[o][i - 1]`: the gradient of `gauss[o][i]`, i in 1..=layers.
+    grad: Vec<Vec<Gradient>>,
 }
 
 impl ScaleSpace {
@@ -202,7 +264,16 @@ impl ScaleSpace {
                     .collect()
             })
             .collect();
-        ScaleSpace { params, gauss, dog }
+        let grad = gauss
+            .iter()
+            .map(|oct| oct[1..=s].iter().map(Gradient::of).collect())
+            .collect();
+        ScaleSpace { params, dog, grad }
+    }
+
+    /// The gradient of Gaussian image `layer` (1..=layers) of octave `o`.
+    pub fn gradient(&self, o: usize, layer: usize) -> &Gradient {
+        &self.grad[o][layer - 1]
     }
 
     /// Pixels of the input patch a pixel of octave `o` spans.
@@ -215,6 +286,65 @@ impl ScaleSpace {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn blur_matches_a_direct_convolution_at_any_width() {
+        // Widths below, at and off the block of 16 (the last block overlaps).
+        for (w, h) in [(7, 5), (16, 9), (37, 11)] {
+            let mut p = Plane::new(w, h);
+            for (i, v) in p.data.iter_mut().enumerate() {
+                *v = ((i * 37 + 11) % 23) as f32 / 23.0;
+            }
+            let sigma = 1.3f32;
+            let r = (3.0 * sigma).ceil() as i64;
+            let k: Vec<f64> = (-r..=r)
+                .map(|i| (-(i * i) as f64 / (2.0 * (sigma as f64).powi(2))).exp())
+                .collect();
+            let norm: f64 = k.iter().sum();
+            let at = |x: i64, y: i64| {
+                p.at(
+                    x.clamp(0, w as i64 - 1) as usize,
+                    y.clamp(0, h as i64 - 1) as usize,
+                ) as f64
+            };
+            let b = p.blurred(sigma);
+            for y in 0..h as i64 {
+                for x in 0..w as i64 {
+                    let mut v = 0.0;
+                    for (a, ka) in (-r..=r).zip(&k) {
+                        for (c, kc) in (-r..=r).zip(&k) {
+                            v += ka * kc * at(x + c, y + a);
+                        }
+                    }
+                    v /= norm * norm;
+                    let got = b.at(x as usize, y as usize) as f64;
+                    assert!((got - v).abs() < 1e-5, "{w}x{h} ({x}, {y}): {got} vs {v}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn doubling_puts_the_source_on_even_samples_and_halves_between() {
+        let p = Plane {
+            width: 3,
+            height: 2,
+            data: vec![0.0, 0.4, 1.0, 0.2, 0.6, 0.8],
+        };
+        let d = p.doubled();
+        assert_eq!((d.width, d.height), (6, 4));
+        let want = [
+            [0.0, 0.2, 0.4, 0.7, 1.0, 1.0],
+            [0.1, 0.3, 0.5, 0.7, 0.9, 0.9],
+            [0.2, 0.4, 0.6, 0.7, 0.8, 0.8],
+            [0.2, 0.4, 0.6, 0.7, 0.8, 0.8],
+        ];
+        for (y, row) in want.iter().enumerate() {
+            for (x, v) in row.iter().enumerate() {
+                assert!((d.at(x, y) - v).abs() < 1e-6, "({x}, {y}): {}", d.at(x, y));
+            }
+        }
+    }
 
     #[test]
     fn blur_keeps_the_mean_and_spreads_a_point_by_sigma() {
