@@ -4,8 +4,7 @@
 
 mod common;
 
-use common::fails_with;
-use serde_json::Value;
+use common::{fails_with, json_stdout};
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
@@ -35,12 +34,7 @@ fn the_shipped_detector_finds_every_crop_on_held_out_renders() {
         "1",
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let r = json_stdout(&out);
     assert_eq!(r["input_size"], serde_json::json!([416, 256]));
     assert_eq!(r["seeds"], serde_json::json!([500, 501]));
     let mut targets = 0;

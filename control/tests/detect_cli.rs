@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::fails_with;
+use common::{fails_with, json_stdout};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -49,12 +49,7 @@ fn json_detections_carry_names_and_masks_and_equal_the_reference() {
         "1",
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let ours: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let ours = json_stdout(&out);
     assert!(ours["layout"].as_str().unwrap().starts_with("segment"));
     let reference = Command::new("python3")
         .arg(root().join("scripts/yolo_reference.py"))

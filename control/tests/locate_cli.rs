@@ -7,14 +7,10 @@ use drivers::crop::Crop;
 use firmware_stub::world::Light;
 use perception::Rectification;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn harvester(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_harvester"))
-        .args(args)
-        .output()
-        .expect("harvester runs")
-}
+mod common;
+
+use common::{harvester, json_stdout, numbers};
 
 fn dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("harvester-locate-{name}-{}", std::process::id()));
@@ -93,23 +89,13 @@ fn locates_the_boxed_fruit_of_a_rendered_pair() {
     for method in ["lbp-ncc", "census", "region-fit"] {
         let a = args(&d, &["--method", method, "--json"]);
         let out = harvester(&a.iter().map(String::as_str).collect::<Vec<_>>());
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let v = json_stdout(&out);
         let targets = v.as_array().unwrap();
         assert_eq!(targets.len(), truth.len());
         let mut errors = Vec::new();
         for (t, want) in targets.iter().zip(&truth) {
             if t["ok"] == true {
-                let xyz: Vec<f64> = t["xyz_mm"]
-                    .as_array()
-                    .unwrap()
-                    .iter()
-                    .map(|x| x.as_f64().unwrap())
-                    .collect();
+                let xyz = numbers(&t["xyz_mm"]);
                 let e = ((xyz[0] - want[0]).powi(2)
                     + (xyz[1] - want[1]).powi(2)
                     + (xyz[2] - want[2]).powi(2))

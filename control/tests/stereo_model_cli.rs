@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{fails_with, harvester};
+use common::{fails_with, harvester, json_stdout, numbers};
 use drivers::camera::StereoCalibration;
 use drivers::camera::files::{self, Format};
 use image::{Rgb, RgbImage};
@@ -80,12 +80,7 @@ fn dense_with_a_stereo_model_gives_the_depth_of_its_disparity() {
         &d,
         &["--method", "dense", "--stereo-model", s(&m), "--json"],
     );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = json_stdout(&out);
     let t = &v[0];
     assert_eq!(t["ok"], true, "{t}");
     // The band (1280 wide) is resized to the model's 40 columns: at the box centre, column 640,
@@ -102,12 +97,7 @@ fn dense_with_a_stereo_model_gives_the_depth_of_its_disparity() {
         z * 1e3
     );
     // The centre: between half a radius and a radius behind the flat surface at z, along the ray.
-    let xyz: Vec<f64> = t["xyz_mm"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect();
+    let xyz = numbers(&t["xyz_mm"]);
     let range = (xyz[0].powi(2) + xyz[1].powi(2) + xyz[2].powi(2)).sqrt();
     let cos = 1.0
         / (((640.0 - rect.cx) / rect.f).powi(2) + ((340.0 - rect.cy) / rect.f).powi(2) + 1.0)

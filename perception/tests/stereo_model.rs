@@ -68,13 +68,18 @@ fn square_box(x1: f64, y1: f64, side: f64) -> Detection {
     }
 }
 
+/// Two different patterns of the rectified size: the models read them, not their content.
+fn full_size_pair(rect: &Rectification) -> (RgbImage, RgbImage) {
+    (
+        pattern(rect.width, rect.height, 1),
+        pattern(rect.width, rect.height, 2),
+    )
+}
+
 #[test]
 fn a_fixed_input_is_resized_from_the_band_and_scaled_back_by_the_width_ratio() {
     let rect = Rectification::new(&StereoCalibration::zed2_hd());
-    let (l, r) = (
-        pattern(rect.width, rect.height, 1),
-        pattern(rect.width, rect.height, 2),
-    );
+    let (l, r) = full_size_pair(&rect);
     let pair = RectifiedPair {
         rectification: &rect,
         left: &l,
@@ -103,10 +108,7 @@ fn a_fixed_input_is_resized_from_the_band_and_scaled_back_by_the_width_ratio() {
 #[test]
 fn dense_on_a_box_gives_the_depth_of_the_models_disparity() {
     let rect = Rectification::new(&StereoCalibration::zed2_hd());
-    let (l, r) = (
-        pattern(rect.width, rect.height, 1),
-        pattern(rect.width, rect.height, 2),
-    );
+    let (l, r) = full_size_pair(&rect);
     let pair = RectifiedPair {
         rectification: &rect,
         left: &l,

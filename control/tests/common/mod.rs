@@ -14,6 +14,25 @@ pub fn harvester(args: &[&str]) -> Output {
         .expect("the harvester binary runs")
 }
 
+/// The JSON a successful run printed; a failed run shows its stderr.
+pub fn json_stdout(out: &Output) -> Value {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("the run printed JSON")
+}
+
+/// A JSON array of numbers, such as a target's `xyz_mm`.
+pub fn numbers(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .expect("an array")
+        .iter()
+        .map(|x| x.as_f64().expect("a number"))
+        .collect()
+}
+
 /// A refusal: a non-zero exit whose stderr names every needle, without a panic.
 pub fn fails_with(out: &Output, needles: &[&str]) {
     let err = String::from_utf8_lossy(&out.stderr);
