@@ -5,6 +5,7 @@
 
 use super::keypoints::Keypoint;
 use super::scale_space::ScaleSpace;
+use multiversion::multiversion;
 use std::f32::consts::{SQRT_2, TAU};
 
 /// Cells a side.
@@ -27,12 +28,23 @@ pub fn support_radius(ss: &ScaleSpace, kp: &Keypoint) -> f64 {
     (hist_width * SQRT_2 * (D as f32 + 1.0) * 0.5).round() as f64 * ss.octave_step(kp.octave)
 }
 
+/// The descriptors of keypoints of `ss`, in their order. Compiled for AVX2 as well, chosen at run
+/// time (see [`super`]); the buffers of a window's rows are reused from one keypoint to the next.
+#[multiversion(targets("x86_64+avx2+fma"))]
+pub fn describe_all(ss: &ScaleSpace, kps: &[Keypoint]) -> Vec<Descriptor> {
+    let mut scratch = (RowVotes::default(), Vec::new());
+    kps.iter()
+        .map(|kp| describe(ss, kp, &mut scratch))
+        .collect()
+}
+
 /// The descriptor of a keypoint of `ss`, from the precomputed gradients of its Gaussian image. The
 /// window's Gaussian depends on the distance from the keypoint only, which the rotation keeps, so
-/// its weight is a product of two tabulated rows. Each row of the window goes in two passes, as in
-/// OpenCV's `calcSIFTDescriptor`: the samples' bins and weights first (no dependency between
-/// samples, so it vectorises), then the trilinear votes.
-pub fn describe(ss: &ScaleSpace, kp: &Keypoint) -> Descriptor {
+/// its weight is a product of two tabulated rows (`scratch.1`). Each row of the window goes in two
+/// passes (`scratch.0`), as in OpenCV's `calcSIFTDescriptor`: the samples' bins and weights first
+/// (no dependency between samples, so it vectorises), then the trilinear votes.
+#[inline(always)]
+fn describe(ss: &ScaleSpace, kp: &Keypoint, scratch: &mut (RowVotes, Vec<f32>)) -> Descriptor {
     let g = ss.gradient(kp.octave, kp.layer);
     let step = ss.octave_step(kp.octave);
     let (x, y) = ((kp.x / step) as f32, (kp.y / step) as f32);
@@ -42,9 +54,11 @@ pub fn describe(ss: &ScaleSpace, kp: &Keypoint) -> Descriptor {
     let radius = (hist_width * SQRT_2 * (D as f32 + 1.0) * 0.5 + 0.5) as i64;
     let (cos_t, sin_t) = (kp.angle.cos() / hist_width, kp.angle.sin() / hist_width);
     let exp_scale = -1.0 / (0.5 * (D * D) as f32);
-    let weight: Vec<f32> = (-radius..=radius)
-        .map(|d| ((d * d) as f32 / (hist_width * hist_width) * exp_scale).exp())
-        .collect();
+    let (row_votes, weight) = scratch;
+    weight.clear();
+    weight.extend(
+        (-radius..=radius).map(|d| ((d * d) as f32 / (hist_width * hist_width) * exp_scale).exp()),
+    );
     let bins_per_rad = N as f32 / TAU;
     // Cells with a border of one on each side, bins with one wrapped extra.
     let mut hist = [0f32; HIST];
@@ -54,7 +68,7 @@ pub fn describe(ss: &ScaleSpace, kp: &Keypoint) -> Descriptor {
         (g.height as i64 - 2 - cy).min(radius),
     );
     let (j0, j1) = ((1 - cx).max(-radius), (g.width as i64 - 2 - cx).min(radius));
-    let mut row_votes = RowVotes::new((2 * radius + 1) as usize);
+    row_votes.reserve((2 * radius + 1) as usize);
     for i in i0..=i1 {
         // Bins of the samples, shifted by one cell: positive inside the window, where truncation
         // floors.
@@ -113,6 +127,7 @@ pub fn describe(ss: &ScaleSpace, kp: &Keypoint) -> Descriptor {
 /// The samples of one row of a descriptor's window, one array a quantity (so that filling them
 /// vectorises): cell row, column and orientation bin (integer parts, rows and columns shifted by
 /// one cell), their fractions, and the weighted magnitude (0 outside the window).
+#[derive(Default)]
 struct RowVotes {
     len: usize,
     r0: Vec<i32>,
@@ -125,16 +140,15 @@ struct RowVotes {
 }
 
 impl RowVotes {
-    fn new(cap: usize) -> Self {
-        Self {
-            len: 0,
-            r0: vec![0; cap],
-            c0: vec![0; cap],
-            o0: vec![0; cap],
-            dr: vec![0.0; cap],
-            dc: vec![0.0; cap],
-            dob: vec![0.0; cap],
-            mag: vec![0.0; cap],
+    /// Room for rows of `cap` samples.
+    fn reserve(&mut self, cap: usize) {
+        if self.mag.len() < cap {
+            for v in [&mut self.r0, &mut self.c0, &mut self.o0] {
+                v.resize(cap, 0);
+            }
+            for v in [&mut self.dr, &mut self.dc, &mut self.dob, &mut self.mag] {
+                v.resize(cap, 0.0);
+            }
         }
     }
 
@@ -142,6 +156,7 @@ impl RowVotes {
     /// (`line` holds lo, sin, r_at0, cos, c_at0), with gradients `mag`, `ori` and column weights
     /// `wj` (row weight `wi`).
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     fn fill(
         &mut self,
         mag: &[f32],
@@ -179,6 +194,7 @@ impl RowVotes {
     }
 
     /// The trilinear votes of the row's samples into `hist`.
+    #[inline(always)]
     fn cast(&self, hist: &mut [f32; HIST]) {
         const ROW: usize = (D + 2) * (N + 2);
         let n = self.len;
@@ -202,7 +218,7 @@ impl RowVotes {
 /// that a row of samples vectorises, which a float-to-integer cast prevents): `v - 0.5` plus 1.5
 /// 2^23 rounds to an integer whose bits, less those of 1.5 2^23, are that integer. An integral v
 /// may come out one lower with fraction 1, a vote the trilinear interpolation cannot tell apart.
-#[inline]
+#[inline(always)]
 fn floor(v: f32) -> (i32, f32) {
     const MAGIC: f32 = 12_582_912.0;
     let t = (v - 0.5) + MAGIC;
@@ -210,6 +226,7 @@ fn floor(v: f32) -> (i32, f32) {
     (i, v - (t - MAGIC))
 }
 
+#[inline(always)]
 fn normalise(v: &mut Descriptor) {
     let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
     if n > 1e-12 {
@@ -224,6 +241,11 @@ mod tests {
     use super::super::keypoints::{DetectParams, detect, tests::texture};
     use super::super::scale_space::{Plane, ScaleParams};
     use super::*;
+
+    /// The descriptor of one keypoint.
+    fn one(ss: &ScaleSpace, kp: &Keypoint) -> Descriptor {
+        describe_all(ss, std::slice::from_ref(kp))[0]
+    }
 
     /// Lowe's descriptor sampled the direct way (every window sample tested, the Gaussian and the
     /// bins from their formulas), on the same gradients.
@@ -289,7 +311,7 @@ mod tests {
         let kps = detect(&ss, &DetectParams::default(), [0.0, 0.0, 90.0, 70.0]);
         assert!(kps.len() >= 10, "{} keypoints", kps.len());
         for k in &kps {
-            let (a, b) = (describe(&ss, k), reference(&ss, k));
+            let (a, b) = (one(&ss, k), reference(&ss, k));
             let d: f32 = a.iter().zip(&b).map(|(x, y)| (x - y).powi(2)).sum();
             assert!(d < 1e-8, "{k:?}: {d}");
         }
@@ -333,7 +355,7 @@ mod tests {
         let kb = detect(&sb, &dp, [0.0, 0.0, 120.0, 100.0]);
         let mut checked = 0;
         for k in &ka {
-            let da = describe(&sa, k);
+            let da = one(&sa, k);
             // Only twins whose whole window lies inside both crops read the same pixels.
             let r = support_radius(&sa, k);
             let inside =
@@ -353,12 +375,12 @@ mod tests {
                 let d2 = |b: &Descriptor| -> f32 {
                     da.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum()
                 };
-                let dist = d2(&describe(&sb, q));
+                let dist = d2(&one(&sb, q));
                 assert!(dist < 0.02, "twin descriptors differ by {dist}");
                 // The twin is the nearest of all the shifted image's descriptors.
                 let nearest = kb
                     .iter()
-                    .map(|o| d2(&describe(&sb, o)))
+                    .map(|o| d2(&one(&sb, o)))
                     .fold(f32::INFINITY, f32::min);
                 assert!(dist <= nearest, "{dist} > {nearest}");
                 checked += 1;

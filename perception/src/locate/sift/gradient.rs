@@ -11,10 +11,11 @@
 //! branch-free, so that a row vectorises.
 
 use super::scale_space::Plane;
+use multiversion::multiversion;
 use std::f32::consts::{FRAC_PI_2, PI, TAU};
 
 /// atan2(y, x) in [0, 2 pi], radians (2 pi only by rounding, for y a tiny negative).
-#[inline]
+#[inline(always)]
 pub fn angle(y: f32, x: f32) -> f32 {
     const C: [f32; 5] = [
         0.999_866_3,
@@ -50,19 +51,15 @@ impl Gradient {
         let mut ori = vec![0f32; w * h];
         if w >= 3 && h >= 3 {
             for y in 1..h - 1 {
-                let (up, row, down) = (
-                    &img.data[(y - 1) * w..y * w],
-                    &img.data[y * w..(y + 1) * w],
-                    &img.data[(y + 1) * w..(y + 2) * w],
+                gradient_row(
+                    [
+                        &img.data[(y - 1) * w..y * w],
+                        &img.data[y * w..(y + 1) * w],
+                        &img.data[(y + 1) * w..(y + 2) * w],
+                    ],
+                    &mut mag[y * w + 1..(y + 1) * w - 1],
+                    &mut ori[y * w + 1..(y + 1) * w - 1],
                 );
-                let m = &mut mag[y * w + 1..(y + 1) * w - 1];
-                let o = &mut ori[y * w + 1..(y + 1) * w - 1];
-                for x in 0..w - 2 {
-                    let gx = row[x + 2] - row[x];
-                    let gy = up[x + 1] - down[x + 1];
-                    m[x] = (gx * gx + gy * gy).sqrt();
-                    o[x] = angle(gy, gx);
-                }
             }
         }
         Gradient {
@@ -71,6 +68,20 @@ impl Gradient {
             mag,
             ori,
         }
+    }
+}
+
+/// The magnitudes and orientations of the inner samples of the middle one of three rows (`up`,
+/// `row`, `down`). Compiled for AVX2 as well, chosen at run time (see [`super`]).
+#[multiversion(targets("x86_64+avx2+fma"))]
+fn gradient_row([up, row, down]: [&[f32]; 3], m: &mut [f32], o: &mut [f32]) {
+    let n = m.len();
+    let (up, row, down, o) = (&up[1..n + 1], &row[..n + 2], &down[1..n + 1], &mut o[..n]);
+    for x in 0..n {
+        let gx = row[x + 2] - row[x];
+        let gy = up[x] - down[x];
+        m[x] = (gx * gx + gy * gy).sqrt();
+        o[x] = angle(gy, gx);
     }
 }
 

@@ -37,6 +37,15 @@
 //! and 3 to 4 times less time a target (`--scenes 4`, load 1.7-1.9, the old build run alternately
 //! with this one: tomato 34.9-39.0 -> 9.2-10.2 ms, Camellia 19.4-22.8 -> 5.8-9.2, goji 10.3-11.3 ->
 //! 3.2-3.3, sugarcane 5.2-5.7 -> 1.7-2.8).
+//! x86-64's baseline instruction set is SSE2 (four float lanes, no packed integer minimum), so the
+//! descriptor, the blur's taps, the DoG differences and the gradient rows are also compiled for AVX2
+//! and FMA (the `multiversion` crate), the version chosen at run time from the CPU found: one binary
+//! runs on any x86-64 and is faster where AVX2 exists. Rust fuses no product and sum into an FMA of
+//! its own accord, so both versions give the same bits (`harvester bench localize` prints the same
+//! errors to the digit). The descriptor's row buffers and weight table are reused from keypoint to
+//! keypoint. Measured on tomato, the SSE2 build run alternately with this one in the same session
+//! (least of 20 repetitions of 2 scenes): 13.2-14.6 -> 11.1-11.9 ms a target on one thread, 7.2-7.8
+//! -> 6.3-6.7 on two; `--scenes 40`: 9.8-11.7 -> 8.2-10.7 (this machine's noise is +-15 %).
 //! Left as it is, by measurement: the doubled first octave (without it 42 of 120 tomato and
 //! 62 of 120 Camellia targets fail at contrast 0.02, and 8 and 51 at 0.01) and every keypoint
 //! described (keeping the 100 or 200 strongest a patch, as OpenCV's `nfeatures`, raises tomato's
@@ -150,12 +159,13 @@ fn features(
     let ss = ScaleSpace::build(&patch, scale);
     let (ox, oy) = (x0 as f64, y0 as f64);
     let local = [keep[0] - ox, keep[1] - oy, keep[2] - ox, keep[3] - oy];
-    keypoints::detect(&ss, detect, local)
-        .iter()
-        .map(|k| Feature {
+    let kps = keypoints::detect(&ss, detect, local);
+    kps.iter()
+        .zip(descriptor::describe_all(&ss, &kps))
+        .map(|(k, descriptor)| Feature {
             x: k.x + ox,
             y: k.y + oy,
-            descriptor: descriptor::describe(&ss, k),
+            descriptor,
         })
         .collect()
 }

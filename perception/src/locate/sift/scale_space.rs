@@ -7,6 +7,7 @@
 
 use super::gradient::Gradient;
 use image::RgbImage;
+use multiversion::multiversion;
 
 /// A grey image, values in 0..1, row-major.
 #[derive(Clone, Debug)]
@@ -104,23 +105,28 @@ impl Plane {
         let norm: f32 = kernel[0] + 2.0 * kernel[1..].iter().sum::<f32>();
         let kernel: Vec<f32> = kernel.iter().map(|k| k / norm).collect();
         let (w, h) = (self.width, self.height);
-        let mut tmp = Vec::with_capacity(w * h);
+        let mut tmp = vec![0f32; w * h];
         // Each row padded by r replicated pixels a side, so the taps read without bounds.
         let mut padded = vec![0f32; w + 2 * r];
-        for row in self.data.chunks_exact(w) {
+        for (row, out) in self.data.chunks_exact(w).zip(tmp.chunks_exact_mut(w)) {
             padded[..r].fill(row[0]);
             padded[r..r + w].copy_from_slice(row);
             padded[r + w..].fill(row[w - 1]);
-            symmetric_taps(&mut tmp, w, &kernel, |d| {
-                &padded[(r as isize + d) as usize..][..w]
-            });
+            let pairs: Vec<(&[f32], &[f32])> = (1..=r)
+                .map(|k| (&padded[r - k..][..w], &padded[r + k..][..w]))
+                .collect();
+            symmetric_taps(out, &kernel, &padded[r..r + w], &pairs);
         }
-        let mut data = Vec::with_capacity(w * h);
-        for y in 0..h as isize {
-            symmetric_taps(&mut data, w, &kernel, |d| {
-                let yy = (y + d).clamp(0, h as isize - 1) as usize;
-                &tmp[yy * w..(yy + 1) * w]
-            });
+        let mut data = vec![0f32; w * h];
+        let line = |y: isize| {
+            let yy = y.clamp(0, h as isize - 1) as usize;
+            &tmp[yy * w..(yy + 1) * w]
+        };
+        let mut pairs = Vec::with_capacity(r);
+        for (y, out) in (0..h as isize).zip(data.chunks_exact_mut(w)) {
+            pairs.clear();
+            pairs.extend((1..=r as isize).map(|k| (line(y - k), line(y + k))));
+            symmetric_taps(out, &kernel, line(y), &pairs);
         }
         Plane {
             width: w,
@@ -130,51 +136,40 @@ impl Plane {
     }
 }
 
-/// Appends `kernel[0] line(0) + sum over k of kernel[k] (line(-k) + line(k))` to `out`, where
-/// `line(d)` is the input (`w` values) shifted by d (a row's pixels, or a row of rows), in blocks
-/// of outputs held in registers; the last block overlaps the one before where `w` is not a
-/// multiple of the block.
-fn symmetric_taps<'a>(
-    out: &mut Vec<f32>,
-    w: usize,
-    kernel: &[f32],
-    line: impl Fn(isize) -> &'a [f32],
-) {
+/// `out = kernel[0] centre + sum over k of kernel[k] (pairs[k - 1].0 + pairs[k - 1].1)`, where the
+/// lines are the input shifted by 0 and by -k and +k (a row's pixels, or a row of rows), in blocks
+/// of outputs held in registers; the last block overlaps the one before where the width is not a
+/// multiple of the block. Compiled for AVX2 as well, chosen at run time (see [`super`]).
+#[multiversion(targets("x86_64+avx2+fma"))]
+fn symmetric_taps(out: &mut [f32], kernel: &[f32], centre: &[f32], pairs: &[(&[f32], &[f32])]) {
     const B: usize = 16;
-    let lines: Vec<(&[f32], &[f32])> = (1..kernel.len() as isize)
-        .map(|k| (line(-k), line(k)))
-        .collect();
-    let centre = line(0);
+    let w = out.len();
     if w < B {
-        out.extend((0..w).map(|i| {
-            kernel[1..]
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = kernel[1..]
                 .iter()
-                .zip(&lines)
+                .zip(pairs)
                 .fold(kernel[0] * centre[i], |acc, (kv, (lo, hi))| {
                     acc + kv * (lo[i] + hi[i])
-                })
-        }));
+                });
+        }
         return;
     }
-    let block = |x: usize| {
-        let c: &[f32; B] = centre[x..x + B].try_into().expect("a block");
-        let mut acc = c.map(|v| kernel[0] * v);
-        for (kv, (lo, hi)) in kernel[1..].iter().zip(&lines) {
-            let lo: &[f32; B] = lo[x..x + B].try_into().expect("a block");
-            let hi: &[f32; B] = hi[x..x + B].try_into().expect("a block");
-            for l in 0..B {
-                acc[l] += kv * (lo[l] + hi[l]);
+    let mut x = 0;
+    while x < w {
+        // The last block ends at the row's end, overlapping the one before.
+        let at = x.min(w - B);
+        let mut acc = [0f32; B];
+        for (a, c) in acc.iter_mut().zip(&centre[at..at + B]) {
+            *a = kernel[0] * c;
+        }
+        for (kv, (lo, hi)) in kernel[1..].iter().zip(pairs) {
+            for ((a, l), h) in acc.iter_mut().zip(&lo[at..at + B]).zip(&hi[at..at + B]) {
+                *a += kv * (l + h);
             }
         }
-        acc
-    };
-    let mut x = 0;
-    while x + B <= w {
-        out.extend_from_slice(&block(x));
+        out[at..at + B].copy_from_slice(&acc);
         x += B;
-    }
-    if x < w {
-        out.extend_from_slice(&block(w - B)[B - (w - x)..]);
     }
 }
 
@@ -254,12 +249,7 @@ impl ScaleSpace {
                     .map(|w| Plane {
                         width: w[0].width,
                         height: w[0].height,
-                        data: w[1]
-                            .data
-                            .iter()
-                            .zip(&w[0].data)
-                            .map(|(a, b)| a - b)
-                            .collect(),
+                        data: difference(&w[1].data, &w[0].data),
                     })
                     .collect()
             })
@@ -281,6 +271,12 @@ impl ScaleSpace {
         let base = if self.params.double_first { 0.5 } else { 1.0 };
         base * (1u64 << o) as f64
     }
+}
+
+/// `a - b`, sample by sample. Compiled for AVX2 as well, chosen at run time (see [`super`]).
+#[multiversion(targets("x86_64+avx2+fma"))]
+fn difference(a: &[f32], b: &[f32]) -> Vec<f32> {
+    a.iter().zip(b).map(|(a, b)| a - b).collect()
 }
 
 #[cfg(test)]
