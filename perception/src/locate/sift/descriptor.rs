@@ -28,9 +28,13 @@ pub fn support_radius(ss: &ScaleSpace, kp: &Keypoint) -> f64 {
     (hist_width * SQRT_2 * (D as f32 + 1.0) * 0.5).round() as f64 * ss.octave_step(kp.octave)
 }
 
-/// The descriptors of keypoints of `ss`, in their order. Compiled for AVX2 as well, chosen at run
-/// time (see [`super`]); the buffers of a window's rows are reused from one keypoint to the next.
-#[multiversion(targets("x86_64+avx2+fma"))]
+/// The descriptors of keypoints of `ss`, in their order. Compiled for AVX2 and AVX-512 as well,
+/// chosen at run time (see [`super`]); the buffers of a window's rows are reused from one keypoint
+/// to the next.
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 pub fn describe_all(ss: &ScaleSpace, kps: &[Keypoint]) -> Vec<Descriptor> {
     let mut scratch = (RowVotes::default(), Vec::new());
     kps.iter()

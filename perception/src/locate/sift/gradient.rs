@@ -72,8 +72,11 @@ impl Gradient {
 }
 
 /// The magnitudes and orientations of the inner samples of the middle one of three rows (`up`,
-/// `row`, `down`). Compiled for AVX2 as well, chosen at run time (see [`super`]).
-#[multiversion(targets("x86_64+avx2+fma"))]
+/// `row`, `down`). Compiled for AVX2 and AVX-512 as well, chosen at run time (see [`super`]).
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn gradient_row([up, row, down]: [&[f32]; 3], m: &mut [f32], o: &mut [f32]) {
     let n = m.len();
     let (up, row, down, o) = (&up[1..n + 1], &row[..n + 2], &down[1..n + 1], &mut o[..n]);

@@ -39,13 +39,15 @@
 //! 3.2-3.3, sugarcane 5.2-5.7 -> 1.7-2.8).
 //! x86-64's baseline instruction set is SSE2 (four float lanes, no packed integer minimum), so the
 //! descriptor, the blur's taps, the DoG differences and the gradient rows are also compiled for AVX2
-//! and FMA (the `multiversion` crate), the version chosen at run time from the CPU found: one binary
-//! runs on any x86-64 and is faster where AVX2 exists. Rust fuses no product and sum into an FMA of
-//! its own accord, so both versions give the same bits (`harvester bench localize` prints the same
-//! errors to the digit). The descriptor's row buffers and weight table are reused from keypoint to
-//! keypoint. Measured on tomato, the SSE2 build run alternately with this one in the same session
-//! (least of 20 repetitions of 2 scenes): 13.2-14.6 -> 11.1-11.9 ms a target on one thread, 7.2-7.8
-//! -> 6.3-6.7 on two; `--scenes 40`: 9.8-11.7 -> 8.2-10.7 (this machine's noise is +-15 %).
+//! and for AVX-512 (the `multiversion` crate), the version chosen at run time from the CPU found: one
+//! binary runs on any x86-64 and is faster where the wider lanes exist. Rust fuses no product and
+//! sum into an FMA of its own accord, so every version gives the same bits (`harvester bench
+//! localize` prints the same errors to the digit). The descriptor's row buffers and weight table are
+//! reused from keypoint to keypoint. Measured on tomato against the SSE2 build, run alternately in
+//! one session (least of 20 repetitions of 2 scenes): 13.2-13.4 -> 10.3-10.7 ms a target on one
+//! thread, 6.8-7.1 -> 5.3-5.4 on two (AVX2 alone: 11.1-11.9 on one). Tried and left out: AVX2 for
+//! the extremum pre-test and the orientation histogram (no gain), two interleaved descriptor
+//! histograms against store-to-load chains (no gain).
 //! Left as it is, by measurement: the doubled first octave (without it 42 of 120 tomato and
 //! 62 of 120 Camellia targets fail at contrast 0.02, and 8 and 51 at 0.01) and every keypoint
 //! described (keeping the 100 or 200 strongest a patch, as OpenCV's `nfeatures`, raises tomato's

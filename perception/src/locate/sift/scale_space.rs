@@ -139,8 +139,12 @@ impl Plane {
 /// `out = kernel[0] centre + sum over k of kernel[k] (pairs[k - 1].0 + pairs[k - 1].1)`, where the
 /// lines are the input shifted by 0 and by -k and +k (a row's pixels, or a row of rows), in blocks
 /// of outputs held in registers; the last block overlaps the one before where the width is not a
-/// multiple of the block. Compiled for AVX2 as well, chosen at run time (see [`super`]).
-#[multiversion(targets("x86_64+avx2+fma"))]
+/// multiple of the block. Compiled for AVX2 and AVX-512 as well, chosen at run time (see
+/// [`super`]).
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn symmetric_taps(out: &mut [f32], kernel: &[f32], centre: &[f32], pairs: &[(&[f32], &[f32])]) {
     const B: usize = 16;
     let w = out.len();
@@ -273,8 +277,12 @@ impl ScaleSpace {
     }
 }
 
-/// `a - b`, sample by sample. Compiled for AVX2 as well, chosen at run time (see [`super`]).
-#[multiversion(targets("x86_64+avx2+fma"))]
+/// `a - b`, sample by sample. Compiled for AVX2 and AVX-512 as well, chosen at run time (see
+/// [`super`]).
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn difference(a: &[f32], b: &[f32]) -> Vec<f32> {
     a.iter().zip(b).map(|(a, b)| a - b).collect()
 }
