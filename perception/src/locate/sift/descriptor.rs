@@ -36,19 +36,24 @@ pub fn support_radius(ss: &ScaleSpace, kp: &Keypoint) -> f64 {
     "x86_64+avx2+fma"
 ))]
 pub fn describe_all(ss: &ScaleSpace, kps: &[Keypoint]) -> Vec<Descriptor> {
-    let mut scratch = (RowVotes::default(), Vec::new());
-    kps.iter()
-        .map(|kp| describe(ss, kp, &mut scratch))
-        .collect()
+    let mut window = Window::default();
+    kps.iter().map(|kp| describe(ss, kp, &mut window)).collect()
+}
+
+/// The buffers of a keypoint's window: its rows' samples and its Gaussian weight table.
+#[derive(Default)]
+struct Window {
+    votes: RowVotes,
+    weight: Vec<f32>,
 }
 
 /// The descriptor of a keypoint of `ss`, from the precomputed gradients of its Gaussian image. The
 /// window's Gaussian depends on the distance from the keypoint only, which the rotation keeps, so
-/// its weight is a product of two tabulated rows (`scratch.1`). Each row of the window goes in two
-/// passes (`scratch.0`), as in OpenCV's `calcSIFTDescriptor`: the samples' bins and weights first
-/// (no dependency between samples, so it vectorises), then the trilinear votes.
+/// its weight is a product of two tabulated rows (`window.weight`). Each row of the window goes in
+/// two passes (`window.votes`), as in OpenCV's `calcSIFTDescriptor`: the samples' bins and weights
+/// first (no dependency between samples, so it vectorises), then the trilinear votes.
 #[inline(always)]
-fn describe(ss: &ScaleSpace, kp: &Keypoint, scratch: &mut (RowVotes, Vec<f32>)) -> Descriptor {
+fn describe(ss: &ScaleSpace, kp: &Keypoint, window: &mut Window) -> Descriptor {
     let g = ss.gradient(kp.octave, kp.layer);
     let step = ss.octave_step(kp.octave);
     let (x, y) = ((kp.x / step) as f32, (kp.y / step) as f32);
@@ -58,7 +63,10 @@ fn describe(ss: &ScaleSpace, kp: &Keypoint, scratch: &mut (RowVotes, Vec<f32>)) 
     let radius = (hist_width * SQRT_2 * (D as f32 + 1.0) * 0.5 + 0.5) as i64;
     let (cos_t, sin_t) = (kp.angle.cos() / hist_width, kp.angle.sin() / hist_width);
     let exp_scale = -1.0 / (0.5 * (D * D) as f32);
-    let (row_votes, weight) = scratch;
+    let Window {
+        votes: row_votes,
+        weight,
+    } = window;
     weight.clear();
     weight.extend(
         (-radius..=radius).map(|d| ((d * d) as f32 / (hist_width * hist_width) * exp_scale).exp()),
