@@ -1,6 +1,7 @@
 //! Our GigE Vision client against aravis's own fake camera (`arv-fake-gv-camera-0.8 -i 127.0.0.1`,
 //! Debian package aravis-tools, installed by scripts/deps.d/gige.sh): discovery, GenICam features
-//! through its XML, and 100 complete frames of its test pattern.
+//! through its XML, 100 complete frames of its test pattern, and whole frames from a camera that
+//! stalls inside them.
 //!
 //! The fake camera only starts on 127.0.0.1 (an address an interface really has) and port 3956, so the
 //! tests take turns through a lock; each starts its own fake camera and kills it when done.
@@ -8,7 +9,8 @@
 use drivers::camera::gige::{self, GigeCamera};
 use std::net::SocketAddr;
 use std::process::{Child, Command, Stdio};
-use std::sync::{Mutex, MutexGuard};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
@@ -102,29 +104,94 @@ fn a_second_controller_is_told_the_camera_is_in_use() {
     }
 }
 
-#[test]
-fn hundred_frames_complete_with_the_test_pattern() {
-    let fake = start_fake();
-    let mut cam = GigeCamera::open(fake.addr, true).unwrap();
-    cam.set_int("Width", 256).unwrap();
-    cam.set_int("Height", 128).unwrap();
+/// Grabs `n` frames of `w x h` and checks each against aravis's diagonal ramp,
+/// `(x + y + frame offset) % 255` at gain 0 and 10 ms exposure.
+fn grab_test_pattern(cam: &mut GigeCamera, n: usize, w: u32, h: u32) -> gige::StreamStats {
+    cam.set_int("Width", i64::from(w)).unwrap();
+    cam.set_int("Height", i64::from(h)).unwrap();
     let mut frames = 0;
     let mut bad = Vec::new();
     let stats = cam
-        .grab(100, Duration::from_secs(3), |f| {
+        .grab(n, Duration::from_secs(3), |f| {
             frames += 1;
-            assert_eq!((f.width, f.height, f.pixel_format), (256, 128, 0x0108_0001));
-            // aravis's diagonal ramp: (x + y + frame offset) % 255, at gain 0 and 10 ms exposure.
+            assert_eq!((f.width, f.height, f.pixel_format), (w, h, 0x0108_0001));
             let k = u32::from(f.data[0]);
-            let ok = (0..128u32).all(|y| {
-                (0..256u32).all(|x| u32::from(f.data[(y * 256 + x) as usize]) == (x + y + k) % 255)
+            let ok = (0..h).all(|y| {
+                (0..w).all(|x| u32::from(f.data[(y * w + x) as usize]) == (x + y + k) % 255)
             });
             if !ok {
                 bad.push(f.block_id);
             }
         })
         .unwrap();
-    assert_eq!(frames, 100);
-    assert_eq!(stats.incomplete, 0, "{stats:?}");
+    assert_eq!(frames, n);
     assert!(bad.is_empty(), "frames {bad:?} are not the test pattern");
+    stats
+}
+
+#[test]
+fn hundred_frames_complete_with_the_test_pattern() {
+    let fake = start_fake();
+    let mut cam = GigeCamera::open(fake.addr, true).unwrap();
+    let stats = grab_test_pattern(&mut cam, 100, 256, 128);
+    assert_eq!(stats.incomplete, 0, "{stats:?}");
+}
+
+/// Pauses a process with SIGSTOP for 40 ms in every 43 until stopped or dropped, so that a failing
+/// test never leaves it signalling a pid that is reused once the process is reaped.
+struct Staller {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<u32>>,
+}
+
+impl Staller {
+    fn start(pid: libc::pid_t) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&stop);
+        let thread = std::thread::spawn(move || {
+            let mut stalls = 0;
+            while !flag.load(Ordering::Relaxed) {
+                // SAFETY: kill(2) on a child of this process that is not reaped while we run.
+                unsafe { libc::kill(pid, libc::SIGSTOP) };
+                std::thread::sleep(Duration::from_millis(40));
+                // SAFETY: as above.
+                unsafe { libc::kill(pid, libc::SIGCONT) };
+                std::thread::sleep(Duration::from_millis(3));
+                stalls += 1;
+            }
+            stalls
+        });
+        Self {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Stops stalling and returns how many stalls there were.
+    fn finish(&mut self) -> u32 {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.take().map_or(0, |t| t.join().unwrap_or(0))
+    }
+}
+
+impl Drop for Staller {
+    fn drop(&mut self) {
+        self.finish();
+    }
+}
+
+/// A software camera, or a loaded host whose network softirq runs late, pauses inside a frame; the
+/// fake camera takes no resends, so its quiet block must wait for the rest rather than be given up
+/// (a pause of more than 15 ms once failed the test above in CI). A 512 x 512 frame is about 190
+/// packets, so some stalls fall inside one: with the old give-up after 15 ms of silence, this test
+/// failed 7 runs in 8.
+#[test]
+fn frames_complete_while_the_camera_stalls_inside_them() {
+    let fake = start_fake();
+    let mut cam = GigeCamera::open(fake.addr, true).unwrap();
+    let mut staller = Staller::start(libc::pid_t::try_from(fake.child.id()).unwrap());
+    let stats = grab_test_pattern(&mut cam, 50, 512, 512);
+    let stalls = staller.finish();
+    assert!(stalls >= 10, "only {stalls} stalls");
+    assert_eq!(stats.incomplete, 0, "{stats:?}");
 }

@@ -7,6 +7,13 @@
 //! up to [`MAX_RESEND_ROUNDS`] times; a block still incomplete after that, or pushed out by newer ones,
 //! is counted as incomplete and its buffer reused. Only complete blocks are delivered, in order.
 //!
+//! A camera without resends cannot fill a hole, but a quiet block is not yet a lost one: a software
+//! camera, or a loaded host whose network softirq runs late, pauses tens of milliseconds inside a
+//! frame. Such a block waits until a newer block is complete (a camera sends its blocks one after the
+//! other, so the holes will not come), or [`FRAME_RETENTION`] at the most, as aravis keeps a frame
+//! (`frame-retention`). Packets of a block already delivered or given up are late and dropped, so a
+//! straggler never opens a block again.
+//!
 //! [`Assembler`] is the whole of that logic on datagrams and a clock, with no socket, so that it can be
 //! fuzzed and tested packet by packet; [`StreamReceiver`] feeds it from a UDP socket.
 
@@ -24,6 +31,13 @@ pub const MAX_RESEND_ROUNDS: u32 = 8;
 const IN_FLIGHT: usize = 8;
 /// Silence after which a block's holes are asked for again.
 pub const RESEND_WAIT: Duration = Duration::from_millis(15);
+/// Silence after which a block of a camera without resends is given up, when no newer block has
+/// completed: twice aravis's default `frame-retention` (100 ms), since it only delays the report of
+/// a frame that is lost anyway.
+pub const FRAME_RETENTION: Duration = Duration::from_millis(200);
+/// How far behind the newest finished block a packet's block id counts as late rather than as a
+/// camera that started counting again.
+const LATE_WINDOW: u64 = 4 * IN_FLIGHT as u64;
 
 /// A complete frame.
 #[derive(Clone, Debug)]
@@ -92,7 +106,8 @@ pub struct Assembler {
     blocks: Vec<Block>,
     pool: Vec<Vec<u8>>,
     stats: StreamStats,
-    last_done: Option<u64>,
+    /// The newest block delivered or given up, and whether its id is the 64-bit form.
+    newest_done: Option<(u64, bool)>,
 }
 
 impl Assembler {
@@ -117,7 +132,7 @@ impl Assembler {
             blocks: Vec::new(),
             pool: Vec::new(),
             stats: StreamStats::default(),
-            last_done: None,
+            newest_done: None,
         })
     }
 
@@ -156,9 +171,6 @@ impl Assembler {
             return Err(GigeError::Malformed(format!(
                 "packet id {pid} past the block's {total}"
             )));
-        }
-        if self.last_done.is_some_and(|d| d == p.block_id) {
-            return Ok(()); // a late duplicate of a block already delivered or given up
         }
         // Checked before a block is opened, so that a stray packet never evicts a block in flight.
         let want = match p.content {
@@ -199,6 +211,8 @@ impl Assembler {
         };
         let slot = match self.blocks.iter().position(|b| b.id == p.block_id) {
             Some(i) => i,
+            // A straggler of a block already delivered or given up.
+            None if self.is_late(p.block_id, p.extended) => return Ok(()),
             None => self.open_block(p.block_id, p.extended, total, now),
         };
         let data_size = self.data_size;
@@ -263,22 +277,57 @@ impl Assembler {
         self.blocks.len() - 1
     }
 
+    /// Whether block `id` is the newest finished one or fewer than [`LATE_WINDOW`] blocks behind it.
+    /// Ids of the 16-bit form run 1 to 0xFFFF and wrap to 1 (0 is never a block id); the 64-bit
+    /// form does not wrap.
+    fn is_late(&self, id: u64, extended: bool) -> bool {
+        let Some((newest, newest_extended)) = self.newest_done else {
+            return false;
+        };
+        if extended != newest_extended {
+            return false;
+        }
+        let behind = if extended {
+            newest.wrapping_sub(id)
+        } else {
+            (newest + 0xFFFF - id) % 0xFFFF
+        };
+        behind < LATE_WINDOW
+    }
+
+    /// Notes block `id` as finished, unless a newer one already is.
+    fn finished(&mut self, id: u64, extended: bool) {
+        if !self.is_late(id, extended) {
+            self.newest_done = Some((id, extended));
+        }
+    }
+
     fn give_up(&mut self, b: Block) {
         self.stats.incomplete += 1;
         self.stats.lost_packets += b.missing as u64;
-        self.last_done = Some(b.id);
+        self.finished(b.id, b.extended);
         self.pool.push(b.data);
     }
 
     /// The oldest block in flight as a frame, if it is complete. Frames come out in the order their
     /// blocks began: a newer complete block waits while an older one still waits for resends (at
     /// most [`MAX_RESEND_ROUNDS`] rounds, or until it loses its slot).
+    ///
+    /// Without resends, older blocks still with holes are given up once a newer block is complete:
+    /// their missing packets were sent before the newer block's and will not come.
     pub fn take_complete(&mut self) -> Option<Frame> {
+        if !self.resend
+            && let Some(done) = self.blocks.iter().position(|b| b.missing == 0)
+        {
+            for b in self.blocks.drain(..done).collect::<Vec<_>>() {
+                self.give_up(b);
+            }
+        }
         if self.blocks.first()?.missing != 0 {
             return None;
         }
         let b = self.blocks.remove(0);
-        self.last_done = Some(b.id);
+        self.finished(b.id, b.extended);
         let Some(l) = b.leader else {
             // Unreachable: the leader is packet 0, and a block is complete only with every packet.
             self.pool.push(b.data);
@@ -296,13 +345,19 @@ impl Assembler {
     }
 
     /// The holes of blocks quiet since [`RESEND_WAIT`] before `now`, as resend requests into `out`
-    /// (cleared first); blocks out of rounds, or of a camera without resends, are given up.
+    /// (cleared first); blocks out of rounds, or of a camera without resends quiet since
+    /// [`FRAME_RETENTION`], are given up.
     pub fn resend_requests(&mut self, now: Instant, out: &mut Vec<ResendRequest>) {
         out.clear();
+        let wait = if self.resend {
+            RESEND_WAIT
+        } else {
+            FRAME_RETENTION
+        };
         let mut i = 0;
         while i < self.blocks.len() {
             let b = &self.blocks[i];
-            if b.missing == 0 || now.saturating_duration_since(b.last_activity) < RESEND_WAIT {
+            if b.missing == 0 || now.saturating_duration_since(b.last_activity) < wait {
                 i += 1;
                 continue;
             }
@@ -596,6 +651,80 @@ mod tests {
         assert!(a.take_complete().is_none());
         let s = a.stats();
         assert_eq!((s.incomplete, s.lost_packets, s.frames), (1, 2, 0));
+    }
+
+    #[test]
+    fn without_resends_a_block_waits_out_a_pause_and_is_given_up_after_the_retention() {
+        let payload = vec![6u8; 95];
+        let mut a = Assembler::new(PACKET, payload.len(), false).unwrap();
+        let pk = block(4, false, &payload, 10);
+        let t0 = Instant::now();
+        let mut reqs = Vec::new();
+        for p in &pk[..5] {
+            a.push(p, t0);
+        }
+        // The camera stalls for 150 ms inside the frame; 15 ms gave a block up before.
+        let resumed = t0 + Duration::from_millis(150);
+        a.resend_requests(resumed, &mut reqs);
+        assert!(reqs.is_empty(), "a camera without resends was asked");
+        for p in &pk[5..] {
+            a.push(p, resumed);
+        }
+        let f = a.take_complete().expect("the paused frame");
+        assert_eq!((f.block_id, f.data), (4, payload.clone()));
+
+        let pk = block(5, false, &payload, 10);
+        for p in &pk[..pk.len() - 1] {
+            a.push(p, resumed);
+        }
+        a.resend_requests(
+            resumed + FRAME_RETENTION - Duration::from_millis(1),
+            &mut reqs,
+        );
+        assert_eq!(a.stats().incomplete, 0, "given up before the retention");
+        a.resend_requests(resumed + FRAME_RETENTION, &mut reqs);
+        let s = a.stats();
+        assert_eq!((s.frames, s.incomplete, s.lost_packets), (1, 1, 1));
+        assert!(reqs.is_empty() && a.take_complete().is_none());
+    }
+
+    #[test]
+    fn without_resends_a_newer_complete_block_gives_up_the_older_and_stragglers_are_dropped() {
+        let payload = vec![7u8; 95];
+        let mut a = Assembler::new(PACKET, payload.len(), false).unwrap();
+        // Across the 16-bit wrap: 0xFFFF comes before 1.
+        let older = block(0xFFFF, false, &payload, 10);
+        let newer = block(1, false, &payload, 10);
+        let now = Instant::now();
+        for (i, p) in older.iter().enumerate() {
+            if i != 3 {
+                a.push(p, now);
+            }
+        }
+        assert!(a.take_complete().is_none());
+        for p in &newer {
+            a.push(p, now);
+        }
+        let f = a.take_complete().expect("the newer, complete frame");
+        assert_eq!(f.block_id, 1);
+        let s = a.stats();
+        assert_eq!((s.frames, s.incomplete, s.lost_packets), (1, 1, 1));
+        // The older block's missing packet, late, and a duplicate of the newer: neither opens a block.
+        a.push(&older[3], now);
+        a.push(&newer[2], now);
+        let mut reqs = Vec::new();
+        a.resend_requests(now + 2 * FRAME_RETENTION, &mut reqs);
+        assert!(a.take_complete().is_none());
+        assert_eq!(a.stats(), s, "a straggler was taken for a new block");
+        // A camera that starts counting again from 1 later on is not late.
+        let mut ids = Vec::new();
+        for id in [40, 1] {
+            for p in &block(id, false, &payload, 10) {
+                a.push(p, now);
+            }
+            ids.extend(a.take_complete().map(|f| f.block_id));
+        }
+        assert_eq!(ids, [40, 1]);
     }
 
     #[test]
