@@ -17,11 +17,10 @@ fn report(args: &[&str], name: &str) -> serde_json::Value {
     all.extend_from_slice(args);
     all.extend_from_slice(&["--report", path.to_str().unwrap()]);
     let out = harvester(&all);
-    assert!(
-        out.status.success(),
-        "harvester {all:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "harvester {all:?} failed: {stderr}");
+    // Shown with a failing test: what the run said of itself (a watchdog's protective stop, say).
+    eprint!("{stderr}");
     serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
 }
 
@@ -76,7 +75,11 @@ fn every_crop_meets_its_harvest_bounds() {
         let mean = r["mean_error_mm"].as_f64().unwrap();
         let max = r["max_error_mm"].as_f64().unwrap();
         eprintln!("{crop}: picked {picked}, mean {mean:.2} mm, max {max:.2} mm");
-        assert!(picked >= min_picked, "{crop}: picked {picked}");
+        assert!(
+            picked >= min_picked,
+            "{crop}: picked {picked}, ended {}",
+            r["ended"]
+        );
         assert!(mean <= 3.0 && max <= 8.0, "{crop}: mean {mean} max {max}");
         if crop == "tomato" {
             assert_eq!(r["attempted"], 12);

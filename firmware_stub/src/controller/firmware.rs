@@ -215,6 +215,18 @@ impl Firmware {
         Ok(())
     }
 
+    /// Takes `stalled`, time in which this firmware itself did not run, out of the host's silence,
+    /// so that silence counts only while the watchdog watches. A real controller has a processor of
+    /// its own and never stalls with its host; the emulator shares the host's, and a paused virtual
+    /// machine or a starved process stops both sides at once. Running the sim tests on a 2-core
+    /// virtual machine, the host's heartbeat thread and this loop were held up together, by up to
+    /// 340 ms, and the watchdog tripped on the resume (a CI failure).
+    pub fn excuse_stall(&mut self, stalled: Duration, now: Instant) {
+        if let Some(t) = self.last_heard.as_mut() {
+            *t = (*t + stalled).min(now);
+        }
+    }
+
     /// Advances what runs on its own: the watchdog, homing, the tool.
     pub fn tick(&mut self, now: Instant) {
         let s = self.state();
@@ -364,6 +376,28 @@ mod tests {
         send(&mut fw, 2, HostMsg::Reset, later);
         fw.tick(later);
         assert!(!fw.state().protective_stop);
+    }
+
+    #[test]
+    fn a_stall_of_the_firmware_itself_is_not_silence_but_silence_around_it_is() {
+        let (mut fw, _clock) = firmware();
+        let t = Instant::now();
+        send(&mut fw, 1, HostMsg::Enable, t);
+        // Back 250 ms after the last frame, 150 ms of which this loop did not run.
+        let back = t + Duration::from_millis(250);
+        fw.excuse_stall(Duration::from_millis(150), back);
+        fw.tick(back);
+        assert!(!fw.state().protective_stop, "its own stall counted");
+        fw.tick(t + Duration::from_millis(340));
+        assert!(!fw.state().protective_stop);
+        fw.tick(t + Duration::from_millis(360));
+        assert!(fw.state().protective_stop, "200 ms of watched silence");
+        // An excuse never moves the last frame past the present.
+        let (mut fw, _clock) = firmware();
+        send(&mut fw, 1, HostMsg::Enable, t);
+        fw.excuse_stall(Duration::from_secs(5), t + Duration::from_millis(10));
+        fw.tick(t + Duration::from_millis(220));
+        assert!(fw.state().protective_stop);
     }
 
     #[test]

@@ -6,7 +6,8 @@
 //! silent, and on request misbehaves the way real links and drives do (corrupted and dropped frames,
 //! latency, a fault, an e-stop, a pulled cable). Motion runs on a clock `--time-scale` times faster
 //! than the wall clock; the state rate, latency, watchdog and scheduled events are wall time, since
-//! they belong to the link.
+//! they belong to the link. The watchdog does not count time in which this loop itself was held
+//! up ([`firmware::Firmware::excuse_stall`]): a process that shares the host's CPU stalls with it.
 //!
 //! - [`firmware`]: the protocol's semantics over the shared [`crate::arm::VirtualArm`];
 //! - [`impair`]: the seeded damage done to outgoing frames;
@@ -163,6 +164,9 @@ impl<T: Copy> Event<T> {
 
 /// The state stream catches up on samples missed by at most this much lateness.
 const MAX_CATCH_UP: Duration = Duration::from_millis(100);
+/// Lateness of the loop past its wait beyond which this thread counts as stalled, and the time is
+/// not the host's silence ([`Firmware::excuse_stall`]); a loop on time is back within microseconds.
+const STALL: Duration = Duration::from_millis(2);
 
 /// The fault schedule of a run: one-shot events at wall times.
 struct Schedule {
@@ -246,8 +250,14 @@ impl Server {
         let mut reconnect_at: Option<Instant> = None;
         let mut next_state = start + self.period;
         let mut buf = [0u8; 4096];
+        // When the loop should be back at its top at the latest: its wait's end.
+        let mut due_back = start;
         while !stop.load(Ordering::Relaxed) {
             let now = Instant::now();
+            let stalled = now.saturating_duration_since(due_back);
+            if stalled > STALL {
+                fw.excuse_stall(stalled, now);
+            }
             if sched.estop.fire(now).is_some() {
                 eprintln!("e-stop latched");
                 fw.estop();
@@ -308,7 +318,9 @@ impl Server {
             .flatten()
             .min()
             .unwrap_or(next_state);
-            let timeout = wake.saturating_duration_since(Instant::now());
+            let before = Instant::now();
+            let timeout = wake.saturating_duration_since(before);
+            due_back = before + timeout;
             let Some(l) = line.as_mut() else {
                 std::thread::sleep(timeout);
                 continue;
