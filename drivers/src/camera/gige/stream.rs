@@ -12,7 +12,8 @@
 //! frame. Such a block waits until a newer block is complete (a camera sends its blocks one after the
 //! other, so the holes will not come), or [`FRAME_RETENTION`] at the most, as aravis keeps a frame
 //! (`frame-retention`). Packets of a block already delivered or given up are late and dropped, so a
-//! straggler never opens a block again.
+//! straggler never opens a block again. Nor is time in which the receiver itself did not run a
+//! block's silence ([`Assembler::excuse_stall`]).
 //!
 //! [`Assembler`] is the whole of that logic on datagrams and a clock, with no socket, so that it can be
 //! fuzzed and tested packet by packet; [`StreamReceiver`] feeds it from a UDP socket.
@@ -35,6 +36,8 @@ pub const RESEND_WAIT: Duration = Duration::from_millis(15);
 /// completed: twice aravis's default `frame-retention` (100 ms), since it only delays the report of
 /// a frame that is lost anyway.
 pub const FRAME_RETENTION: Duration = Duration::from_millis(200);
+/// Lateness past its wait beyond which the receiver counts as stalled ([`Assembler::excuse_stall`]).
+const STALL: Duration = Duration::from_millis(2);
 /// How far behind the newest finished block a packet's block id counts as late rather than as a
 /// camera that started counting again.
 const LATE_WINDOW: u64 = 4 * IN_FLIGHT as u64;
@@ -344,6 +347,15 @@ impl Assembler {
         })
     }
 
+    /// Takes `stalled`, time in which the receiver itself did not run, out of every block's silence
+    /// at `now`: packets sent meanwhile are read first anyway, and a camera that stalled with the
+    /// host (an emulated one, or any camera on a paused virtual machine) has not gone quiet.
+    pub fn excuse_stall(&mut self, stalled: Duration, now: Instant) {
+        for b in &mut self.blocks {
+            b.last_activity = (b.last_activity + stalled).min(now);
+        }
+    }
+
     /// The holes of blocks quiet since [`RESEND_WAIT`] before `now`, as resend requests into `out`
     /// (cleared first); blocks out of rounds, or of a camera without resends quiet since
     /// [`FRAME_RETENTION`], are given up.
@@ -523,7 +535,14 @@ impl StreamReceiver {
                 self.socket.set_read_timeout(wait)?;
                 self.timeout = wait;
             }
-            let n = match self.socket.recv(&mut self.buf) {
+            let due_back = Instant::now() + wait.unwrap_or_default();
+            let got = self.socket.recv(&mut self.buf);
+            let back = Instant::now();
+            let stalled = back.saturating_duration_since(due_back);
+            if stalled > STALL {
+                self.assembler.excuse_stall(stalled, back);
+            }
+            let n = match got {
                 Ok(n) => n,
                 Err(e)
                     if matches!(
@@ -535,7 +554,7 @@ impl StreamReceiver {
                 }
                 Err(e) => return Err(e.into()),
             };
-            self.assembler.push(&self.buf[..n], Instant::now());
+            self.assembler.push(&self.buf[..n], back);
         }
     }
 
@@ -686,6 +705,28 @@ mod tests {
         let s = a.stats();
         assert_eq!((s.frames, s.incomplete, s.lost_packets), (1, 1, 1));
         assert!(reqs.is_empty() && a.take_complete().is_none());
+    }
+
+    #[test]
+    fn a_stall_of_the_receiver_itself_is_not_the_cameras_silence() {
+        let payload = vec![8u8; 95];
+        let mut a = Assembler::new(PACKET, payload.len(), true).unwrap();
+        let pk = block(6, false, &payload, 10);
+        let t0 = Instant::now();
+        for p in &pk[..4] {
+            a.push(p, t0);
+        }
+        let back = t0 + Duration::from_millis(300);
+        a.excuse_stall(Duration::from_millis(295), back);
+        let mut reqs = Vec::new();
+        a.resend_requests(back, &mut reqs);
+        assert!(reqs.is_empty(), "asked for packets during its own stall");
+        a.resend_requests(back + RESEND_WAIT, &mut reqs);
+        assert_eq!(reqs.len(), 1, "silence after the stall still counts");
+        // Never past the present.
+        a.excuse_stall(Duration::from_secs(9), back + RESEND_WAIT);
+        a.resend_requests(back + 2 * RESEND_WAIT, &mut reqs);
+        assert_eq!(reqs.len(), 1);
     }
 
     #[test]
