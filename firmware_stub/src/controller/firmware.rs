@@ -220,7 +220,7 @@ impl Firmware {
     /// its own and never stalls with its host; the emulator shares the host's, and a paused virtual
     /// machine or a starved process stops both sides at once. Running the sim tests on a 2-core
     /// virtual machine, the host's heartbeat thread and this loop were held up together, by up to
-    /// 340 ms, and the watchdog tripped on the resume (a CI failure).
+    /// 340 ms, and the watchdog tripped on the resume: 2 of 7 runs of the sim tests failed so.
     pub fn excuse_stall(&mut self, stalled: Duration, now: Instant) {
         if let Some(t) = self.last_heard.as_mut() {
             *t = (*t + stalled).min(now);
