@@ -322,7 +322,8 @@ impl Assembler {
         if !self.resend
             && let Some(done) = self.blocks.iter().position(|b| b.missing == 0)
         {
-            for b in self.blocks.drain(..done).collect::<Vec<_>>() {
+            for _ in 0..done {
+                let b = self.blocks.remove(0);
                 self.give_up(b);
             }
         }
@@ -529,13 +530,14 @@ impl StreamReceiver {
                 )));
             }
             // One setsockopt per change, not per packet: while packets flow the wait stays the same.
-            let wait = Some((deadline - now).min(RESEND_WAIT));
-            let wait = wait.map(|w| w.max(Duration::from_millis(1)));
-            if wait.map(|w| w.as_millis()) != self.timeout.map(|w| w.as_millis()) {
-                self.socket.set_read_timeout(wait)?;
-                self.timeout = wait;
+            let wait = (deadline - now)
+                .min(RESEND_WAIT)
+                .max(Duration::from_millis(1));
+            if Some(wait.as_millis()) != self.timeout.map(|w| w.as_millis()) {
+                self.socket.set_read_timeout(Some(wait))?;
+                self.timeout = Some(wait);
             }
-            let due_back = Instant::now() + wait.unwrap_or_default();
+            let due_back = Instant::now() + wait;
             let got = self.socket.recv(&mut self.buf);
             let back = Instant::now();
             let stalled = back.saturating_duration_since(due_back);
