@@ -5,6 +5,7 @@
 //! Only boxes of the crop being harvested are kept: the shipped model knows all four crops, and a
 //! row shows one.
 
+use crate::runner::TargetFinder;
 use drivers::crop::Crop;
 use perception::detect::{Detector, DetectorConfig};
 use perception::localize::RectifiedPair;
@@ -40,9 +41,10 @@ impl Finder {
             region: RegionFit::default(),
         })
     }
+}
 
-    /// What the report names as the localiser.
-    pub fn name(&self) -> String {
+impl TargetFinder for Finder {
+    fn name(&self) -> String {
         match self {
             Finder::Colour(r) => r.name().to_string(),
             Finder::Detector {
@@ -58,7 +60,7 @@ impl Finder {
     }
 
     /// The targets of `crop` in `pair`, left camera frame; an inference failure is an error.
-    pub fn find(&mut self, pair: &RectifiedPair<'_>, crop: Crop) -> Result<Vec<Target3d>, String> {
+    fn find(&mut self, pair: &RectifiedPair<'_>, crop: Crop) -> Result<Vec<Target3d>, String> {
         match self {
             Finder::Colour(r) => Ok(r.localize(pair, crop)),
             Finder::Detector {

@@ -19,5 +19,6 @@ pub mod locate_cli;
 pub mod planner;
 pub mod probe_cli;
 pub mod report;
+pub mod runner;
 pub mod sequencer;
 pub mod sim;

@@ -1,38 +1,37 @@
-//! `harvester sim`: the whole loop on the virtual row, over the same traits the field uses.
-//!
-//! The runner owns the drivers, turns their outputs into sequencer events, and advances simulated time
-//! by the control period while it waits. Capture and processing cost a fixed simulated time, so the
-//! report depends only on the configuration and seed, not on the host.
+//! `harvester sim`: the whole loop on the virtual row, through the generic runner
+//! ([`crate::runner`]) over the same traits the field uses; this module builds the emulated rig and
+//! scores the run against its ground truth.
 //!
 //! The arm is driven the way the field drives it: through the serial driver
 //! ([`drivers::arm::serial::SerialArm`]) and the wire protocol of `drivers/src/arm/PROTOCOL.md`, to
 //! the emulated controller firmware serving a pseudo-terminal from a thread of this process
-//! ([`firmware_stub::controller::embedded`]), whose motion runs on the simulation's clock. Every pick
-//! exercises framing, checksums, sequence numbers, acks and the firmware's checks. The runner reads the
-//! arm by query round trips (a sample taken after the clock has moved), which keeps the run
-//! reproducible while the state stream and the heartbeat watchdog run on wall time.
+//! ([`firmware_stub::controller::embedded`]), whose motion runs on the simulation's clock. The tool
+//! is driven over the same link ([`drivers::arm::serial::SerialTool`]); the firmware applies its
+//! interlocks and asks the virtual row whether the action took a target
+//! ([`firmware_stub::effector::WorldTool`]). Every pick exercises framing, checksums, sequence
+//! numbers, acks and the firmware's checks. The runner reads the arm by query round trips (a sample
+//! taken after the clock has moved), which keeps the run reproducible while the state stream and the
+//! heartbeat watchdog run on wall time. Capture and processing cost a fixed simulated time, so the
+//! report depends only on the configuration and seed, not on the host.
 
 use crate::config::{Config, LightSetting, MountKind};
 use crate::finder::Finder;
-use crate::planner::{HandEye, PlannedTarget, Planner, SkippedTarget};
+use crate::planner::HandEye;
 use crate::report::{ArmLinkReport, Report, TargetRow};
-use crate::sequencer::{Command, Context, Event, Outcome, Phase, State, step};
+use crate::runner::{self, Attempt, Hardware, Observer, RunError, RunOptions, TargetFinder};
+use crate::sequencer::Outcome;
+use drivers::arm::ArmModel;
 use drivers::arm::link::{LinkConfig, LinkStats};
 use drivers::arm::serial::SerialArm;
-use drivers::arm::{Arm, ArmError, ArmModel, ArmState, Joints, MotionStatus};
-use drivers::camera::{StereoCalibration, StereoCamera};
-use drivers::clock::{Clock, SimClock};
+use drivers::camera::StereoCalibration;
 use drivers::crop::Crop;
-use drivers::effector::{EndEffector, ToolStatus};
 use firmware_stub::controller::embedded::EmbeddedController;
-use firmware_stub::effector::{VirtualTool, capture_tolerance};
+use firmware_stub::effector::{WorldTool, capture_tolerance};
 use firmware_stub::render::RenderOptions;
 use firmware_stub::rig::{Mount, SimRig};
 use firmware_stub::world::{Light, RowConfig, World};
 use handeye::{Base, Point, Transform};
-use nalgebra::{Isometry3, Vector3};
 use perception::Rectification;
-use perception::localize::RectifiedPair;
 use std::time::Instant;
 
 /// Simulated seconds a capture takes: exposure and transfer, rectification, localisation on the
@@ -44,8 +43,6 @@ const MAX_SIM_S_PER_TARGET: f64 = 120.0;
 const MATCH_RADIUS_M: f64 = 0.03;
 /// The embedded controller's state-stream rate, Hz (the protocol's default).
 const STATE_HZ: u16 = 125;
-/// Simulated seconds homing may take after boot.
-const HOMING_LIMIT_S: f64 = 30.0;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
@@ -53,46 +50,28 @@ pub enum SimError {
     Config(#[from] crate::config::ConfigError),
     #[error("virtual row: {0}")]
     World(String),
-    #[error("{what} pose {pose_mm:?} mm is not reachable: {why}")]
-    Pose {
-        what: &'static str,
-        pose_mm: [f64; 3],
-        why: String,
-    },
-    #[error("the sequence did not finish within {0:.0} simulated seconds")]
-    Stuck(f64),
+    #[error("{0}")]
+    Run(#[from] RunError),
     #[error("arm controller: {0}")]
     Arm(String),
     #[error("detector: {0}")]
     Detector(String),
 }
 
-/// The run's record of one attempted or skipped measurement.
-struct Attempt {
-    measured: Point<Base>,
-    radius: Option<f64>,
-    outcome: Outcome,
-    cycle_s: Option<f64>,
-    /// The target the tool actually took, if any.
-    taken: Option<usize>,
+/// Which target the virtual tool took for each picked attempt: the simulator's side of the score.
+struct TakenLog {
+    tool: WorldTool,
+    /// One entry an attempt, in order.
+    taken: Vec<Option<usize>>,
 }
 
-fn tcp_pose(planner: &Planner, mm: [f64; 3]) -> Isometry3<f64> {
-    planner.tool_pose_at(&(Vector3::from(mm) * 1e-3))
-}
-
-fn solve(
-    model: &ArmModel,
-    pose: &Isometry3<f64>,
-    from: &Joints,
-    what: &'static str,
-    mm: [f64; 3],
-) -> Result<Joints, SimError> {
-    model.inverse(pose, from).map_err(|e| SimError::Pose {
-        what,
-        pose_mm: mm,
-        why: e.to_string(),
-    })
+impl Observer for TakenLog {
+    fn attempt(&mut self, attempt: &Attempt) {
+        self.taken.push(match attempt.outcome {
+            Outcome::Picked => self.tool.taken().last().copied(),
+            _ => None,
+        });
+    }
 }
 
 /// Runs a simulated harvest as configured.
@@ -117,17 +96,7 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
             HandEye::EyeToHand(Transform::from_isometry(believed)),
         ),
     };
-    let planner = Planner {
-        model: model.clone(),
-        hand_eye,
-        standoff: seq.standoff_mm * 1e-3,
-        approach: Vector3::from(seq.approach_direction).normalize(),
-        order: crop_cfg.order,
-    };
-    let scan_pose = tcp_pose(&planner, seq.scan_tcp_mm);
-    let scan_joints = solve(&model, &scan_pose, &model.home, "scan", seq.scan_tcp_mm)?;
-    let place_pose = tcp_pose(&planner, seq.place_tcp_mm);
-    let place_joints = solve(&model, &place_pose, &scan_joints, "place", seq.place_tcp_mm)?;
+    let ctx = runner::context(cfg, &crop_cfg, &model, hand_eye)?;
 
     let mut row = RowConfig::new(crop, cfg.sim.targets, cfg.sim.seed);
     row.light = match cfg.sim.light {
@@ -159,105 +128,41 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         rig.arm.clone(),
         std::sync::Arc::new(rig.clock.clone()),
         STATE_HZ,
+        Some(Box::new(rig.tool.clone())),
     )
     .map_err(|e| SimError::Arm(format!("{e:#}")))?;
-    let mut arm = bring_up(&controller, &model, &rig.clock, seq.control_period_s)?;
-
-    let ctx = Context {
-        planner,
-        scan_joints,
-        place_joints,
-        action: crop_cfg.action,
-        place: crop_cfg.place,
-        joint_motion: seq.joint_motion,
-        linear_motion: seq.linear_motion,
-        approach_motion: seq.approach_motion,
-        move_timeout_s: seq.timeouts_s.motion,
-        tool_timeout_s: seq.timeouts_s.tool,
-        capture_timeout_s: seq.timeouts_s.capture,
-        retries: seq.retries,
-    };
-
-    let mut state = State::new();
-    let mut pending: Option<Event> = None;
-    let mut awaiting_move: Option<MoveGoal> = None;
-    let mut attempts: Vec<Attempt> = Vec::new();
-    let limit_s = MAX_SIM_S_PER_TARGET * cfg.sim.targets as f64 + 60.0;
+    let path = controller.path().display().to_string();
+    let mut arm = SerialArm::connect(&path, model.clone(), LinkConfig::default())
+        .map_err(|e| SimError::Arm(format!("{path}: {e}")))?;
+    let mut tool = arm.tool_handle();
     let clock = rig.clock.clone();
+    runner::bring_up(&mut arm, &clock, seq.control_period_s)?;
 
-    while !state.is_finished() {
-        let now = clock.now();
-        if now > limit_s {
-            return Err(SimError::Stuck(limit_s));
-        }
-        let event = pending
-            .take()
-            .or_else(|| poll(&mut arm, &mut rig.tool, &state.phase, &mut awaiting_move));
-        let had_event = event.is_some();
-        let (next, cmds) = step(&ctx, state, event, now);
-        state = next;
-        for cmd in cmds {
-            match cmd {
-                Command::MoveJoints(q, limits) => {
-                    awaiting_move = Some(MoveGoal::Joints(q));
-                    if let Err(e) = arm.move_joints(&q, limits) {
-                        pending = Some(arm_error_event(e));
-                    }
-                }
-                Command::MoveLinear(pose, limits) => {
-                    awaiting_move = Some(MoveGoal::Pose(pose));
-                    if let Err(e) = arm.move_linear(&pose, limits) {
-                        pending = Some(arm_error_event(e));
-                    }
-                }
-                Command::Stop => {
-                    let _ = arm.stop();
-                }
-                Command::ProtectiveStop => {
-                    let _ = arm.protective_stop();
-                }
-                Command::Tool(action) => {
-                    if let Err(e) = rig.tool.command(action) {
-                        pending = Some(Event::ToolFailed(e.to_string()));
-                    }
-                }
-                Command::Capture => {
-                    pending = Some(capture(
-                        &mut arm,
-                        &mut rig,
-                        &rectification,
-                        &mut finder,
-                        crop,
-                    ));
-                    clock.advance(CAPTURE_SIM_S);
-                }
-                Command::Record {
-                    target,
-                    outcome,
-                    started_s,
-                    ended_s,
-                } => attempts.push(record(&rig, &target, outcome, started_s, ended_s)),
-                Command::RecordSkipped(SkippedTarget { measured, reason }) => {
-                    attempts.push(Attempt {
-                        measured,
-                        radius: None,
-                        outcome: Outcome::Skipped(reason),
-                        cycle_s: None,
-                        taken: None,
-                    })
-                }
-                Command::Finished => {}
-            }
-        }
-        if !had_event && pending.is_none() {
-            clock.advance(seq.control_period_s);
-        }
-    }
-    let ended = match &state.phase {
-        Phase::SafeStop(why) => format!("safe stop: {why}"),
-        _ => "done".to_string(),
+    let opts = RunOptions {
+        crop,
+        period_s: seq.control_period_s,
+        capture_cost_s: Some(CAPTURE_SIM_S),
+        limit_s: MAX_SIM_S_PER_TARGET * cfg.sim.targets as f64 + 60.0,
     };
+    let mut taken = TakenLog {
+        tool: rig.tool.clone(),
+        taken: Vec::new(),
+    };
+    let outcome = runner::run(
+        &ctx,
+        Hardware {
+            arm: &mut arm,
+            tool: &mut tool,
+            camera: &mut rig.camera,
+            rectification: &rectification,
+        },
+        &mut finder,
+        &clock,
+        &opts,
+        &mut taken,
+    )?;
     let link = arm.stats();
+    drop(tool);
     drop(arm);
     controller
         .shutdown()
@@ -267,154 +172,13 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         cfg,
         crop,
         &truth,
-        attempts,
-        clock.now(),
+        &outcome.attempts,
+        &taken.taken,
+        outcome.ended_at_s,
         wall.elapsed().as_secs_f64(),
         &finder.name(),
-        ended,
+        outcome.ended,
     ))
-}
-
-/// What the runner waits for the arm to reach.
-enum MoveGoal {
-    Joints(Joints),
-    Pose(Isometry3<f64>),
-}
-
-impl MoveGoal {
-    /// Settled at the goal: 1e-4 rad per joint or 0.1 mm and 1 mrad.
-    fn reached(&self, s: &ArmState) -> bool {
-        match self {
-            MoveGoal::Joints(q) => drivers::arm::model::joint_distance(q, &s.joints) < 1e-4,
-            MoveGoal::Pose(p) => {
-                (p.translation.vector - s.tcp.translation.vector).norm() < 1e-4
-                    && p.rotation.angle_to(&s.tcp.rotation) < 1e-3
-            }
-        }
-    }
-}
-
-fn arm_error_event(e: ArmError) -> Event {
-    match e {
-        ArmError::Rejected { code, detail } => Event::ArmRejected(code, detail),
-        other => Event::ArmFault(other.to_string()),
-    }
-}
-
-/// Connects the serial driver to the embedded controller, enables the drives and homes the arm,
-/// advancing simulated time until the controller reports it homed.
-fn bring_up(
-    controller: &EmbeddedController,
-    model: &ArmModel,
-    clock: &SimClock,
-    period_s: f64,
-) -> Result<SerialArm, SimError> {
-    let path = controller.path().display().to_string();
-    let err = |e: ArmError| SimError::Arm(format!("{path}: {e}"));
-    let mut arm = SerialArm::connect(&path, model.clone(), LinkConfig::default()).map_err(err)?;
-    arm.enable().map_err(err)?;
-    arm.home().map_err(err)?;
-    let deadline = clock.now() + HOMING_LIMIT_S;
-    while !arm.query().map_err(err)?.homed {
-        if clock.now() > deadline {
-            return Err(SimError::Arm(format!(
-                "{path}: not homed after {HOMING_LIMIT_S} simulated seconds"
-            )));
-        }
-        clock.advance(period_s);
-    }
-    Ok(arm)
-}
-
-/// Turns the arm's state and the tool status into the event the current phase waits for.
-fn poll(
-    arm: &mut SerialArm,
-    tool: &mut VirtualTool,
-    phase: &Phase,
-    awaiting: &mut Option<MoveGoal>,
-) -> Option<Event> {
-    let state = match arm.sampled_state() {
-        Ok(s) => s,
-        Err(e) => return Some(Event::ArmFault(e.to_string())),
-    };
-    if state.estop {
-        return Some(Event::ArmFault("e-stop".into()));
-    }
-    if let Some(code) = state.fault {
-        return Some(Event::ArmFault(format!("controller fault {code}")));
-    }
-    match phase {
-        Phase::MoveToScan
-        | Phase::PreApproach
-        | Phase::Approach
-        | Phase::Retreat
-        | Phase::Place
-        | Phase::Park => {
-            let goal = awaiting.as_ref()?;
-            (state.motion == MotionStatus::Settled && goal.reached(&state)).then(|| {
-                *awaiting = None;
-                Event::ArmSettled
-            })
-        }
-        Phase::Act | Phase::Release => match tool.status() {
-            Ok(ToolStatus::Done(_)) => Some(Event::ToolDone),
-            Ok(ToolStatus::Failed(_, why)) => Some(Event::ToolFailed(why)),
-            Ok(_) => None,
-            Err(e) => Some(Event::ToolFailed(e.to_string())),
-        },
-        _ => None,
-    }
-}
-
-fn capture(
-    arm: &mut SerialArm,
-    rig: &mut SimRig,
-    rect: &Rectification,
-    finder: &mut Finder,
-    crop: Crop,
-) -> Event {
-    let arm = match arm.sampled_state() {
-        Ok(s) => s,
-        Err(e) => return Event::CaptureFailed(format!("arm state at capture: {e}")),
-    };
-    let frame = match rig.camera.next_pair() {
-        Ok(f) => f,
-        Err(e) => return Event::CaptureFailed(e.to_string()),
-    };
-    let (left, right) = rect.rectify_pair(&frame.left, &frame.right);
-    let pair = RectifiedPair {
-        rectification: rect,
-        left: &left,
-        right: &right,
-    };
-    match finder.find(&pair, crop) {
-        Ok(targets) => Event::Localised {
-            targets,
-            flange: arm.flange,
-            joints: arm.joints,
-        },
-        Err(e) => Event::CaptureFailed(format!("detection: {e}")),
-    }
-}
-
-fn record(
-    rig: &SimRig,
-    target: &PlannedTarget,
-    outcome: Outcome,
-    started_s: f64,
-    ended_s: f64,
-) -> Attempt {
-    let taken = match outcome {
-        Outcome::Picked => rig.tool.taken.last().copied(),
-        _ => None,
-    };
-    Attempt {
-        measured: target.measured,
-        radius: Some(target.radius),
-        outcome,
-        cycle_s: Some(ended_s - started_s),
-        taken,
-    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -423,7 +187,8 @@ fn score(
     cfg: &Config,
     crop: Crop,
     truth: &[(usize, Point<Base>, f64)],
-    attempts: Vec<Attempt>,
+    attempts: &[Attempt],
+    taken: &[Option<usize>],
     sim_s: f64,
     wall_s: f64,
     localizer: &str,
@@ -435,7 +200,7 @@ fn score(
     for (a, at) in attempts.iter().enumerate() {
         for (t, (_, p, _)) in truth.iter().enumerate() {
             let d = at.measured.distance(p);
-            let own = at.taken == Some(truth[t].0);
+            let own = taken[a] == Some(truth[t].0);
             if own || d < MATCH_RADIUS_M {
                 pairs.push((if own { -1.0 } else { d }, a, t));
             }
@@ -455,6 +220,7 @@ fn score(
         .enumerate()
         .map(|(t, (id, p, r))| {
             let at = owner[t].map(|a| &attempts[a]);
+            let took = owner[t].and_then(|a| taken[a]);
             TargetRow {
                 id: *id,
                 truth_base_mm: to_mm(p),
@@ -462,9 +228,7 @@ fn score(
                 error_mm: at.map(|a| a.measured.distance(p) * 1e3),
                 outcome: match at.map(|a| &a.outcome) {
                     None => "not found".to_string(),
-                    Some(Outcome::Picked) if at.and_then(|a| a.taken) == Some(*id) => {
-                        "picked".to_string()
-                    }
+                    Some(Outcome::Picked) if took == Some(*id) => "picked".to_string(),
                     Some(Outcome::Picked) => "missed".to_string(),
                     Some(Outcome::Missed(_)) => "missed".to_string(),
                     Some(Outcome::Skipped(why)) => format!("skipped: {why}"),

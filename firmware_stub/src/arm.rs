@@ -210,6 +210,12 @@ impl VirtualArm {
     }
 }
 
+/// Homing runs at a fixed, gentle speed.
+const HOMING: MotionLimits = MotionLimits {
+    velocity: 0.5,
+    acceleration: 1.0,
+};
+
 impl Arm for VirtualArm {
     fn model(&self) -> &ArmModel {
         &self.model
@@ -229,7 +235,31 @@ impl Arm for VirtualArm {
             fault: core.fault,
             estop: core.estop,
             protective_stop: core.protective_stop,
+            // The motion core has no power stage and no homing of its own: the controller firmware
+            // adds both around it (`controller::firmware`) and reports them on the wire.
+            enabled: true,
+            homed: true,
         })
+    }
+
+    fn sample(&mut self) -> Result<ArmState, ArmError> {
+        self.state()
+    }
+
+    fn enable(&mut self) -> Result<(), ArmError> {
+        if self.lock().estop {
+            return Err(ArmError::rejected(
+                RejectCode::EStopLatched,
+                "e-stop latched",
+            ));
+        }
+        Ok(())
+    }
+
+    /// A joint move to the model's home at a fixed, gentle speed.
+    fn home(&mut self) -> Result<(), ArmError> {
+        let home = self.model.home;
+        self.move_joints(&home, HOMING)
     }
 
     fn move_joints(&mut self, target: &Joints, limits: MotionLimits) -> Result<(), ArmError> {

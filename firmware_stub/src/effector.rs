@@ -1,16 +1,16 @@
-//! The virtual gripper and cutter.
+//! The virtual gripper and cutter: what a tool action does to the virtual row.
 //!
-//! An action takes time, and it succeeds only if the tool centre point is really at a target: within
-//! the crop's capture tolerance of a target's true centre. A grasped or cut target leaves the world (it
-//! is no longer rendered), so what the controller believes is checked against what happened.
+//! An action succeeds only if the tool centre point is really at a target: within the crop's capture
+//! tolerance of a target's true centre. A grasped or cut target leaves the world (it is no longer
+//! rendered), so what the controller believes is checked against what happened. The tool is driven
+//! over the arm's link, as on a real cell: the controller firmware owns its timing and interlocks and
+//! asks this [`ToolEffect`] only whether the action took anything.
 
-use crate::arm::VirtualArm;
+use crate::controller::firmware::ToolEffect;
 use crate::world::World;
-use drivers::arm::Arm;
-use drivers::clock::Clock;
 use drivers::crop::Crop;
-use drivers::effector::{EndEffector, ToolAction, ToolError, ToolStatus};
-use nalgebra::Point3;
+use drivers::effector::ToolAction;
+use nalgebra::{Isometry3, Point3};
 use std::sync::{Arc, Mutex};
 
 /// How close to a target's centre the tool must be for the action to take it, metres.
@@ -26,59 +26,31 @@ pub fn capture_tolerance(crop: Crop) -> f64 {
     }
 }
 
-/// Seconds each action takes.
-fn duration(action: ToolAction) -> f64 {
-    match action {
-        ToolAction::Grasp => 0.6,
-        ToolAction::Cut => 0.4,
-        ToolAction::Release => 0.3,
-    }
-}
-
-struct Pending {
-    action: ToolAction,
-    done_at: f64,
-    result: Result<(), String>,
-}
-
-/// The tool on the virtual arm's flange.
-pub struct VirtualTool {
-    arm: VirtualArm,
+/// The tool on the virtual arm's flange, acting on the shared world. Clones share the world and the
+/// record of what was taken.
+#[derive(Clone)]
+pub struct WorldTool {
     world: Arc<Mutex<World>>,
-    clock: Arc<dyn Clock>,
     tolerance: f64,
-    pending: Option<Pending>,
-    /// Ids of the targets taken, in order.
-    pub taken: Vec<usize>,
+    taken: Arc<Mutex<Vec<usize>>>,
 }
 
-impl VirtualTool {
-    pub fn new(
-        arm: VirtualArm,
-        world: Arc<Mutex<World>>,
-        clock: Arc<dyn Clock>,
-        tolerance: f64,
-    ) -> Self {
+impl WorldTool {
+    pub fn new(world: Arc<Mutex<World>>, tolerance: f64) -> Self {
         Self {
-            arm,
             world,
-            clock,
             tolerance,
-            pending: None,
-            taken: Vec::new(),
+            taken: Arc::default(),
         }
     }
 
+    /// Ids of the targets taken so far, in order.
+    pub fn taken(&self) -> Vec<usize> {
+        self.taken.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+
     /// Takes the nearest unpicked target if the TCP is within tolerance of its centre.
-    fn take_target(&mut self) -> Result<(), String> {
-        let mut arm = self.arm.clone();
-        let tcp = arm
-            .state()
-            .map_err(|e| e.to_string())?
-            .tcp
-            .translation
-            .vector;
-        let tcp = Point3::from(tcp);
+    fn take_target(&mut self, tcp: Point3<f64>) -> Result<(), String> {
         let mut world = self.world.lock().unwrap_or_else(|p| p.into_inner());
         let nearest = world
             .targets()
@@ -89,7 +61,10 @@ impl VirtualTool {
         match nearest {
             Some((id, d)) if d <= self.tolerance => {
                 world.pick(id);
-                self.taken.push(id);
+                self.taken
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .push(id);
                 Ok(())
             }
             Some((_, d)) => Err(format!(
@@ -102,35 +77,13 @@ impl VirtualTool {
     }
 }
 
-impl EndEffector for VirtualTool {
-    fn command(&mut self, action: ToolAction) -> Result<(), ToolError> {
-        let now = self.clock.now();
-        if let Some(p) = &self.pending
-            && now < p.done_at
-        {
-            return Err(ToolError::Busy(p.action));
-        }
-        let result = match action {
-            ToolAction::Grasp | ToolAction::Cut => self.take_target(),
+impl ToolEffect for WorldTool {
+    fn act(&mut self, action: ToolAction, tcp: &Isometry3<f64>) -> Result<(), String> {
+        match action {
+            ToolAction::Grasp | ToolAction::Cut => {
+                self.take_target(Point3::from(tcp.translation.vector))
+            }
             ToolAction::Release => Ok(()),
-        };
-        self.pending = Some(Pending {
-            action,
-            done_at: now + duration(action),
-            result,
-        });
-        Ok(())
-    }
-
-    fn status(&mut self) -> Result<ToolStatus, ToolError> {
-        let now = self.clock.now();
-        Ok(match &self.pending {
-            None => ToolStatus::Idle,
-            Some(p) if now < p.done_at => ToolStatus::Busy(p.action),
-            Some(p) => match &p.result {
-                Ok(()) => ToolStatus::Done(p.action),
-                Err(why) => ToolStatus::Failed(p.action, why.clone()),
-            },
-        })
+        }
     }
 }

@@ -1,10 +1,11 @@
-//! The virtual harvester: world, arm, tool and stereo camera over one simulated clock.
+//! The virtual harvester: world, arm, tool and stereo camera over one simulated clock. The tool is
+//! the effect the arm controller's firmware applies to the world (it is driven over the arm's link).
 //!
 //! The camera renders from where it really is: on the flange at the arm's current pose (eye-in-hand)
 //! or fixed in the cell (eye-to-hand). Capture stamps come from the simulated clock.
 
 use crate::arm::VirtualArm;
-use crate::effector::VirtualTool;
+use crate::effector::WorldTool;
 use crate::render::{RenderOptions, StereoRenderer};
 use crate::world::World;
 use drivers::arm::{Arm, ArmModel};
@@ -74,7 +75,7 @@ pub struct SimRig {
     pub clock: SimClock,
     pub world: Arc<Mutex<World>>,
     pub arm: VirtualArm,
-    pub tool: VirtualTool,
+    pub tool: WorldTool,
     pub camera: SimStereoCamera,
 }
 
@@ -91,12 +92,7 @@ impl SimRig {
         let shared: Arc<dyn Clock> = Arc::new(clock.clone());
         let world = Arc::new(Mutex::new(world));
         let arm = VirtualArm::new(model, shared.clone());
-        let tool = VirtualTool::new(
-            arm.clone(),
-            world.clone(),
-            shared.clone(),
-            capture_tolerance,
-        );
+        let tool = WorldTool::new(world.clone(), capture_tolerance);
         let camera = SimStereoCamera {
             renderer: StereoRenderer::new(rig, render),
             world: world.clone(),

@@ -1,4 +1,7 @@
 //! An ideal arm for unit tests: validates like a controller, then arrives at once.
+//!
+//! It does not refuse motion before [`Arm::enable`] and [`Arm::home`] (it records them): what a
+//! controller refuses before bring-up is the firmware's to test (`firmware_stub`).
 
 use super::{Arm, ArmError, ArmModel, ArmState, Joints, MotionLimits, MotionStatus, RejectCode};
 use nalgebra::Isometry3;
@@ -10,6 +13,10 @@ pub struct MockArm {
     joints: Joints,
     motion: MotionStatus,
     protective_stop: bool,
+    estop: bool,
+    fault: Option<u16>,
+    enabled: bool,
+    homed: bool,
     /// Accepted move targets, in order.
     pub moves: Vec<Joints>,
 }
@@ -22,11 +29,33 @@ impl MockArm {
             joints,
             motion: MotionStatus::Idle,
             protective_stop: false,
+            estop: false,
+            fault: None,
+            enabled: false,
+            homed: false,
             moves: Vec::new(),
         }
     }
 
+    /// The hardware e-stop: latched, motion halted.
+    pub fn trigger_estop(&mut self) {
+        self.estop = true;
+        self.motion = MotionStatus::Stopped;
+    }
+
+    /// A drive fault: latched, motion halted.
+    pub fn inject_fault(&mut self, code: u16) {
+        self.fault = Some(code);
+        self.motion = MotionStatus::Stopped;
+    }
+
     fn accept(&mut self, q: Joints, limits: MotionLimits) -> Result<(), ArmError> {
+        if self.estop {
+            return Err(ArmError::rejected(RejectCode::EStopLatched, "e-stop"));
+        }
+        if self.fault.is_some() {
+            return Err(ArmError::rejected(RejectCode::Fault, "fault latched"));
+        }
         if self.protective_stop {
             return Err(ArmError::rejected(
                 RejectCode::ProtectiveStop,
@@ -66,10 +95,37 @@ impl Arm for MockArm {
             flange,
             tcp: flange * self.model.tool,
             motion: self.motion,
-            fault: None,
-            estop: false,
+            fault: self.fault,
+            estop: self.estop,
             protective_stop: self.protective_stop,
+            enabled: self.enabled,
+            homed: self.homed,
         })
+    }
+
+    fn sample(&mut self) -> Result<ArmState, ArmError> {
+        self.state()
+    }
+
+    fn enable(&mut self) -> Result<(), ArmError> {
+        if self.estop {
+            return Err(ArmError::rejected(RejectCode::EStopLatched, "e-stop"));
+        }
+        self.enabled = true;
+        Ok(())
+    }
+
+    fn home(&mut self) -> Result<(), ArmError> {
+        let home = self.model.home;
+        self.accept(
+            home,
+            MotionLimits {
+                velocity: 0.5,
+                acceleration: 1.0,
+            },
+        )?;
+        self.homed = true;
+        Ok(())
     }
 
     fn move_joints(&mut self, target: &Joints, limits: MotionLimits) -> Result<(), ArmError> {
@@ -101,6 +157,8 @@ impl Arm for MockArm {
 
     fn reset(&mut self) -> Result<(), ArmError> {
         self.protective_stop = false;
+        self.fault = None;
+        self.estop = false;
         Ok(())
     }
 }

@@ -47,6 +47,10 @@ pub struct ArmState {
     pub fault: Option<u16>,
     pub estop: bool,
     pub protective_stop: bool,
+    /// The drives are powered ([`Arm::enable`]).
+    pub enabled: bool,
+    /// The arm knows where it is ([`Arm::home`] has finished).
+    pub homed: bool,
 }
 
 /// Velocity and acceleration limits of one move. For joint moves: rad/s and rad/s^2 (applied to every
@@ -138,11 +142,23 @@ impl ArmError {
 }
 
 /// A six-axis arm controller.
+///
+/// Bring-up is part of the trait, since every runner needs it whatever the link: a controller boots
+/// with its drives off and its position unknown ([`Arm::enable`], then [`Arm::home`] until
+/// [`ArmState::homed`]).
 pub trait Arm {
     /// The kinematic model the controller runs (the same for host-side validation).
     fn model(&self) -> &ArmModel;
     /// The latest message of the state stream.
     fn state(&mut self) -> Result<ArmState, ArmError>;
+    /// A sample taken now, at the moment of asking (a round trip where the link has one), unlike
+    /// [`Arm::state`]: a host that moves simulated time in lock-step with the controller reads the arm
+    /// this way, so that what it sees does not depend on when a stream message happened to arrive.
+    fn sample(&mut self) -> Result<ArmState, ArmError>;
+    /// Powers the drives (and arms the controller's watchdog, where it has one).
+    fn enable(&mut self) -> Result<(), ArmError>;
+    /// Starts homing; the state reports [`ArmState::homed`] when it has finished.
+    fn home(&mut self) -> Result<(), ArmError>;
     /// Starts a joint-space move to `target`.
     fn move_joints(&mut self, target: &Joints, limits: MotionLimits) -> Result<(), ArmError>;
     /// Starts a straight-line TCP move to `target` (base frame).

@@ -263,6 +263,9 @@ pub enum ToolState {
     Idle,
     Busy(ToolAction),
     Done(ToolAction),
+    /// The action ended without success: nothing in the jaws, nothing under the blade. The
+    /// controller knows only that it failed; why is for its own log.
+    Failed(ToolAction),
 }
 
 /// One state-stream sample (also the answer to `Query`).
@@ -564,6 +567,7 @@ fn tool_state_code(t: ToolState) -> u8 {
         ToolState::Idle => 0,
         ToolState::Busy(a) => 0x10 | tool_action_code(a),
         ToolState::Done(a) => 0x20 | tool_action_code(a),
+        ToolState::Failed(a) => 0x30 | tool_action_code(a),
     }
 }
 
@@ -572,6 +576,7 @@ fn tool_state(code: u8) -> Result<ToolState, MessageError> {
         0 if code == 0 => ToolState::Idle,
         1 => ToolState::Busy(tool_action(code & 0x0F)?),
         2 => ToolState::Done(tool_action(code & 0x0F)?),
+        3 => ToolState::Failed(tool_action(code & 0x0F)?),
         _ => return Err(MessageError::BadValue(format!("tool state 0x{code:02x}"))),
     })
 }
@@ -776,6 +781,10 @@ mod tests {
                 state_hz: 125,
             },
             CtrlMsg::State(Box::new(sample_state())),
+            CtrlMsg::State(Box::new(WireState {
+                tool: ToolState::Failed(ToolAction::Grasp),
+                ..sample_state()
+            })),
         ];
         for m in ctrl {
             let f = m.to_frame(3);

@@ -5,11 +5,16 @@
 //! nack surfaces as [`ArmError::Rejected`] carrying the controller's code. A move returns once acked;
 //! it has completed when the state stream reports `Settled` for that move's sequence number (until the
 //! stream has caught up with an accepted move, [`Arm::state`] reports it as `Moving`).
+//!
+//! The tool on the flange is commanded over the same link ([`SerialTool`], from
+//! [`SerialArm::tool_handle`]), so the controller's interlocks apply to it as to motion.
 
 use super::link::{Link, LinkConfig, LinkStats};
-use super::protocol::{CtrlMsg, HostMsg, ToolCommand, WireState};
+use super::protocol::{CtrlMsg, HostMsg, ToolCommand, ToolState, WireState};
 use super::{Arm, ArmError, ArmModel, ArmState, Joints, MotionLimits, MotionStatus, RejectCode};
+use crate::effector::{EndEffector, ToolError, ToolStatus};
 use nalgebra::Isometry3;
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
 /// Host-side pre-check of linear moves: one inverse solution every this many metres of travel...
@@ -20,7 +25,8 @@ const MAX_JOINT_STEP_RAD: f64 = 0.15;
 /// An arm controller on a serial port.
 pub struct SerialArm {
     model: ArmModel,
-    link: Link,
+    /// Shared with the [`SerialTool`]s of this arm: one port, one sequence of commands.
+    link: Arc<Mutex<Link>>,
     /// Sequence number of the last accepted move or home.
     pending_move: Option<u16>,
 }
@@ -31,47 +37,34 @@ impl SerialArm {
     pub fn connect(path: &str, model: ArmModel, config: LinkConfig) -> Result<Self, ArmError> {
         Ok(Self {
             model,
-            link: Link::open(path, config)?,
+            link: Arc::new(Mutex::new(Link::open(path, config)?)),
             pending_move: None,
         })
     }
 
+    fn link(&self) -> MutexGuard<'_, Link> {
+        lock(&self.link)
+    }
+
     pub fn stats(&self) -> LinkStats {
-        self.link.stats()
+        self.link().stats()
     }
 
     /// The state-stream rate the controller announced, Hz.
     pub fn state_hz(&self) -> u16 {
-        self.link.state_hz()
+        self.link().state_hz()
+    }
+
+    /// The tool on this arm's flange, commanded over this arm's link.
+    pub fn tool_handle(&self) -> SerialTool {
+        SerialTool {
+            link: self.link.clone(),
+        }
     }
 
     /// Sends `msg`; an ack is `Ok`, a nack the typed rejection.
     fn command(&mut self, msg: &HostMsg) -> Result<u16, ArmError> {
-        match self.link.request(msg)? {
-            (seq, CtrlMsg::Ack) => Ok(seq),
-            (_, CtrlMsg::Nack { code }) => Err(match RejectCode::from_wire(code) {
-                Some(c) => ArmError::rejected(c, format!("controller refused {}", name(msg))),
-                None => ArmError::rejected(
-                    RejectCode::Fault,
-                    format!("controller refused {} with unknown code {code}", name(msg)),
-                ),
-            }),
-            (_, other) => Err(ArmError::Disconnected(format!(
-                "{} answered with {other:?}",
-                name(msg)
-            ))),
-        }
-    }
-
-    /// Powers the drives and arms the controller's watchdog.
-    pub fn enable(&mut self) -> Result<(), ArmError> {
-        self.command(&HostMsg::Enable).map(drop)
-    }
-
-    /// Starts homing; the state stream reports `homed` when it has finished.
-    pub fn home(&mut self) -> Result<(), ArmError> {
-        self.pending_move = Some(self.command(&HostMsg::Home)?);
-        Ok(())
+        command(&mut self.link(), msg)
     }
 
     /// Starts a tool action or switches the probe.
@@ -81,30 +74,13 @@ impl SerialArm {
 
     /// Asks the controller for a state sample now (a command round trip, unlike [`Arm::state`]).
     pub fn query(&mut self) -> Result<WireState, ArmError> {
-        match self.link.request(&HostMsg::Query)? {
-            (_, CtrlMsg::State(s)) => Ok(*s),
-            (_, CtrlMsg::Nack { code }) => Err(ArmError::rejected(
-                RejectCode::from_wire(code).unwrap_or(RejectCode::Fault),
-                "controller refused query",
-            )),
-            (_, other) => Err(ArmError::Disconnected(format!(
-                "query answered with {other:?}"
-            ))),
-        }
+        query(&mut self.link())
     }
 
-    /// The arm's state sampled by a query round trip: fresh at the moment of asking, unlike
-    /// [`Arm::state`], which reports the stream's latest sample. A host that advances simulated time
-    /// in lock-step with the controller (`harvester sim`) reads the arm this way.
-    pub fn sampled_state(&mut self) -> Result<ArmState, ArmError> {
-        let s = self.query()?;
-        Ok(self.to_arm_state(&s))
-    }
-
-    /// The latest raw state sample, with what [`ArmState`] does not carry (homed, enabled, tool,
-    /// probe, the sequence number of the current move, the controller's command count).
+    /// The latest raw state sample, with what [`ArmState`] does not carry (tool, probe, the
+    /// sequence number of the current move, the controller's command count).
     pub fn controller_state(&mut self) -> Result<WireState, ArmError> {
-        self.link.state()
+        self.link().state()
     }
 
     /// Waits until the state stream satisfies `pred`, at most `timeout`.
@@ -113,7 +89,7 @@ impl SerialArm {
         pred: impl Fn(&WireState) -> bool,
         timeout: Duration,
     ) -> Result<WireState, ArmError> {
-        self.link.wait_state(pred, timeout)
+        self.link().wait_state(pred, timeout)
     }
 
     /// Waits until the last accepted move or home has ended, at most `timeout`: `Ok` when the
@@ -124,7 +100,7 @@ impl SerialArm {
         };
         // Only a sample that names this move is about it: an older one may still show a latch that a
         // reset has since cleared.
-        let s = self.link.wait_state(
+        let s = self.link().wait_state(
             |s| {
                 s.motion_seq == seq
                     && matches!(s.motion, MotionStatus::Settled | MotionStatus::Stopped)
@@ -157,6 +133,8 @@ impl SerialArm {
             fault: (s.fault != 0).then_some(s.fault),
             estop: s.estop,
             protective_stop: s.protective_stop,
+            enabled: s.enabled,
+            homed: s.homed,
         }
     }
 
@@ -164,6 +142,42 @@ impl SerialArm {
         let seq = self.command(&msg)?;
         self.pending_move = Some(seq);
         Ok(())
+    }
+}
+
+fn lock(link: &Mutex<Link>) -> MutexGuard<'_, Link> {
+    link.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// Sends `msg` on `link`; an ack is `Ok`, a nack the typed rejection.
+fn command(link: &mut Link, msg: &HostMsg) -> Result<u16, ArmError> {
+    match link.request(msg)? {
+        (seq, CtrlMsg::Ack) => Ok(seq),
+        (_, CtrlMsg::Nack { code }) => Err(match RejectCode::from_wire(code) {
+            Some(c) => ArmError::rejected(c, format!("controller refused {}", name(msg))),
+            None => ArmError::rejected(
+                RejectCode::Fault,
+                format!("controller refused {} with unknown code {code}", name(msg)),
+            ),
+        }),
+        (_, other) => Err(ArmError::Disconnected(format!(
+            "{} answered with {other:?}",
+            name(msg)
+        ))),
+    }
+}
+
+/// A state sample by a query round trip.
+fn query(link: &mut Link) -> Result<WireState, ArmError> {
+    match link.request(&HostMsg::Query)? {
+        (_, CtrlMsg::State(s)) => Ok(*s),
+        (_, CtrlMsg::Nack { code }) => Err(ArmError::rejected(
+            RejectCode::from_wire(code).unwrap_or(RejectCode::Fault),
+            "controller refused query",
+        )),
+        (_, other) => Err(ArmError::Disconnected(format!(
+            "query answered with {other:?}"
+        ))),
     }
 }
 
@@ -202,8 +216,24 @@ impl Arm for SerialArm {
     }
 
     fn state(&mut self) -> Result<ArmState, ArmError> {
-        let s = self.link.state()?;
+        let s = self.link().state()?;
         Ok(self.to_arm_state(&s))
+    }
+
+    /// A query round trip: fresh at the moment of asking.
+    fn sample(&mut self) -> Result<ArmState, ArmError> {
+        let s = self.query()?;
+        Ok(self.to_arm_state(&s))
+    }
+
+    /// Powers the drives and arms the controller's watchdog.
+    fn enable(&mut self) -> Result<(), ArmError> {
+        self.command(&HostMsg::Enable).map(drop)
+    }
+
+    fn home(&mut self) -> Result<(), ArmError> {
+        self.pending_move = Some(self.command(&HostMsg::Home)?);
+        Ok(())
     }
 
     fn move_joints(&mut self, target: &Joints, limits: MotionLimits) -> Result<(), ArmError> {
@@ -221,7 +251,7 @@ impl Arm for SerialArm {
         limits: MotionLimits,
     ) -> Result<(), ArmError> {
         limits.check()?;
-        let current = self.link.state()?.joints;
+        let current = self.link().state()?.joints;
         let start = self.model.forward(&current);
         // Rotation counts as 0.1 m of path per radian, as on the controller.
         let travel = (target.translation.vector - start.translation.vector).norm()
@@ -246,5 +276,41 @@ impl Arm for SerialArm {
 
     fn reset(&mut self) -> Result<(), ArmError> {
         self.command(&HostMsg::Reset).map(drop)
+    }
+}
+
+/// The tool on a [`SerialArm`]'s flange: the protocol's tool messages on the arm's own link. Its
+/// status is read by a query round trip, fresh at the moment of asking (as [`Arm::sample`]).
+pub struct SerialTool {
+    link: Arc<Mutex<Link>>,
+}
+
+fn tool_error(e: ArmError) -> ToolError {
+    match e {
+        ArmError::Rejected { code, .. } => ToolError::Refused(code.to_string()),
+        other => ToolError::Disconnected(other.to_string()),
+    }
+}
+
+impl EndEffector for SerialTool {
+    fn command(&mut self, action: crate::effector::ToolAction) -> Result<(), ToolError> {
+        command(
+            &mut lock(&self.link),
+            &HostMsg::Tool(ToolCommand::Action(action)),
+        )
+        .map(drop)
+        .map_err(tool_error)
+    }
+
+    fn status(&mut self) -> Result<ToolStatus, ToolError> {
+        let s = query(&mut lock(&self.link)).map_err(tool_error)?;
+        Ok(match s.tool {
+            ToolState::Idle => ToolStatus::Idle,
+            ToolState::Busy(a) => ToolStatus::Busy(a),
+            ToolState::Done(a) => ToolStatus::Done(a),
+            ToolState::Failed(a) => {
+                ToolStatus::Failed(a, format!("the controller reports the {a} failed"))
+            }
+        })
     }
 }

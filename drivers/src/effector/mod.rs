@@ -38,6 +38,9 @@ pub enum ToolStatus {
 pub enum ToolError {
     #[error("tool busy with {0}")]
     Busy(ToolAction),
+    /// The controller refused the command (an interlock: drives disabled, halted, e-stop).
+    #[error("tool command refused: {0}")]
+    Refused(String),
     #[error("tool disconnected: {0}")]
     Disconnected(String),
 }

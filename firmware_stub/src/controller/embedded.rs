@@ -8,7 +8,7 @@
 //! on every run. What belongs to the link stays on wall time, as on the process (`firmware_stub arm`):
 //! the state stream's rate and the 200 ms heartbeat watchdog, which the driver's heartbeat thread feeds.
 
-use super::firmware::Firmware;
+use super::firmware::{Firmware, ToolEffect};
 use super::impair::{Impairment, Latency};
 use super::port::Endpoint;
 use super::{Schedule, Server};
@@ -29,8 +29,14 @@ pub struct EmbeddedController {
 }
 
 impl EmbeddedController {
-    /// Opens a pty and starts serving `arm` on it, streaming state at `state_hz`.
-    pub fn start(arm: VirtualArm, clock: Arc<dyn Clock>, state_hz: u16) -> anyhow::Result<Self> {
+    /// Opens a pty and starts serving `arm` on it, streaming state at `state_hz`; the tool's actions
+    /// act on the world through `tool` (without one, every action succeeds).
+    pub fn start(
+        arm: VirtualArm,
+        clock: Arc<dyn Clock>,
+        state_hz: u16,
+        tool: Option<Box<dyn ToolEffect>>,
+    ) -> anyhow::Result<Self> {
         anyhow::ensure!(
             (1..=1000).contains(&state_hz),
             "state rate {state_hz} Hz: expected 1..=1000"
@@ -39,8 +45,12 @@ impl EmbeddedController {
         let line = endpoint.open().context("embedded arm controller")?;
         let path = line.name.clone();
         let stop = Arc::new(AtomicBool::new(false));
+        let fw = Firmware::new(arm, clock, state_hz);
         let server = Server {
-            fw: Firmware::new(arm, clock, state_hz),
+            fw: match tool {
+                Some(effect) => fw.with_tool_effect(effect),
+                None => fw,
+            },
             impair: Impairment::new(0.0, 0.0, Latency::default(), 0),
             schedule: Schedule::none(Instant::now()),
             period: Duration::from_secs_f64(1.0 / f64::from(state_hz)),
@@ -97,7 +107,7 @@ mod tests {
         let clock = SimClock::new();
         let model = ArmModel::default_700mm();
         let arm = VirtualArm::new(model.clone(), Arc::new(clock.clone()));
-        let ctl = EmbeddedController::start(arm, Arc::new(clock.clone()), 125).unwrap();
+        let ctl = EmbeddedController::start(arm, Arc::new(clock.clone()), 125, None).unwrap();
         let path = ctl.path().to_str().unwrap().to_string();
         let mut host = SerialArm::connect(&path, model.clone(), LinkConfig::default()).unwrap();
         host.enable().unwrap();
@@ -115,11 +125,11 @@ mod tests {
         host.move_joints(&target, limits).unwrap();
         // Wall time passes, simulated time does not: the arm has not moved.
         std::thread::sleep(Duration::from_millis(30));
-        let s = host.sampled_state().unwrap();
+        let s = host.sample().unwrap();
         assert_eq!(s.joints, model.home);
         assert_eq!(s.motion, MotionStatus::Moving);
         clock.advance(5.0);
-        let s = host.sampled_state().unwrap();
+        let s = host.sample().unwrap();
         assert_eq!(s.motion, MotionStatus::Settled);
         assert!((s.joints[0] - target[0]).abs() < 1e-9);
         drop(host);

@@ -3,15 +3,18 @@
 //! Motion is the [`VirtualArm`]'s (the shared arm model, trapezoidal profiles, rejection of targets
 //! outside the joint limits or the workspace); this layer adds what a real controller adds around it:
 //! boot disabled and not homed, answer each sequence number once (a retransmission gets the cached
-//! answer, never a second application), the heartbeat watchdog, and a tool that takes time.
+//! answer, never a second application), the heartbeat watchdog, and a tool that takes time, with
+//! the interlocks of motion (no action with the drives disabled, halted or e-stopped) and its effect
+//! on the world given as a [`ToolEffect`].
 
 use crate::arm::VirtualArm;
 use drivers::arm::protocol::{
     CtrlMsg, Frame, FrameError, HostMsg, ToolCommand, ToolState, UNSOLICITED, VERSION, WireState,
 };
-use drivers::arm::{Arm, ArmError, MotionLimits, MotionStatus, RejectCode};
+use drivers::arm::{Arm, ArmError, MotionStatus, RejectCode};
 use drivers::clock::Clock;
 use drivers::effector::ToolAction;
+use nalgebra::Isometry3;
 use std::collections::VecDeque;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -20,11 +23,6 @@ use std::time::{Duration, Instant};
 pub const WATCHDOG: Duration = Duration::from_millis(200);
 /// Answers remembered for retransmitted commands; far more than a host has in flight.
 const RECENT: usize = 64;
-/// Homing runs at a fixed, gentle speed.
-const HOMING: MotionLimits = MotionLimits {
-    velocity: 0.5,
-    acceleration: 1.0,
-};
 
 /// Seconds (controller time) a tool action takes.
 fn tool_duration(action: ToolAction) -> f64 {
@@ -33,6 +31,16 @@ fn tool_duration(action: ToolAction) -> f64 {
         ToolAction::Cut => 0.4,
         ToolAction::Release => 0.3,
     }
+}
+
+/// What a tool action does to the world the controller works in. The firmware owns the action's
+/// timing and interlocks; the effect decides, as a real gripper's or blade's sensing does, whether
+/// the action took anything. Without one (a bare controller: `firmware_stub arm`) every action
+/// succeeds.
+pub trait ToolEffect: Send {
+    /// Applies `action` with the tool centre point at `tcp` (base frame); `Err` says why nothing was
+    /// taken.
+    fn act(&mut self, action: ToolAction, tcp: &Isometry3<f64>) -> Result<(), String>;
 }
 
 /// The emulated controller firmware.
@@ -49,6 +57,9 @@ pub struct Firmware {
     recent: VecDeque<(u16, CtrlMsg)>,
     tool: ToolState,
     tool_done_at: f64,
+    /// Whether the action in progress took nothing (known at once, reported when it ends).
+    tool_failed: bool,
+    effect: Option<Box<dyn ToolEffect>>,
     probe_on: bool,
     /// When the last valid frame arrived (wall time: the watchdog watches the link, not the motion).
     last_heard: Option<Instant>,
@@ -68,9 +79,17 @@ impl Firmware {
             recent: VecDeque::new(),
             tool: ToolState::Idle,
             tool_done_at: 0.0,
+            tool_failed: false,
+            effect: None,
             probe_on: false,
             last_heard: None,
         }
+    }
+
+    /// The tool acts on the world through `effect`.
+    pub fn with_tool_effect(mut self, effect: Box<dyn ToolEffect>) -> Self {
+        self.effect = Some(effect);
+        self
     }
 
     /// Handles one decoded frame (or a rejected one) and returns the answer to send, if any, with
@@ -134,8 +153,7 @@ impl Firmware {
         let result = match msg {
             HostMsg::Enable => self.enable(now),
             HostMsg::Home => self.ready_to_move(false).and_then(|()| {
-                let home = self.arm.model().home;
-                self.arm.move_joints(&home, HOMING)?;
+                self.arm.home()?;
                 self.homing = Some(seq);
                 self.motion_seq = seq;
                 Ok(())
@@ -201,6 +219,12 @@ impl Firmware {
         match cmd {
             ToolCommand::ProbeOn => self.probe_on = true,
             ToolCommand::ProbeOff => self.probe_on = false,
+            ToolCommand::Action(_) if !self.enabled => {
+                return Err(ArmError::rejected(
+                    RejectCode::ProtectiveStop,
+                    "drives disabled",
+                ));
+            }
             ToolCommand::Action(_) if s.protective_stop || s.fault != 0 => {
                 return Err(ArmError::rejected(RejectCode::ProtectiveStop, "halted"));
             }
@@ -208,6 +232,10 @@ impl Firmware {
                 return Err(ArmError::rejected(RejectCode::Busy, "tool busy"));
             }
             ToolCommand::Action(a) => {
+                self.tool_failed = match self.effect.as_mut() {
+                    Some(effect) => effect.act(a, &s.tcp).is_err(),
+                    None => false,
+                };
                 self.tool = ToolState::Busy(a);
                 self.tool_done_at = self.clock.now() + tool_duration(a);
             }
@@ -252,7 +280,11 @@ impl Firmware {
         if let ToolState::Busy(a) = self.tool
             && self.clock.now() >= self.tool_done_at
         {
-            self.tool = ToolState::Done(a);
+            self.tool = if self.tool_failed {
+                ToolState::Failed(a)
+            } else {
+                ToolState::Done(a)
+            };
         }
     }
 
@@ -299,7 +331,7 @@ fn nack(code: RejectCode) -> CtrlMsg {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use drivers::arm::ArmModel;
+    use drivers::arm::{ArmModel, MotionLimits};
     use drivers::clock::SimClock;
 
     fn firmware() -> (Firmware, SimClock) {
@@ -436,16 +468,81 @@ mod tests {
     fn tool_actions_take_time() {
         let (mut fw, clock) = firmware();
         let t = Instant::now();
+        assert_eq!(send(&mut fw, 1, HostMsg::Enable, t), Some(CtrlMsg::Ack));
         let cut = HostMsg::Tool(ToolCommand::Action(ToolAction::Cut));
-        assert_eq!(send(&mut fw, 1, cut.clone(), t), Some(CtrlMsg::Ack));
+        assert_eq!(send(&mut fw, 2, cut.clone(), t), Some(CtrlMsg::Ack));
         assert_eq!(
-            send(&mut fw, 2, cut, t),
+            send(&mut fw, 3, cut, t),
             Some(CtrlMsg::Nack {
                 code: RejectCode::Busy as u16
             })
         );
-        clock.advance(0.5);
+        clock.advance(0.3);
+        fw.tick(t);
+        assert_eq!(fw.state().tool, ToolState::Busy(ToolAction::Cut));
+        clock.advance(0.2);
         fw.tick(t);
         assert_eq!(fw.state().tool, ToolState::Done(ToolAction::Cut));
+    }
+
+    /// A tool that takes nothing when the TCP is below 1 m, and records where it was asked to act.
+    struct Picky(std::sync::Arc<std::sync::Mutex<Vec<f64>>>);
+
+    impl ToolEffect for Picky {
+        fn act(&mut self, _: ToolAction, tcp: &Isometry3<f64>) -> Result<(), String> {
+            self.0.lock().unwrap().push(tcp.translation.z);
+            if tcp.translation.z < 1.0 {
+                Err("nothing here".into())
+            } else {
+                Ok(())
+            }
+        }
+    }
+
+    #[test]
+    fn a_failed_action_ends_failed_at_its_time_and_the_effect_sees_the_tcp() {
+        let (fw, clock) = firmware();
+        let asked = std::sync::Arc::default();
+        let mut fw = fw.with_tool_effect(Box::new(Picky(std::sync::Arc::clone(&asked))));
+        let t = Instant::now();
+        send(&mut fw, 1, HostMsg::Enable, t);
+        let grasp = HostMsg::Tool(ToolCommand::Action(ToolAction::Grasp));
+        assert_eq!(send(&mut fw, 2, grasp, t), Some(CtrlMsg::Ack));
+        let z = fw.state().tcp.translation.z;
+        assert_eq!(*asked.lock().unwrap(), vec![z]);
+        clock.advance(0.5);
+        fw.tick(t);
+        assert_eq!(fw.state().tool, ToolState::Busy(ToolAction::Grasp));
+        clock.advance(0.2);
+        fw.tick(t);
+        assert_eq!(fw.state().tool, ToolState::Failed(ToolAction::Grasp));
+    }
+
+    #[test]
+    fn the_tool_is_interlocked_like_motion() {
+        let (mut fw, _clock) = firmware();
+        let t = Instant::now();
+        let code = |c: RejectCode| Some(CtrlMsg::Nack { code: c as u16 });
+        let grasp = HostMsg::Tool(ToolCommand::Action(ToolAction::Grasp));
+        assert_eq!(
+            send(&mut fw, 1, grasp.clone(), t),
+            code(RejectCode::ProtectiveStop),
+            "drives disabled"
+        );
+        send(&mut fw, 2, HostMsg::Enable, t);
+        send(&mut fw, 3, HostMsg::ProtectiveStop, t);
+        assert_eq!(
+            send(&mut fw, 4, grasp.clone(), t),
+            code(RejectCode::ProtectiveStop),
+            "protective stop"
+        );
+        send(&mut fw, 5, HostMsg::Reset, t);
+        fw.estop();
+        assert_eq!(
+            send(&mut fw, 6, grasp, t),
+            code(RejectCode::EStopLatched),
+            "e-stop"
+        );
+        assert_eq!(fw.state().tool, ToolState::Idle);
     }
 }

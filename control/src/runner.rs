@@ -1,0 +1,401 @@
+//! The harvest loop, generic over the hardware: one runner for `harvester sim` and `harvester run`.
+//!
+//! The runner owns nothing but the loop. It is handed an [`Arm`], an [`EndEffector`], a
+//! [`StereoCamera`], a [`TargetFinder`] and a [`Pacing`] clock; it turns their outputs into
+//! [`Event`]s for the pure sequencer ([`step`]), executes the [`Command`]s it returns, and lets time
+//! pass by the control period while it waits. What differs between the simulator and the field is
+//! only what is handed in: the simulator's clock is simulated and a capture costs a fixed simulated
+//! time (so a run depends only on its configuration and seed), the field's clock is the host's.
+//!
+//! The arm is read by [`Arm::sample`] (a sample taken at the moment of asking), so that in lock-step
+//! simulation what the runner sees never depends on when a stream message happened to arrive.
+
+use crate::config::{Config, CropConfig};
+use crate::planner::{PlannedTarget, Planner, SkippedTarget};
+use crate::sequencer::{Command, Context, Event, Outcome, Phase, State, step};
+use drivers::arm::{Arm, ArmError, ArmModel, ArmState, Joints, MotionStatus};
+use drivers::camera::StereoCamera;
+use drivers::clock::{Clock, SimClock, SystemClock};
+use drivers::crop::Crop;
+use drivers::effector::{EndEffector, ToolStatus};
+use handeye::{Base, Point};
+use nalgebra::{Isometry3, Vector3};
+use perception::Rectification;
+use perception::Target3d;
+use perception::localize::RectifiedPair;
+
+/// Seconds homing may take after bring-up.
+const HOMING_LIMIT_S: f64 = 30.0;
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("{what} pose {pose_mm:?} mm is not reachable: {why}")]
+    Pose {
+        what: &'static str,
+        pose_mm: [f64; 3],
+        why: String,
+    },
+    #[error("the sequence did not finish within {0:.0} seconds")]
+    Stuck(f64),
+    #[error("arm controller: {0}")]
+    Arm(String),
+}
+
+/// The runner's time: read it, and let it pass.
+pub trait Pacing: Clock {
+    /// Lets `seconds` pass (a simulation advances its clock; the field sleeps).
+    fn wait(&self, seconds: f64);
+}
+
+impl Pacing for SimClock {
+    fn wait(&self, seconds: f64) {
+        self.advance(seconds);
+    }
+}
+
+impl Pacing for SystemClock {
+    fn wait(&self, seconds: f64) {
+        if seconds.is_finite() && seconds > 0.0 {
+            std::thread::sleep(std::time::Duration::from_secs_f64(seconds));
+        }
+    }
+}
+
+/// Finds the crop's targets in a rectified pair, in the left camera's frame.
+pub trait TargetFinder {
+    fn find(&mut self, pair: &RectifiedPair<'_>, crop: Crop) -> Result<Vec<Target3d>, String>;
+    /// What the report names as the localiser.
+    fn name(&self) -> String;
+}
+
+/// The run's record of one attempted or skipped measurement.
+#[derive(Clone, Debug)]
+pub struct Attempt {
+    pub measured: Point<Base>,
+    pub radius: Option<f64>,
+    pub outcome: Outcome,
+    pub cycle_s: Option<f64>,
+}
+
+/// Watches a run as it goes (the simulator scores against ground truth this way).
+pub trait Observer {
+    /// `attempt` has just been recorded.
+    fn attempt(&mut self, attempt: &Attempt);
+}
+
+/// An observer that watches nothing.
+impl Observer for () {
+    fn attempt(&mut self, _: &Attempt) {}
+}
+
+/// What a run did.
+#[derive(Clone, Debug)]
+pub struct RunOutcome {
+    pub attempts: Vec<Attempt>,
+    /// `done` or `safe stop: <reason>`.
+    pub ended: String,
+    /// The runner's clock at the end.
+    pub ended_at_s: f64,
+}
+
+/// Fixed for one run.
+pub struct RunOptions {
+    pub crop: Crop,
+    /// The loop's period while it waits, seconds.
+    pub period_s: f64,
+    /// Time a capture costs on a simulated clock (exposure, transfer, rectification, localisation on
+    /// the controller's CPU as a fixed budget); `None` where the time really passes.
+    pub capture_cost_s: Option<f64>,
+    /// A sequence that has not finished by this time on the runner's clock is a defect.
+    pub limit_s: f64,
+}
+
+/// The sequencer's context for a run: the planner, the scan and place poses solved once.
+pub fn context(
+    cfg: &Config,
+    crop: &CropConfig,
+    model: &ArmModel,
+    hand_eye: crate::planner::HandEye,
+) -> Result<Context, RunError> {
+    let seq = &cfg.sequence;
+    let planner = Planner {
+        model: model.clone(),
+        hand_eye,
+        standoff: seq.standoff_mm * 1e-3,
+        approach: Vector3::from(seq.approach_direction).normalize(),
+        order: crop.order,
+    };
+    let scan_pose = tcp_pose(&planner, seq.scan_tcp_mm);
+    let scan_joints = solve(model, &scan_pose, &model.home, "scan", seq.scan_tcp_mm)?;
+    let place_pose = tcp_pose(&planner, seq.place_tcp_mm);
+    let place_joints = solve(model, &place_pose, &scan_joints, "place", seq.place_tcp_mm)?;
+    Ok(Context {
+        planner,
+        scan_joints,
+        place_joints,
+        action: crop.action,
+        place: crop.place,
+        joint_motion: seq.joint_motion,
+        linear_motion: seq.linear_motion,
+        approach_motion: seq.approach_motion,
+        move_timeout_s: seq.timeouts_s.motion,
+        tool_timeout_s: seq.timeouts_s.tool,
+        capture_timeout_s: seq.timeouts_s.capture,
+        retries: seq.retries,
+    })
+}
+
+fn tcp_pose(planner: &Planner, mm: [f64; 3]) -> Isometry3<f64> {
+    planner.tool_pose_at(&(Vector3::from(mm) * 1e-3))
+}
+
+fn solve(
+    model: &ArmModel,
+    pose: &Isometry3<f64>,
+    from: &Joints,
+    what: &'static str,
+    mm: [f64; 3],
+) -> Result<Joints, RunError> {
+    model.inverse(pose, from).map_err(|e| RunError::Pose {
+        what,
+        pose_mm: mm,
+        why: e.to_string(),
+    })
+}
+
+/// Enables the drives and homes the arm, letting time pass by `period_s` until it reports homed.
+pub fn bring_up<A: Arm, C: Pacing>(arm: &mut A, clock: &C, period_s: f64) -> Result<(), RunError> {
+    let err = |e: ArmError| RunError::Arm(e.to_string());
+    arm.enable().map_err(err)?;
+    arm.home().map_err(err)?;
+    let deadline = clock.now() + HOMING_LIMIT_S;
+    while !arm.sample().map_err(err)?.homed {
+        if clock.now() > deadline {
+            return Err(RunError::Arm(format!(
+                "not homed after {HOMING_LIMIT_S} seconds"
+            )));
+        }
+        clock.wait(period_s);
+    }
+    Ok(())
+}
+
+/// The hardware one run drives.
+pub struct Hardware<'a, A, T, S> {
+    pub arm: &'a mut A,
+    pub tool: &'a mut T,
+    pub camera: &'a mut S,
+    pub rectification: &'a Rectification,
+}
+
+/// Runs the picking sequence from the scan pose to park (or a safe stop) on brought-up hardware.
+pub fn run<A, T, S, F, C>(
+    ctx: &Context,
+    hw: Hardware<'_, A, T, S>,
+    finder: &mut F,
+    clock: &C,
+    opts: &RunOptions,
+    observer: &mut dyn Observer,
+) -> Result<RunOutcome, RunError>
+where
+    A: Arm,
+    T: EndEffector,
+    S: StereoCamera,
+    F: TargetFinder,
+    C: Pacing,
+{
+    let Hardware {
+        arm,
+        tool,
+        camera,
+        rectification,
+    } = hw;
+    let mut state = State::new();
+    let mut pending: Option<Event> = None;
+    let mut awaiting_move: Option<MoveGoal> = None;
+    let mut attempts: Vec<Attempt> = Vec::new();
+    let mut keep = |a: Attempt, attempts: &mut Vec<Attempt>| {
+        observer.attempt(&a);
+        attempts.push(a);
+    };
+
+    while !state.is_finished() {
+        let now = clock.now();
+        if now > opts.limit_s {
+            return Err(RunError::Stuck(opts.limit_s));
+        }
+        let event = pending
+            .take()
+            .or_else(|| poll(arm, tool, &state.phase, &mut awaiting_move));
+        let had_event = event.is_some();
+        let (next, cmds) = step(ctx, state, event, now);
+        state = next;
+        for cmd in cmds {
+            match cmd {
+                Command::MoveJoints(q, limits) => {
+                    awaiting_move = Some(MoveGoal::Joints(q));
+                    if let Err(e) = arm.move_joints(&q, limits) {
+                        pending = Some(arm_error_event(e));
+                    }
+                }
+                Command::MoveLinear(pose, limits) => {
+                    awaiting_move = Some(MoveGoal::Pose(pose));
+                    if let Err(e) = arm.move_linear(&pose, limits) {
+                        pending = Some(arm_error_event(e));
+                    }
+                }
+                Command::Stop => {
+                    let _ = arm.stop();
+                }
+                Command::ProtectiveStop => {
+                    let _ = arm.protective_stop();
+                }
+                Command::Tool(action) => {
+                    if let Err(e) = tool.command(action) {
+                        pending = Some(Event::ToolFailed(e.to_string()));
+                    }
+                }
+                Command::Capture => {
+                    pending = Some(capture(arm, camera, rectification, finder, opts.crop));
+                    if let Some(cost) = opts.capture_cost_s {
+                        clock.wait(cost);
+                    }
+                }
+                Command::Record {
+                    target,
+                    outcome,
+                    started_s,
+                    ended_s,
+                } => keep(record(&target, outcome, started_s, ended_s), &mut attempts),
+                Command::RecordSkipped(SkippedTarget { measured, reason }) => keep(
+                    Attempt {
+                        measured,
+                        radius: None,
+                        outcome: Outcome::Skipped(reason),
+                        cycle_s: None,
+                    },
+                    &mut attempts,
+                ),
+                Command::Finished => {}
+            }
+        }
+        if !had_event && pending.is_none() {
+            clock.wait(opts.period_s);
+        }
+    }
+    let ended = match &state.phase {
+        Phase::SafeStop(why) => format!("safe stop: {why}"),
+        _ => "done".to_string(),
+    };
+    Ok(RunOutcome {
+        attempts,
+        ended,
+        ended_at_s: clock.now(),
+    })
+}
+
+/// What the runner waits for the arm to reach.
+enum MoveGoal {
+    Joints(Joints),
+    Pose(Isometry3<f64>),
+}
+
+impl MoveGoal {
+    /// Settled at the goal: 1e-4 rad per joint or 0.1 mm and 1 mrad.
+    fn reached(&self, s: &ArmState) -> bool {
+        match self {
+            MoveGoal::Joints(q) => drivers::arm::model::joint_distance(q, &s.joints) < 1e-4,
+            MoveGoal::Pose(p) => {
+                (p.translation.vector - s.tcp.translation.vector).norm() < 1e-4
+                    && p.rotation.angle_to(&s.tcp.rotation) < 1e-3
+            }
+        }
+    }
+}
+
+fn arm_error_event(e: ArmError) -> Event {
+    match e {
+        ArmError::Rejected { code, detail } => Event::ArmRejected(code, detail),
+        other => Event::ArmFault(other.to_string()),
+    }
+}
+
+/// Turns the arm's state and the tool status into the event the current phase waits for.
+fn poll<A: Arm, T: EndEffector>(
+    arm: &mut A,
+    tool: &mut T,
+    phase: &Phase,
+    awaiting: &mut Option<MoveGoal>,
+) -> Option<Event> {
+    let state = match arm.sample() {
+        Ok(s) => s,
+        Err(e) => return Some(Event::ArmFault(e.to_string())),
+    };
+    if state.estop {
+        return Some(Event::ArmFault("e-stop".into()));
+    }
+    if let Some(code) = state.fault {
+        return Some(Event::ArmFault(format!("controller fault {code}")));
+    }
+    match phase {
+        Phase::MoveToScan
+        | Phase::PreApproach
+        | Phase::Approach
+        | Phase::Retreat
+        | Phase::Place
+        | Phase::Park => {
+            let goal = awaiting.as_ref()?;
+            (state.motion == MotionStatus::Settled && goal.reached(&state)).then(|| {
+                *awaiting = None;
+                Event::ArmSettled
+            })
+        }
+        Phase::Act | Phase::Release => match tool.status() {
+            Ok(ToolStatus::Done(_)) => Some(Event::ToolDone),
+            Ok(ToolStatus::Failed(_, why)) => Some(Event::ToolFailed(why)),
+            Ok(_) => None,
+            Err(e) => Some(Event::ToolFailed(e.to_string())),
+        },
+        _ => None,
+    }
+}
+
+fn capture<A: Arm, S: StereoCamera, F: TargetFinder>(
+    arm: &mut A,
+    camera: &mut S,
+    rect: &Rectification,
+    finder: &mut F,
+    crop: Crop,
+) -> Event {
+    let arm = match arm.sample() {
+        Ok(s) => s,
+        Err(e) => return Event::CaptureFailed(format!("arm state at capture: {e}")),
+    };
+    let frame = match camera.next_pair() {
+        Ok(f) => f,
+        Err(e) => return Event::CaptureFailed(e.to_string()),
+    };
+    let (left, right) = rect.rectify_pair(&frame.left, &frame.right);
+    let pair = RectifiedPair {
+        rectification: rect,
+        left: &left,
+        right: &right,
+    };
+    match finder.find(&pair, crop) {
+        Ok(targets) => Event::Localised {
+            targets,
+            flange: arm.flange,
+            joints: arm.joints,
+        },
+        Err(e) => Event::CaptureFailed(format!("detection: {e}")),
+    }
+}
+
+fn record(target: &PlannedTarget, outcome: Outcome, started_s: f64, ended_s: f64) -> Attempt {
+    Attempt {
+        measured: target.measured,
+        radius: Some(target.radius),
+        outcome,
+        cycle_s: Some(ended_s - started_s),
+    }
+}
