@@ -399,3 +399,202 @@ fn record(target: &PlannedTarget, outcome: Outcome, started_s: f64, ended_s: f64
         cycle_s: Some(ended_s - started_s),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::planner::HandEye;
+    use drivers::arm::mock::MockArm;
+    use drivers::camera::mock::MockStereoCamera;
+    use drivers::camera::{StereoCalibration, StereoFrame};
+    use drivers::effector::ToolAction;
+    use drivers::effector::mock::MockEffector;
+    use handeye::{Camera, Transform};
+    use image::RgbImage;
+    use nalgebra::Matrix3;
+
+    /// Returns its targets on the first capture and nothing after (they have been picked).
+    struct Scripted(Option<Vec<Target3d>>);
+
+    impl TargetFinder for Scripted {
+        fn find(&mut self, _: &RectifiedPair<'_>, _: Crop) -> Result<Vec<Target3d>, String> {
+            Ok(self.0.take().unwrap_or_default())
+        }
+        fn name(&self) -> String {
+            "scripted".into()
+        }
+    }
+
+    fn setup() -> (Context, ArmModel) {
+        let cfg = Config::embedded();
+        let model = ArmModel::default_700mm();
+        let mount = Transform::from_isometry(cfg.camera.true_mount.isometry());
+        let crop = *cfg.crop_config(Crop::Tomato).unwrap();
+        let ctx = context(&cfg, &crop, &model, HandEye::EyeInHand(mount)).unwrap();
+        (ctx, model)
+    }
+
+    /// Targets at these base-frame points, as the camera sees them from the scan pose.
+    fn seen_from_scan(ctx: &Context, model: &ArmModel, base_mm: &[[f64; 3]]) -> Vec<Target3d> {
+        let flange = model.forward_flange(&ctx.scan_joints);
+        let to_camera = ctx.planner.camera_to_base(&flange).inverse();
+        base_mm
+            .iter()
+            .map(|&[x, y, z]| {
+                let p: Point<Camera> = to_camera.apply(&Point::new(x * 1e-3, y * 1e-3, z * 1e-3));
+                Target3d {
+                    centre: p.point(),
+                    radius: 0.035,
+                    covariance: Matrix3::identity() * 1e-6,
+                    confidence: 0.9,
+                    method: "scripted",
+                    flags: Vec::new(),
+                    points: 100,
+                    bbox: [0, 0, 1, 1],
+                }
+            })
+            .collect()
+    }
+
+    fn camera(frames: usize) -> MockStereoCamera {
+        let cal = StereoCalibration::zed2_hd();
+        let mut cam = MockStereoCamera::new(cal.clone());
+        let (w, h) = (cal.left.width, cal.left.height);
+        for i in 0..frames {
+            cam.push(StereoFrame {
+                left: RgbImage::new(w, h),
+                right: RgbImage::new(w, h),
+                left_stamp_s: i as f64,
+                right_stamp_s: i as f64,
+                calibration_id: cal.id.clone(),
+            });
+        }
+        cam
+    }
+
+    const ROW: [[f64; 3]; 3] = [
+        [520.0, -100.0, 450.0],
+        [540.0, 80.0, 520.0],
+        [500.0, 0.0, 380.0],
+    ];
+
+    fn harvest(
+        arm: &mut MockArm,
+        tool: &mut MockEffector,
+        cam: &mut MockStereoCamera,
+        targets: Vec<Target3d>,
+        ctx: &Context,
+    ) -> RunOutcome {
+        let clock = SimClock::new();
+        bring_up(arm, &clock, 0.005).unwrap();
+        let rect = Rectification::new(cam.calibration());
+        let opts = RunOptions {
+            crop: Crop::Tomato,
+            period_s: 0.005,
+            capture_cost_s: Some(0.5),
+            limit_s: 600.0,
+        };
+        let hw = Hardware {
+            arm,
+            tool,
+            camera: cam,
+            rectification: &rect,
+        };
+        run(
+            ctx,
+            hw,
+            &mut Scripted(Some(targets)),
+            &clock,
+            &opts,
+            &mut (),
+        )
+        .unwrap()
+    }
+
+    fn outcomes(run: &RunOutcome) -> Vec<Outcome> {
+        run.attempts.iter().map(|a| a.outcome.clone()).collect()
+    }
+
+    #[test]
+    fn reachable_targets_are_all_picked_and_placed_on_mocks() {
+        let (ctx, model) = setup();
+        let mut arm = MockArm::new(model.clone());
+        let mut tool = MockEffector::new();
+        let mut cam = camera(1);
+        let targets = seen_from_scan(&ctx, &model, &ROW);
+        let run = harvest(&mut arm, &mut tool, &mut cam, targets, &ctx);
+        assert_eq!(run.ended, "done");
+        assert_eq!(outcomes(&run), vec![Outcome::Picked; 3]);
+        let grasp_release = [ToolAction::Grasp, ToolAction::Release];
+        assert_eq!(tool.actions, grasp_release.repeat(3));
+        // Home, scan; per target pre-approach, approach, retreat, place; park.
+        assert_eq!(arm.moves.len(), 2 + 4 * 3 + 1);
+        assert_eq!(arm.moves.last(), Some(&ctx.scan_joints));
+        // Each measurement is recorded where the camera put it, in the base frame.
+        let mut measured: Vec<[f64; 3]> = run
+            .attempts
+            .iter()
+            .map(|a| (a.measured.coords() * 1e3).into())
+            .collect();
+        measured.sort_by(|a, b| a[2].total_cmp(&b[2]));
+        let mut expected = ROW.to_vec();
+        expected.sort_by(|a, b| a[2].total_cmp(&b[2]));
+        for (m, e) in measured.iter().zip(&expected) {
+            assert!((0..3).all(|k| (m[k] - e[k]).abs() < 1e-6), "{m:?} vs {e:?}");
+        }
+    }
+
+    #[test]
+    fn a_tool_that_takes_nothing_is_retried_then_missed_and_nothing_is_placed() {
+        let (ctx, model) = setup();
+        let mut arm = MockArm::new(model.clone());
+        let mut tool = MockEffector::new();
+        tool.script(Some("empty jaws"));
+        tool.script(Some("empty jaws"));
+        let mut cam = camera(1);
+        let targets = seen_from_scan(&ctx, &model, &ROW[..1]);
+        let run = harvest(&mut arm, &mut tool, &mut cam, targets, &ctx);
+        assert_eq!(outcomes(&run), vec![Outcome::Missed("empty jaws".into())]);
+        assert_eq!(tool.actions, vec![ToolAction::Grasp, ToolAction::Grasp]);
+    }
+
+    #[test]
+    fn an_estop_ends_the_run_in_a_safe_stop_and_nothing_moves_after_it() {
+        let (ctx, model) = setup();
+        let mut arm = MockArm::new(model.clone());
+        // Home, scan, then the first pre-approach is where the button is pressed.
+        arm.estop_at_move(3);
+        let mut tool = MockEffector::new();
+        let mut cam = camera(1);
+        let targets = seen_from_scan(&ctx, &model, &ROW);
+        let run = harvest(&mut arm, &mut tool, &mut cam, targets, &ctx);
+        assert_eq!(run.ended, "safe stop: e-stop");
+        assert_eq!(arm.moves.len(), 3, "no move is accepted after the e-stop");
+        assert!(tool.actions.is_empty());
+        assert!(
+            outcomes(&run)
+                .iter()
+                .all(|o| matches!(o, Outcome::Skipped(why) if why.contains("e-stop")))
+        );
+        assert!(
+            arm.state().unwrap().estop,
+            "the runner never clears the latch"
+        );
+    }
+
+    #[test]
+    fn a_camera_that_never_delivers_ends_in_a_safe_stop_after_its_retries() {
+        let (ctx, model) = setup();
+        let mut arm = MockArm::new(model.clone());
+        let mut tool = MockEffector::new();
+        let mut cam = camera(0);
+        let run = harvest(&mut arm, &mut tool, &mut cam, Vec::new(), &ctx);
+        assert!(
+            run.ended.starts_with("safe stop: camera: "),
+            "{}",
+            run.ended
+        );
+        assert!(run.attempts.is_empty());
+        assert_eq!(arm.moves.len(), 2, "home and scan only");
+    }
+}

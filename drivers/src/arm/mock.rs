@@ -17,6 +17,8 @@ pub struct MockArm {
     fault: Option<u16>,
     enabled: bool,
     homed: bool,
+    /// The e-stop latches when this many moves have been accepted (the last one halted at once).
+    estop_after_moves: Option<usize>,
     /// Accepted move targets, in order.
     pub moves: Vec<Joints>,
 }
@@ -33,8 +35,15 @@ impl MockArm {
             fault: None,
             enabled: false,
             homed: false,
+            estop_after_moves: None,
             moves: Vec::new(),
         }
+    }
+
+    /// Scripts the hardware e-stop: it latches as the `n`-th move is accepted, which then halts
+    /// where it started (a button pressed at the start of a move, for tests of what follows).
+    pub fn estop_at_move(&mut self, n: usize) {
+        self.estop_after_moves = Some(n);
     }
 
     /// The hardware e-stop: latched, motion halted.
@@ -74,9 +83,13 @@ impl MockArm {
                 format!("J{} = {:.4} rad", j + 1, q[j]),
             ));
         }
+        self.moves.push(q);
+        if self.estop_after_moves == Some(self.moves.len()) {
+            self.trigger_estop();
+            return Ok(());
+        }
         self.joints = q;
         self.motion = MotionStatus::Settled;
-        self.moves.push(q);
         Ok(())
     }
 }
