@@ -11,7 +11,7 @@
 //! metres); `--transform` is a camera -> base file as `calibrate points --out` or `calibrate handeye
 //! --mode eye-to-hand --out` write it (`{"R": [[..], [..], [..]], "t": [x, y, z]}`, metres).
 
-use crate::handeye_cli::read_pairs;
+use crate::cli::handeye::read_pairs;
 use anyhow::{Context, bail};
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde_json::{Value, json};

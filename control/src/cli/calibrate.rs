@@ -37,9 +37,9 @@ pub enum CalibrateCmd {
     /// Calibrate a stereo rig from chessboard image pairs.
     Stereo(StereoArgs),
     /// Hand-eye transform from robot stations (gripper -> base, target -> camera poses).
-    Handeye(crate::handeye_cli::HandeyeArgs),
+    Handeye(crate::cli::handeye::HandeyeArgs),
     /// Camera -> base transform from probe-touched point pairs.
-    Points(crate::handeye_cli::PointsArgs),
+    Points(crate::cli::handeye::PointsArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -100,8 +100,8 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
     match args.command {
         CalibrateCmd::Show(a) => show(&a),
         CalibrateCmd::Stereo(a) => stereo(&a),
-        CalibrateCmd::Handeye(a) => crate::handeye_cli::run_handeye(&a),
-        CalibrateCmd::Points(a) => crate::handeye_cli::run_points(&a),
+        CalibrateCmd::Handeye(a) => crate::cli::handeye::run_handeye(&a),
+        CalibrateCmd::Points(a) => crate::cli::handeye::run_points(&a),
     }
 }
 

@@ -1,0 +1,64 @@
+//! The `harvester` command line: one file a subcommand, parsing and formatting only; the workflows
+//! live in the library (the controller core: `config`, `runner`, `sequencer`, `planner`, `finder`,
+//! `report`, `sim`; and the other crates).
+
+pub mod arm;
+pub mod bench;
+pub mod calibrate;
+pub mod camera;
+pub mod detect;
+pub mod disparity;
+pub mod handeye;
+pub mod locate;
+pub mod probe;
+pub mod sim;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "harvester",
+    version,
+    about = "Fruit- and stalk-picking robot controller"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Cmd {
+    /// Run a simulated harvest on the virtual crop row and score it against ground truth.
+    Sim(sim::SimArgs),
+    /// Benchmarks on renders of the virtual row: localisation accuracy by method.
+    Bench(crate::cli::bench::BenchArgs),
+    /// Locate targets in one stereo pair from the detector's boxes, by a method of the papers.
+    Locate(crate::cli::locate::LocateArgs),
+    /// Talk to the arm controller on a serial port: status, home, move-joints, bench.
+    Arm(crate::cli::arm::ArmArgs),
+    /// Stereo calibration files: read, rectify, convert.
+    Calibrate(crate::cli::calibrate::CalibrateArgs),
+    /// GigE Vision cameras: list, grab.
+    Camera(crate::cli::camera::CameraArgs),
+    /// The dense disparity map of a rectified pair (semi-global matching).
+    Disparity(crate::cli::disparity::DisparityArgs),
+    /// Run a YOLO model exported to ONNX on one image: boxes and masks with class names.
+    Detect(crate::cli::detect::DetectArgs),
+    /// Probe-touch accuracy test: dX, dY, dZ, dE of converted camera points against touched points.
+    ProbeTouch(crate::cli::probe::ProbeTouchArgs),
+}
+
+/// Runs a parsed command line; the error is one line for the user.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Cmd::Sim(args) => sim::run(args),
+        Cmd::Bench(args) => crate::cli::bench::run(args),
+        Cmd::Locate(args) => crate::cli::locate::run(args),
+        Cmd::Arm(args) => crate::cli::arm::run(args),
+        Cmd::Calibrate(args) => crate::cli::calibrate::run(args),
+        Cmd::Camera(args) => crate::cli::camera::run(args),
+        Cmd::Disparity(args) => crate::cli::disparity::run(args),
+        Cmd::Detect(args) => crate::cli::detect::run(args),
+        Cmd::ProbeTouch(args) => crate::cli::probe::run(args),
+    }
+}
