@@ -7,7 +7,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use perception::detect::DetectorConfig;
 use serde::Deserialize;
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// The embedded default configuration.
 pub const DEFAULT_TOML: &str = include_str!("../default.toml");
@@ -33,7 +33,14 @@ pub enum ConfigError {
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
+    /// `[sim]`: the virtual row of `harvester sim`; a field configuration may leave it out.
+    #[serde(default)]
     pub sim: SimConfig,
+    /// `[run]`: what `harvester run` harvests.
+    #[serde(default)]
+    pub run: RunSection,
+    /// `[hardware]`: the camera, arm and tool `harvester run` drives, and the hand-eye file.
+    pub hardware: Option<HardwareConfig>,
     pub camera: CameraConfig,
     pub sequence: SequenceConfig,
     pub crops: BTreeMap<String, CropConfig>,
@@ -62,6 +69,85 @@ pub struct SimConfig {
     pub light: LightSetting,
     pub supersample: u32,
     pub noise_sigma: f64,
+}
+
+impl Default for SimConfig {
+    /// The embedded default.toml's row.
+    fn default() -> Self {
+        Self {
+            crop: "tomato".into(),
+            targets: 12,
+            seed: 7,
+            light: LightSetting::Sun,
+            supersample: 2,
+            noise_sigma: 1.5,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSection {
+    /// The crop being harvested (`harvester run --crop` overrides it).
+    pub crop: Option<String>,
+}
+
+/// `[hardware]`. Relative paths are from the configuration file's folder.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HardwareConfig {
+    pub camera: CameraHardware,
+    pub arm: ArmHardware,
+    pub tool: ToolHardware,
+    /// The transform file `harvester calibrate handeye` writes (camera -> flange for eye-in-hand,
+    /// camera -> base for eye-to-hand, as `[camera] mount` says).
+    pub hand_eye: PathBuf,
+}
+
+/// The stereo camera. `zed2` (V4L2) is a later addition.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum CameraHardware {
+    /// Two GigE Vision cameras triggered together by software trigger.
+    GigeStereo {
+        /// `IP` or `IP:port` of the left camera (GVCP port 3956 by default).
+        left: String,
+        right: String,
+        /// The rig's calibration, in any format `harvester calibrate show` reads.
+        calibration: PathBuf,
+        /// The PFNC pixel format to stream (default RGB8).
+        #[serde(default = "rgb8")]
+        pixel_format: String,
+    },
+    /// The virtual rig of `harvester sim` (not a field camera).
+    Sim,
+}
+
+fn rgb8() -> String {
+    "RGB8".into()
+}
+
+/// The arm controller. CANopen drives (`can`) are a later addition.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum ArmHardware {
+    /// Our serial protocol (`drivers/src/arm/PROTOCOL.md`).
+    Serial {
+        port: PathBuf,
+        baud: u32,
+        /// The arm model file (OPW parameters, joint limits, workspace, tool, home).
+        model: PathBuf,
+    },
+}
+
+/// The end effector.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum ToolHardware {
+    /// The tool messages on the arm's serial link.
+    Serial,
+    /// No tool (a probe for touch tests).
+    None,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
@@ -184,10 +270,21 @@ impl Config {
     }
 
     fn resolve_paths(&mut self, dir: &Path) {
-        if let Some(m) = &self.detect.model
-            && m.is_relative()
-        {
-            self.detect.model = Some(dir.join(m));
+        let resolve = |p: &mut PathBuf| {
+            if p.is_relative() {
+                *p = dir.join(&*p);
+            }
+        };
+        if let Some(m) = self.detect.model.as_mut() {
+            resolve(m);
+        }
+        if let Some(h) = self.hardware.as_mut() {
+            resolve(&mut h.hand_eye);
+            if let CameraHardware::GigeStereo { calibration, .. } = &mut h.camera {
+                resolve(calibration);
+            }
+            let ArmHardware::Serial { model, .. } = &mut h.arm;
+            resolve(model);
         }
     }
 

@@ -75,6 +75,38 @@ pub struct Attempt {
     pub radius: Option<f64>,
     pub outcome: Outcome,
     pub cycle_s: Option<f64>,
+    /// Of the cycle: seconds the arm moved (or was waited on), and the tool acted.
+    pub split: Split,
+}
+
+/// Where time went, seconds on the runner's clock.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Split {
+    /// Taking the pair (on a simulated clock: the capture's fixed budget).
+    pub capture_s: f64,
+    /// Rectification, detection and localisation.
+    pub perception_s: f64,
+    /// Moves, from the command to the settled sample.
+    pub motion_s: f64,
+    /// Tool actions, from the command to done.
+    pub tool_s: f64,
+}
+
+impl Split {
+    /// Books `dt` under the phase the sequence was in.
+    fn book(&mut self, phase: &Phase, dt: f64) {
+        match phase {
+            Phase::MoveToScan
+            | Phase::PreApproach
+            | Phase::Approach
+            | Phase::Retreat
+            | Phase::Place
+            | Phase::Park => self.motion_s += dt,
+            Phase::Act | Phase::Release => self.tool_s += dt,
+            Phase::Capture => self.capture_s += dt,
+            Phase::Start | Phase::Done | Phase::SafeStop(_) => {}
+        }
+    }
 }
 
 /// Watches a run as it goes (the simulator scores against ground truth this way).
@@ -96,6 +128,8 @@ pub struct RunOutcome {
     pub ended: String,
     /// The runner's clock at the end.
     pub ended_at_s: f64,
+    /// The whole run's time, from the first command to the end.
+    pub split: Split,
 }
 
 /// Fixed for one run.
@@ -218,18 +252,29 @@ where
         observer.attempt(&a);
         attempts.push(a);
     };
+    // The run's books, and the current target's since its story began.
+    let (mut books, mut story) = (Split::default(), Split::default());
+    let mut perception_s = 0.0;
+    let mut before = clock.now();
 
     while !state.is_finished() {
         let now = clock.now();
         if now > opts.limit_s {
             return Err(RunError::Stuck(opts.limit_s));
         }
+        books.book(&state.phase, now - before);
+        story.book(&state.phase, now - before);
+        before = now;
+        let was_capturing = state.phase == Phase::Capture;
         let event = pending
             .take()
             .or_else(|| poll(arm, tool, &state.phase, &mut awaiting_move));
         let had_event = event.is_some();
         let (next, cmds) = step(ctx, state, event, now);
         state = next;
+        if was_capturing && state.phase != Phase::Capture {
+            story = Split::default();
+        }
         for cmd in cmds {
             match cmd {
                 Command::MoveJoints(q, limits) => {
@@ -256,7 +301,10 @@ where
                     }
                 }
                 Command::Capture => {
-                    pending = Some(capture(arm, camera, rectification, finder, opts.crop));
+                    let (event, perceived_s) =
+                        capture(arm, camera, rectification, finder, opts.crop, clock);
+                    pending = Some(event);
+                    perception_s += perceived_s;
                     if let Some(cost) = opts.capture_cost_s {
                         clock.wait(cost);
                     }
@@ -266,13 +314,20 @@ where
                     outcome,
                     started_s,
                     ended_s,
-                } => keep(record(&target, outcome, started_s, ended_s), &mut attempts),
+                } => {
+                    let split = std::mem::take(&mut story);
+                    keep(
+                        record(&target, outcome, started_s, ended_s, split),
+                        &mut attempts,
+                    )
+                }
                 Command::RecordSkipped(SkippedTarget { measured, reason }) => keep(
                     Attempt {
                         measured,
                         radius: None,
                         outcome: Outcome::Skipped(reason),
                         cycle_s: None,
+                        split: Split::default(),
                     },
                     &mut attempts,
                 ),
@@ -287,10 +342,14 @@ where
         Phase::SafeStop(why) => format!("safe stop: {why}"),
         _ => "done".to_string(),
     };
+    // The capture phase's time, less what perception took of it.
+    books.perception_s = perception_s.min(books.capture_s);
+    books.capture_s -= books.perception_s;
     Ok(RunOutcome {
         attempts,
         ended,
         ended_at_s: clock.now(),
+        split: books,
     })
 }
 
@@ -360,43 +419,59 @@ fn poll<A: Arm, T: EndEffector>(
     }
 }
 
-fn capture<A: Arm, S: StereoCamera, F: TargetFinder>(
+/// Takes a pair and localises the crop's targets in it; the event, and the seconds perception took.
+fn capture<A: Arm, S: StereoCamera, F: TargetFinder, C: Clock>(
     arm: &mut A,
     camera: &mut S,
     rect: &Rectification,
     finder: &mut F,
     crop: Crop,
-) -> Event {
+    clock: &C,
+) -> (Event, f64) {
     let arm = match arm.sample() {
         Ok(s) => s,
-        Err(e) => return Event::CaptureFailed(format!("arm state at capture: {e}")),
+        Err(e) => {
+            return (
+                Event::CaptureFailed(format!("arm state at capture: {e}")),
+                0.0,
+            );
+        }
     };
     let frame = match camera.next_pair() {
         Ok(f) => f,
-        Err(e) => return Event::CaptureFailed(e.to_string()),
+        Err(e) => return (Event::CaptureFailed(e.to_string()), 0.0),
     };
+    let t0 = clock.now();
     let (left, right) = rect.rectify_pair(&frame.left, &frame.right);
     let pair = RectifiedPair {
         rectification: rect,
         left: &left,
         right: &right,
     };
-    match finder.find(&pair, crop) {
+    let event = match finder.find(&pair, crop) {
         Ok(targets) => Event::Localised {
             targets,
             flange: arm.flange,
             joints: arm.joints,
         },
         Err(e) => Event::CaptureFailed(format!("detection: {e}")),
-    }
+    };
+    (event, clock.now() - t0)
 }
 
-fn record(target: &PlannedTarget, outcome: Outcome, started_s: f64, ended_s: f64) -> Attempt {
+fn record(
+    target: &PlannedTarget,
+    outcome: Outcome,
+    started_s: f64,
+    ended_s: f64,
+    split: Split,
+) -> Attempt {
     Attempt {
         measured: target.measured,
         radius: Some(target.radius),
         outcome,
         cycle_s: Some(ended_s - started_s),
+        split,
     }
 }
 
@@ -542,6 +617,14 @@ mod tests {
         for (m, e) in measured.iter().zip(&expected) {
             assert!((0..3).all(|k| (m[k] - e[k]).abs() < 1e-6), "{m:?} vs {e:?}");
         }
+        // The mocks arrive and act at once, taking a control period at most now and then; the
+        // capture costs its budget.
+        assert!((run.split.capture_s + run.split.perception_s - 0.5).abs() < 1e-9);
+        assert!(
+            run.split.motion_s + run.split.tool_s < 0.05,
+            "{:?}",
+            run.split
+        );
     }
 
     #[test]

@@ -8,7 +8,7 @@
 use anyhow::{Context, bail};
 use drivers::camera::gige::pixel::PixelFormat;
 use drivers::camera::gige::{self, GigeCamera};
-use std::net::{SocketAddr, ToSocketAddrs};
+use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -62,18 +62,8 @@ pub struct GrabArgs {
     pub extended_ids: bool,
 }
 
-/// `IP` or `IP:port`, port 3956 by default (GVCP's port, spec 15.1).
 fn camera_address(s: &str) -> anyhow::Result<SocketAddr> {
-    let with_port = if s.contains(':') {
-        s.to_string()
-    } else {
-        format!("{s}:{}", gige::gvcp::GVCP_PORT)
-    };
-    with_port
-        .to_socket_addrs()
-        .with_context(|| format!("address {s:?}"))?
-        .find(SocketAddr::is_ipv4)
-        .with_context(|| format!("address {s:?}: no IPv4 address"))
+    gige::parse_address(s).map_err(anyhow::Error::msg)
 }
 
 /// User + system CPU seconds of this process, from /proc/self/stat (fields 14 and 15, in USER_HZ

@@ -36,6 +36,21 @@ pub use session::{Session, Setting};
 pub use stereo::GigeStereo;
 pub use stream::{Frame, StreamStats};
 
+/// A camera's address as people write it: `IP` or `IP:port`, GVCP's port 3956 by default (spec 15.1).
+pub fn parse_address(s: &str) -> std::result::Result<std::net::SocketAddr, String> {
+    use std::net::ToSocketAddrs;
+    let with_port = if s.contains(':') {
+        s.to_string()
+    } else {
+        format!("{s}:{}", gvcp::GVCP_PORT)
+    };
+    with_port
+        .to_socket_addrs()
+        .map_err(|e| format!("address {s:?}: {e}"))?
+        .find(std::net::SocketAddr::is_ipv4)
+        .ok_or_else(|| format!("address {s:?}: no IPv4 address"))
+}
+
 /// Why a GigE Vision operation failed.
 #[derive(Debug, thiserror::Error)]
 pub enum GigeError {
