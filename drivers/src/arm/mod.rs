@@ -7,10 +7,12 @@
 pub mod link;
 pub mod mock;
 pub mod model;
+pub mod model_file;
 pub mod protocol;
 pub mod serial;
 
-pub use model::{ArmModel, Joints, Workspace};
+pub use model::{ArmModel, Joints, OpwGeometry, Workspace};
+pub use model_file::ModelFileError;
 
 use nalgebra::Isometry3;
 use serde::Serialize;

@@ -11,6 +11,7 @@ use rs_opw_kinematics::kinematic_traits::{Kinematics, Pose};
 use rs_opw_kinematics::kinematics_impl::OPWKinematics;
 use rs_opw_kinematics::parameters::opw_kinematics::Parameters;
 use std::f64::consts::PI;
+use std::sync::OnceLock;
 
 use super::{ArmError, RejectCode};
 
@@ -54,10 +55,51 @@ impl From<IkError> for RejectCode {
     }
 }
 
-/// Geometry, limits and tool of an arm.
+/// The OPW geometry of an arm with a parallel base and a spherical wrist (Brandstoetter, Angerer and
+/// Hofbaur, "An analytical solution of the inverse kinematics problem of industrial serial
+/// manipulators with an ortho-parallel basis and a spherical wrist", 2014): link lengths in metres,
+/// joint zero offsets in radians, and the sign that turns each joint's direction into the model's.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OpwGeometry {
+    pub a1: f64,
+    pub a2: f64,
+    pub b: f64,
+    pub c1: f64,
+    pub c2: f64,
+    pub c3: f64,
+    pub c4: f64,
+    pub offsets: Joints,
+    pub sign_corrections: [i8; 6],
+}
+
+impl OpwGeometry {
+    /// The closed-form solver of this geometry. `rs-opw-kinematics` panics on an offset outside
+    /// +-2 pi, so only a checked geometry (the model file's) may get here.
+    pub(super) fn solver(&self) -> OPWKinematics {
+        OPWKinematics::new(Parameters {
+            a1: self.a1,
+            a2: self.a2,
+            b: self.b,
+            c1: self.c1,
+            c2: self.c2,
+            c3: self.c3,
+            c4: self.c4,
+            offsets: self.offsets,
+            sign_corrections: self.sign_corrections,
+            dof: 6,
+        })
+    }
+}
+
+/// Geometry, limits and tool of an arm. Made only from a checked arm model file
+/// ([`ArmModel::load`], [`ArmModel::parse`]; the file format is in [`super::model_file`]).
 #[derive(Clone)]
 pub struct ArmModel {
-    kinematics: OPWKinematics,
+    /// What the file calls the arm, for messages and reports.
+    pub name: String,
+    pub(super) geometry: OpwGeometry,
+    /// The solver of `geometry`.
+    pub(super) kinematics: OPWKinematics,
     /// Lower and upper limit per joint, radians.
     pub joint_limits: [(f64, f64); 6],
     /// Per-joint velocity limit, rad/s.
@@ -74,6 +116,8 @@ pub struct ArmModel {
 impl std::fmt::Debug for ArmModel {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ArmModel")
+            .field("name", &self.name)
+            .field("geometry", &self.geometry)
             .field("joint_limits", &self.joint_limits)
             .field("tool", &self.tool)
             .finish_non_exhaustive()
@@ -84,58 +128,28 @@ impl std::fmt::Debug for ArmModel {
 const FK_CHECK_M: f64 = 1e-5;
 const FK_CHECK_RAD: f64 = 1e-5;
 
+/// The default arm's model file, embedded: the one copy of its numbers.
+pub const ARM_700MM_TOML: &str = include_str!("../../models/arm_700mm.toml");
+
 impl ArmModel {
     /// The default arm: a compact six-axis arm of about 700 mm reach (the class of the Borunte 0707A of
     /// the Camellia paper, 004). Its OPW geometry is that of the ABB IRB 1200-7/0.7 (ROS-Industrial
     /// parameters: c1 399.1 mm, c2 350 mm, c3 351 mm, a2 -42 mm, c4 82 mm), with a 120 mm gripper.
+    /// Read from the embedded `drivers/models/arm_700mm.toml` ([`ARM_700MM_TOML`]) once.
     pub fn default_700mm() -> Self {
-        let parameters = Parameters {
-            a1: 0.000,
-            a2: -0.042,
-            b: 0.000,
-            c1: 0.3991,
-            c2: 0.350,
-            c3: 0.351,
-            c4: 0.082,
-            offsets: [0.0, 0.0, -PI / 2.0, 0.0, 0.0, 0.0],
-            sign_corrections: [1; 6],
-            dof: 6,
-        };
-        let deg = PI / 180.0;
-        Self {
-            kinematics: OPWKinematics::new(parameters),
-            joint_limits: [
-                (-170.0 * deg, 170.0 * deg),
-                (-100.0 * deg, 130.0 * deg),
-                (-200.0 * deg, 70.0 * deg),
-                (-270.0 * deg, 270.0 * deg),
-                (-130.0 * deg, 130.0 * deg),
-                (-360.0 * deg, 360.0 * deg),
-            ],
-            max_joint_velocity: [
-                288.0 * deg,
-                240.0 * deg,
-                297.0 * deg,
-                400.0 * deg,
-                405.0 * deg,
-                600.0 * deg,
-            ],
-            max_joint_acceleration: [
-                600.0 * deg,
-                500.0 * deg,
-                600.0 * deg,
-                900.0 * deg,
-                900.0 * deg,
-                1200.0 * deg,
-            ],
-            tool: Isometry3::translation(0.0, 0.0, 0.120),
-            workspace: Workspace {
-                min: Vector3::new(-0.30, -0.70, 0.05),
-                max: Vector3::new(0.90, 0.70, 1.10),
-                min_radius: 0.10,
-            },
-            home: [0.0, 0.0, 0.0, 0.0, 30.0 * deg, 0.0],
-        }
+        static MODEL: OnceLock<ArmModel> = OnceLock::new();
+        MODEL
+            .get_or_init(|| {
+                // The embedded file is checked by a test; failing here is a build defect, not bad input.
+                Self::parse(ARM_700MM_TOML, "<embedded arm_700mm.toml>")
+                    .expect("embedded arm_700mm.toml is valid")
+            })
+            .clone()
+    }
+
+    /// The OPW geometry the model solves with.
+    pub fn geometry(&self) -> &OpwGeometry {
+        &self.geometry
     }
 
     /// Flange pose (base frame) at joints `q`.
