@@ -4,7 +4,8 @@
 //! Calibration ([`calibrate`]): the seven closed-form methods OpenCV offers behind one [`Solver`] trait
 //! ([`classic`]), the robust joint refinement `nls` ([`nls`]), a refusal of degenerate motion sets
 //! ([`degeneracy`]), quality in task units ([`quality`]) and point-pair registration with its predicted
-//! target registration error for probe-touch rigs ([`registration`]).
+//! target registration error for probe-touch rigs ([`registration`]). A result is kept in the typed
+//! transform file ([`transform_file`]).
 //!
 //! Points and transforms carry their frame in the type: a [`Point<Camera>`] cannot be passed where a
 //! [`Point<Base>`] is expected, and a [`Transform<Camera, Flange>`] composes only with a transform that
@@ -50,6 +51,7 @@ pub mod reprojection;
 pub mod rotation;
 pub mod solver;
 pub mod station;
+pub mod transform_file;
 
 pub use calibration::{Calibration, calibrate};
 pub use error::{Degeneracy, Error};
