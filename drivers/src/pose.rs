@@ -38,9 +38,10 @@ impl PoseMmDeg {
 pub const RAD_TO_DEG: f64 = 180.0 / std::f64::consts::PI;
 
 /// Millimetres to metres, the one conversion every reader of millimetres uses (a writer's
-/// [`shortest_decimal`] must invert exactly this).
+/// [`shortest_decimal`] inverts exactly this). A division, which IEEE 754 rounds correctly: 350 mm
+/// is the double nearest 0.35 m, as the literal `0.35` is, where `350.0 * 1e-3` is one ulp above.
 pub fn mm_to_m(mm: f64) -> f64 {
-    mm * 1e-3
+    mm / 1000.0
 }
 
 /// `si` in a unit of `per_si` units to one SI unit, written with the fewest decimals for which `back`
@@ -86,6 +87,7 @@ mod tests {
 
     #[test]
     fn shortest_decimal_is_exact_and_short() {
+        assert_eq!(mm_to_m(350.0), 0.35, "correctly rounded");
         for mm in [0.0, 120.0, 399.1, -42.0, 0.05, 1234.5678] {
             let m = mm_to_m(mm);
             let d = shortest_decimal(m, 1e3, mm_to_m);

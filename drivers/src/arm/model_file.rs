@@ -544,7 +544,19 @@ mod tests {
 
     #[test]
     fn the_shipped_file_is_the_documented_700mm_arm() {
-        assert_same(&ArmModel::default_700mm(), &documented_700mm());
+        let (file, documented) = (ArmModel::default_700mm(), documented_700mm());
+        assert_same(&file, &documented);
+        // Bit for bit, so that runs of the model as it was hard-coded reproduce exactly.
+        assert_eq!(file.geometry(), documented.geometry());
+        assert_eq!(file.joint_limits, documented.joint_limits);
+        assert_eq!(file.max_joint_velocity, documented.max_joint_velocity);
+        assert_eq!(
+            file.max_joint_acceleration,
+            documented.max_joint_acceleration
+        );
+        assert_eq!(file.tool, documented.tool);
+        assert_eq!(file.workspace, documented.workspace);
+        assert_eq!(file.home, documented.home);
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/models/arm_700mm.toml");
         assert_same(
             &ArmModel::load(Path::new(path)).unwrap(),
