@@ -26,15 +26,16 @@
 //! fit; it prints the camera -> base transform, per-point residuals and the predicted target
 //! registration error at the centre of the touched volume and at its corners.
 //!
-//! `--out FILE` writes the transform as JSON: `{"from", "to", "R", "t"}` (metres), which
-//! `harvester probe-touch report --transform` reads.
+//! `--out FILE` writes the transform file of [`handeye::transform_file`] (`{"from", "to", "method",
+//! "R", "t"}`, metres), which `harvester probe-touch report --transform` reads.
 
 use anyhow::{Context, bail};
 use handeye::degeneracy::Limits;
 use handeye::nls::Options;
 use handeye::registration::{self, Pair};
 use handeye::reprojection::{self, Corner};
-use handeye::{Calibration, Method, Mode, Problem, Station};
+use handeye::transform_file;
+use handeye::{Base, Calibration, Camera, Flange, Method, Mode, Problem, Station, Transform};
 use nalgebra::{
     Isometry3, Matrix3, Point2, Point3, Rotation3, Translation3, UnitQuaternion, Vector3,
 };
@@ -240,29 +241,6 @@ fn pose(r: &Matrix3<f64>, t: &Vector3<f64>) -> Isometry3<f64> {
         Translation3::from(*t),
         UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r)),
     )
-}
-
-/// `{"R": rows, "t": [x, y, z]}`.
-pub(crate) fn transform_json(t: &Isometry3<f64>) -> Value {
-    let r = t.rotation.to_rotation_matrix().into_inner();
-    let rows: Vec<Vec<f64>> = r
-        .row_iter()
-        .map(|row| row.iter().copied().collect())
-        .collect();
-    let v = t.translation.vector;
-    json!({"R": rows, "t": [v.x, v.y, v.z]})
-}
-
-/// Writes a transform file: `{"from": "camera", "to": .., "method": .., "R": .., "t": ..}`.
-fn write_transform(path: &Path, t: &Isometry3<f64>, to: &str, method: &str) -> anyhow::Result<()> {
-    let mut j = transform_json(t);
-    j["from"] = json!("camera");
-    j["to"] = json!(to);
-    j["method"] = json!(method);
-    std::fs::write(path, format!("{}\n", serde_json::to_string_pretty(&j)?))
-        .with_context(|| format!("{}: cannot write", path.display()))?;
-    eprintln!("wrote {}", path.display());
-    Ok(())
 }
 
 /// Reads the stations of a CSV file.
@@ -603,7 +581,20 @@ pub fn run_handeye(args: &HandeyeArgs) -> anyhow::Result<()> {
     };
     let to = args.mode.result_frame();
     if let Some(out) = &args.out {
-        write_transform(out, &cal.estimate.x, to, args.method.name())?;
+        let method = args.method.name();
+        match args.mode {
+            Mode::EyeInHand => transform_file::write(
+                out,
+                &Transform::<Camera, Flange>::from_isometry(cal.estimate.x),
+                method,
+            )?,
+            Mode::EyeToHand => transform_file::write(
+                out,
+                &Transform::<Camera, Base>::from_isometry(cal.estimate.x),
+                method,
+            )?,
+        }
+        eprintln!("wrote {}", out.display());
     }
     let per_station: Vec<Value> = cal
         .per_station
@@ -634,8 +625,8 @@ pub fn run_handeye(args: &HandeyeArgs) -> anyhow::Result<()> {
             "stations": stations.len(),
             "from": "camera",
             "to": to,
-            "X": transform_json(&cal.estimate.x),
-            "target": transform_json(&cal.estimate.w),
+            "X": transform_file::pose_value(&cal.estimate.x),
+            "target": transform_file::pose_value(&cal.estimate.w),
             "rejected_stations": cal.rejected,
             "per_station": per_station,
             "point_error_95_mm": e95,
@@ -762,8 +753,10 @@ pub fn run_points(args: &PointsArgs) -> anyhow::Result<()> {
     let pairs = read_pairs(&args.pairs)?;
     let reg = registration::register(&pairs)
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.pairs.display()))?;
+    let camera_to_base = Transform::<Camera, Base>::from_isometry(reg.transform);
     if let Some(out) = &args.out {
-        write_transform(out, &reg.transform, "base", "points")?;
+        transform_file::write(out, &camera_to_base, "points")?;
+        eprintln!("wrote {}", out.display());
     }
     // The touched volume: the bounding box of the camera points; its centre and its 8 corners.
     let lo = pairs
@@ -792,13 +785,10 @@ pub fn run_points(args: &PointsArgs) -> anyhow::Result<()> {
         .map(|(i, r)| json!({"index": i, "residual_mm": [r.x * 1e3, r.y * 1e3, r.z * 1e3], "error_mm": r.norm() * 1e3}))
         .collect();
     if args.json {
-        let mut t = transform_json(&reg.transform);
-        t["from"] = json!("camera");
-        t["to"] = json!("base");
         let j = json!({
             "pairs": pairs.len(),
             "weighted": reg.weighted,
-            "transform": t,
+            "transform": transform_file::to_value(&camera_to_base, None),
             "per_point": per_point,
             "fre_rms_mm": reg.fre_rms() * 1e3,
             "predicted_tre_mm": {

@@ -8,15 +8,17 @@
 //! plain SVG written here: one scatter does not need a plotting library).
 //!
 //! `--pairs` has the columns of `harvester calibrate points` (`cam_x cam_y cam_z base_x base_y base_z`,
-//! metres); `--transform` is a camera -> base file as `calibrate points --out` or `calibrate handeye
-//! --mode eye-to-hand --out` write it (`{"R": [[..], [..], [..]], "t": [x, y, z]}`, metres).
+//! metres); `--transform` is a camera -> base file of [`handeye::transform_file`], as `calibrate points
+//! --out` or `calibrate handeye --mode eye-to-hand --out` write it; a camera -> gripper file is refused.
 
 use crate::handeye_cli::read_pairs;
 use anyhow::{Context, bail};
-use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use handeye::transform_file;
+use handeye::{Base, Camera, Point};
+use nalgebra::{Point3, Vector3};
 use serde_json::{Value, json};
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
 pub struct ProbeTouchArgs {
@@ -35,7 +37,7 @@ pub struct ReportArgs {
     /// Pairs CSV: cam_x, cam_y, cam_z, base_x, base_y, base_z (metres).
     #[arg(long)]
     pub pairs: PathBuf,
-    /// Camera -> base transform file (JSON with R and t, metres).
+    /// Camera -> base transform file (JSON: from, to, R, t in metres; see `calibrate points --out`).
     #[arg(long)]
     pub transform: PathBuf,
     /// Write a plot of dE against depth (SVG).
@@ -50,67 +52,6 @@ pub fn run(args: ProbeTouchArgs) -> anyhow::Result<()> {
     match args.command {
         ProbeTouchCmd::Report(a) => report(&a),
     }
-}
-
-/// Reads a camera -> base transform file.
-fn read_transform(path: &Path) -> anyhow::Result<Isometry3<f64>> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("{}: cannot read", path.display()))?;
-    let j: Value =
-        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
-    if let Some(to) = j.get("to").and_then(Value::as_str)
-        && to != "base"
-    {
-        bail!(
-            "{}: field to: {to:?}: the transform must be camera -> base (an eye-in-hand result is camera -> \
-             gripper and needs the flange pose of the test)",
-            path.display()
-        );
-    }
-    let num = |v: &Value, field: &str| -> anyhow::Result<f64> {
-        v.as_f64().filter(|x| x.is_finite()).with_context(|| {
-            format!(
-                "{}: field {field}: {v} is not a finite number",
-                path.display()
-            )
-        })
-    };
-    let rows = j
-        .get("R")
-        .and_then(Value::as_array)
-        .filter(|r| r.len() == 3)
-        .with_context(|| format!("{}: field R: expected 3 rows of 3 numbers", path.display()))?;
-    let mut r = Matrix3::zeros();
-    for (i, row) in rows.iter().enumerate() {
-        let row = row
-            .as_array()
-            .filter(|r| r.len() == 3)
-            .with_context(|| format!("{}: field R[{i}]: expected 3 numbers", path.display()))?;
-        for (k, v) in row.iter().enumerate() {
-            r[(i, k)] = num(v, &format!("R[{i}][{k}]"))?;
-        }
-    }
-    let off = (r.transpose() * r - Matrix3::identity()).abs().max();
-    if off > 1e-6 || (r.determinant() - 1.0).abs() > 1e-6 {
-        bail!(
-            "{}: field R: not a rotation (max |R^T R - I| = {off:.2e})",
-            path.display()
-        );
-    }
-    let t = j
-        .get("t")
-        .and_then(Value::as_array)
-        .filter(|t| t.len() == 3)
-        .with_context(|| format!("{}: field t: expected 3 numbers", path.display()))?;
-    let t = Vector3::new(
-        num(&t[0], "t[0]")?,
-        num(&t[1], "t[1]")?,
-        num(&t[2], "t[2]")?,
-    );
-    Ok(Isometry3::from_parts(
-        Translation3::from(t),
-        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
-    ))
 }
 
 /// Mean, max, min and sample standard deviation.
@@ -135,15 +76,13 @@ fn report(args: &ReportArgs) -> anyhow::Result<()> {
     if pairs.is_empty() {
         bail!("{}: no rows", args.pairs.display());
     }
-    let t = read_transform(&args.transform)?;
+    let t = transform_file::read::<Camera, Base>(&args.transform)?;
     // (depth mm, dX, dY, dZ mm): measured (converted) minus touched.
     let rows: Vec<(f64, Vector3<f64>)> = pairs
         .iter()
         .map(|p| {
-            (
-                p.camera.z * 1e3,
-                ((t * Point3::from(p.camera)).coords - p.base) * 1e3,
-            )
+            let measured = t.apply(&Point::<Camera>::from_point(Point3::from(p.camera)));
+            (p.camera.z * 1e3, (measured.coords() - p.base) * 1e3)
         })
         .collect();
     let abs = |k: usize| -> Vec<f64> { rows.iter().map(|(_, d)| d[k].abs()).collect() };
