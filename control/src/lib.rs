@@ -7,6 +7,7 @@ pub mod bench_detect;
 pub mod bench_localize;
 pub mod cli;
 pub mod config;
+pub mod field;
 pub mod finder;
 pub mod planner;
 pub mod report;

@@ -104,3 +104,99 @@ impl Report {
         s
     }
 }
+
+/// One target of `harvester run`: what the harvester measured and did (no ground truth in the field).
+#[derive(Clone, Debug, Serialize)]
+pub struct RunRow {
+    /// The measurement the arm acted on (or the one it skipped), base frame.
+    pub measured_base_mm: [f64; 3],
+    pub measured_radius_mm: Option<f64>,
+    /// `picked`, `missed: <reason>` or `skipped: <reason>`.
+    pub outcome: String,
+    pub cycle_s: Option<f64>,
+    /// Of the cycle: the arm's moves and the tool's actions.
+    pub motion_s: f64,
+    pub tool_s: f64,
+}
+
+/// The report of `harvester run`, in the layout of [`Report`] less what needs ground truth.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunReport {
+    pub crop: String,
+    /// Measurements the run acted on or skipped.
+    pub targets: usize,
+    pub attempted: usize,
+    pub picked: usize,
+    pub missed: usize,
+    pub skipped: usize,
+    /// Wall seconds from the first command after bring-up to the end.
+    pub seconds: f64,
+    /// The run's time over the targets attempted, and its breakdown the same way.
+    pub cycle_s_per_target: Option<f64>,
+    pub per_target_split: Option<Breakdown>,
+    /// The whole run's time by what it was spent on.
+    pub split: Breakdown,
+    pub localizer: String,
+    pub mount: String,
+    /// How the run ended: `done` or `safe stop: <reason>`.
+    pub ended: String,
+    pub arm_link: ArmLinkReport,
+    pub per_target: Vec<RunRow>,
+}
+
+/// Seconds spent taking pairs, localising, moving and acting.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct Breakdown {
+    pub capture_s: f64,
+    pub perception_s: f64,
+    pub motion_s: f64,
+    pub tool_s: f64,
+}
+
+impl RunReport {
+    /// The table printed after a run.
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "{:>3}  {:>23}  {:>7}  {:>7}  {:>7}  outcome",
+            "#", "measured base XYZ (mm)", "cycle s", "move s", "tool s"
+        );
+        for (i, r) in self.per_target.iter().enumerate() {
+            let cyc = r.cycle_s.map_or("-".to_string(), |c| format!("{c:.2}"));
+            let _ = writeln!(
+                s,
+                "{:>3}  {}  {:>7}  {:>7.2}  {:>7.2}  {}",
+                i,
+                mm3(&Some(r.measured_base_mm)),
+                cyc,
+                r.motion_s,
+                r.tool_s,
+                r.outcome
+            );
+        }
+        let per = match (self.cycle_s_per_target, self.per_target_split) {
+            (Some(c), Some(b)) => format!(
+                "{c:.2} s a target (capture {:.2}, perception {:.2}, motion {:.2}, tool {:.2})",
+                b.capture_s, b.perception_s, b.motion_s, b.tool_s
+            ),
+            _ => "no target attempted".to_string(),
+        };
+        let _ = writeln!(
+            s,
+            "{}: {} targets, {} attempted, {} picked, {} missed, {} skipped; {per}; {:.1} s; \
+             {} arm commands, {} retries; {}",
+            self.crop,
+            self.targets,
+            self.attempted,
+            self.picked,
+            self.missed,
+            self.skipped,
+            self.seconds,
+            self.arm_link.commands,
+            self.arm_link.retries,
+            self.ended
+        );
+        s
+    }
+}

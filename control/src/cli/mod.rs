@@ -11,6 +11,7 @@ pub mod disparity;
 pub mod handeye;
 pub mod locate;
 pub mod probe;
+pub mod run;
 pub mod sim;
 
 use clap::{Parser, Subcommand};
@@ -30,6 +31,8 @@ pub struct Cli {
 pub enum Cmd {
     /// Run a simulated harvest on the virtual crop row and score it against ground truth.
     Sim(sim::SimArgs),
+    /// Harvest on a robot cell: the camera, arm and tool of the config's [hardware] section.
+    Run(run::RunArgs),
     /// Benchmarks on renders of the virtual row: localisation accuracy by method.
     Bench(crate::cli::bench::BenchArgs),
     /// Locate targets in one stereo pair from the detector's boxes, by a method of the papers.
@@ -52,6 +55,7 @@ pub enum Cmd {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Cmd::Sim(args) => sim::run(args),
+        Cmd::Run(args) => run::run(args),
         Cmd::Bench(args) => crate::cli::bench::run(args),
         Cmd::Locate(args) => crate::cli::locate::run(args),
         Cmd::Arm(args) => crate::cli::arm::run(args),

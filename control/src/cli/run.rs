@@ -1,0 +1,38 @@
+//! `harvester run`: the harvest on a robot cell, as `[hardware]` of the configuration names it.
+
+use crate::config::Config;
+use crate::field::{self, FieldOptions};
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct RunArgs {
+    /// Configuration file (TOML) with a [hardware] section: control/examples/cell.toml for the
+    /// emulated cell (`firmware_stub cell`), control/examples/field.toml for a real one.
+    #[arg(long)]
+    pub config: PathBuf,
+    /// tomato | sugarcane | goji | camellia (default: the config's [run] crop).
+    #[arg(long)]
+    pub crop: Option<String>,
+    /// Write the JSON report here.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Print the JSON report instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    let cfg = Config::load(&args.config)?;
+    let report = field::run(&cfg, &FieldOptions { crop: args.crop })?;
+    let json = serde_json::to_string_pretty(&report)?;
+    if let Some(path) = &args.report {
+        std::fs::write(path, format!("{json}\n"))
+            .map_err(|e| anyhow::anyhow!("{}: cannot write report: {e}", path.display()))?;
+    }
+    if args.json {
+        println!("{json}");
+    } else {
+        print!("{}", report.table());
+    }
+    Ok(())
+}

@@ -1,0 +1,311 @@
+//! `harvester run`: the harvest on a robot cell, over the links a real cell has.
+//!
+//! Everything comes from the configuration's `[hardware]` section: the stereo camera (two GigE
+//! Vision cameras and their calibration file), the arm controller on a serial port with its model
+//! file, the tool on the arm's link, and the hand-eye transform file `harvester calibrate handeye`
+//! wrote. Each is checked before anything moves, and a refusal names the field or the file. The loop
+//! is [`crate::runner`]'s, on the host's clock.
+
+use crate::config::{
+    ArmHardware, CameraHardware, Config, ConfigError, HardwareConfig, MountKind, ToolHardware,
+};
+use crate::finder::Finder;
+use crate::planner::HandEye;
+use crate::report::{ArmLinkReport, Breakdown, RunReport, RunRow};
+use crate::runner::{self, Hardware, RunError, RunOptions, Split, TargetFinder};
+use crate::sequencer::Outcome;
+use drivers::arm::ArmModel;
+use drivers::arm::link::LinkConfig;
+use drivers::arm::serial::SerialArm;
+use drivers::camera::files;
+use drivers::camera::gige::{self, GigeStereo, Setting};
+use drivers::clock::{Clock, SystemClock};
+use drivers::crop::Crop;
+use drivers::effector::{EndEffector, ToolAction, ToolError, ToolStatus};
+use handeye::{Base, Camera, Flange, transform_file};
+use perception::Rectification;
+use std::path::Path;
+use std::time::Duration;
+
+/// Pairs whose two frames lie further apart than this are refused and taken again.
+const PAIRING_TOLERANCE_S: f64 = 0.010;
+/// A run that has not ended after this long per expected target is stuck (wall seconds).
+const LIMIT_S: f64 = 3600.0;
+
+#[derive(Debug, thiserror::Error)]
+pub enum FieldError {
+    #[error("{0}")]
+    Config(#[from] ConfigError),
+    #[error("{0}")]
+    File(String),
+    #[error("{0}")]
+    Run(#[from] RunError),
+}
+
+/// What the command line may override.
+#[derive(Clone, Debug, Default)]
+pub struct FieldOptions {
+    pub crop: Option<String>,
+}
+
+/// A probe or no tool at all (`tool = { kind = "none" }`): touching is the action, so each action
+/// is done the moment it is asked for.
+struct NoTool(Option<ToolAction>);
+
+impl EndEffector for NoTool {
+    fn command(&mut self, action: ToolAction) -> Result<(), ToolError> {
+        self.0 = Some(action);
+        Ok(())
+    }
+
+    fn status(&mut self) -> Result<ToolStatus, ToolError> {
+        Ok(self.0.map_or(ToolStatus::Idle, ToolStatus::Done))
+    }
+}
+
+fn invalid(cfg: &Config, field: &str, value: impl std::fmt::Display, why: String) -> FieldError {
+    FieldError::Config(ConfigError::Invalid {
+        file: cfg.source.clone(),
+        field: field.to_string(),
+        value: value.to_string(),
+        why,
+    })
+}
+
+/// The crop of the run: the command line's, else `[run] crop`; it needs its `[crops.<name>]`.
+fn crop_of(cfg: &Config, opts: &FieldOptions) -> Result<Crop, FieldError> {
+    let (field, name) = match (&opts.crop, &cfg.run.crop) {
+        (Some(c), _) => ("--crop", c.clone()),
+        (None, Some(c)) => ("run.crop", c.clone()),
+        (None, None) => {
+            return Err(invalid(
+                cfg,
+                "run.crop",
+                "missing",
+                "name the crop in [run] or with --crop".into(),
+            ));
+        }
+    };
+    let crop: Crop = name
+        .parse()
+        .map_err(|e: drivers::crop::UnknownCrop| invalid(cfg, field, &name, e.to_string()))?;
+    if cfg.crop_config(crop).is_none() {
+        return Err(invalid(
+            cfg,
+            &format!("crops.{}", crop.name()),
+            "missing",
+            "the crop being harvested needs its [crops.<name>] section".into(),
+        ));
+    }
+    Ok(crop)
+}
+
+fn hand_eye(cfg: &Config, path: &Path) -> Result<HandEye, FieldError> {
+    let file = |e: transform_file::TransformFileError| FieldError::File(e.to_string());
+    Ok(match cfg.camera.mount {
+        MountKind::EyeInHand => {
+            HandEye::EyeInHand(transform_file::read::<Camera, Flange>(path).map_err(file)?)
+        }
+        MountKind::EyeToHand => {
+            HandEye::EyeToHand(transform_file::read::<Camera, Base>(path).map_err(file)?)
+        }
+    })
+}
+
+fn open_camera(cfg: &Config, hw: &HardwareConfig) -> Result<GigeStereo, FieldError> {
+    let CameraHardware::GigeStereo {
+        left,
+        right,
+        calibration,
+        pixel_format,
+    } = &hw.camera
+    else {
+        return Err(invalid(
+            cfg,
+            "hardware.camera.kind",
+            "sim",
+            "the virtual rig is harvester sim's; harvester run drives gige-stereo".into(),
+        ));
+    };
+    let cal = files::load(calibration, None).map_err(|e| FieldError::File(e.to_string()))?;
+    let address =
+        |field: &str, s: &str| gige::parse_address(s).map_err(|why| invalid(cfg, field, s, why));
+    let (l, r) = (
+        address("hardware.camera.left", left)?,
+        address("hardware.camera.right", right)?,
+    );
+    let settings = [
+        ("Width", Setting::Int(i64::from(cal.left.width))),
+        ("Height", Setting::Int(i64::from(cal.left.height))),
+        ("PixelFormat", Setting::Enum(pixel_format.clone())),
+    ];
+    let timeout = Duration::from_secs_f64(cfg.sequence.timeouts_s.capture);
+    GigeStereo::open(l, r, &settings, cal, PAIRING_TOLERANCE_S, timeout).map_err(|e| {
+        invalid(
+            cfg,
+            "hardware.camera",
+            format!("{left}, {right}"),
+            e.to_string(),
+        )
+    })
+}
+
+/// Runs a harvest on the hardware of `cfg`.
+pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<RunReport, FieldError> {
+    let hw = cfg.hardware.as_ref().ok_or_else(|| {
+        invalid(
+            cfg,
+            "hardware",
+            "missing",
+            "harvester run needs the [hardware] it drives (camera, arm, tool, hand_eye)".into(),
+        )
+    })?;
+    let crop = crop_of(cfg, opts)?;
+    let crop_cfg = *cfg.crop_config(crop).expect("checked by crop_of");
+    let ArmHardware::Serial { port, baud, model } = &hw.arm;
+    let model = ArmModel::load(model).map_err(|e| FieldError::File(e.to_string()))?;
+    let hand_eye = hand_eye(cfg, &hw.hand_eye)?;
+    let ctx = runner::context(cfg, &crop_cfg, &model, hand_eye)?;
+    let mut finder = Finder::new(&cfg.detect, crop).map_err(FieldError::File)?;
+
+    let mut camera = open_camera(cfg, hw)?;
+    let rectification = Rectification::new(drivers::camera::StereoCamera::calibration(&camera));
+    let port_name = port.display().to_string();
+    if !port.exists() {
+        return Err(invalid(
+            cfg,
+            "hardware.arm.port",
+            &port_name,
+            "no such device".into(),
+        ));
+    }
+    let link = LinkConfig {
+        baud: *baud,
+        ..LinkConfig::default()
+    };
+    let mut arm = SerialArm::connect(&port_name, model, link)
+        .map_err(|e| invalid(cfg, "hardware.arm.port", &port_name, e.to_string()))?;
+    let clock = SystemClock::default();
+    let period = cfg.sequence.control_period_s;
+    runner::bring_up(&mut arm, &clock, period)?;
+
+    let run_opts = RunOptions {
+        crop,
+        period_s: period,
+        capture_cost_s: None,
+        limit_s: clock.now() + LIMIT_S,
+    };
+    let started = clock.now();
+    let rect = &rectification;
+    let outcome = match hw.tool {
+        ToolHardware::Serial => {
+            let mut tool = arm.tool_handle();
+            runner::run(
+                &ctx,
+                hardware(&mut arm, &mut tool, &mut camera, rect),
+                &mut finder,
+                &clock,
+                &run_opts,
+                &mut (),
+            )?
+        }
+        ToolHardware::None => runner::run(
+            &ctx,
+            hardware(&mut arm, &mut NoTool(None), &mut camera, rect),
+            &mut finder,
+            &clock,
+            &run_opts,
+            &mut (),
+        )?,
+    };
+    let link = arm.stats();
+    let seconds = clock.now() - started;
+    Ok(report(
+        crop,
+        cfg,
+        &outcome,
+        seconds,
+        &finder.name(),
+        ArmLinkReport {
+            transport: format!("serial protocol on {port_name}"),
+            commands: link.commands,
+            retries: link.retries,
+            timeouts: link.timeouts,
+            crc_rejected: link.crc_rejected,
+        },
+    ))
+}
+
+fn hardware<'a, T>(
+    arm: &'a mut SerialArm,
+    tool: &'a mut T,
+    camera: &'a mut GigeStereo,
+    rectification: &'a Rectification,
+) -> Hardware<'a, SerialArm, T, GigeStereo> {
+    Hardware {
+        arm,
+        tool,
+        camera,
+        rectification,
+    }
+}
+
+fn breakdown(s: Split, over: f64) -> Breakdown {
+    Breakdown {
+        capture_s: s.capture_s / over,
+        perception_s: s.perception_s / over,
+        motion_s: s.motion_s / over,
+        tool_s: s.tool_s / over,
+    }
+}
+
+fn report(
+    crop: Crop,
+    cfg: &Config,
+    run: &runner::RunOutcome,
+    seconds: f64,
+    localizer: &str,
+    arm_link: ArmLinkReport,
+) -> RunReport {
+    let per_target: Vec<RunRow> = run
+        .attempts
+        .iter()
+        .map(|a| RunRow {
+            measured_base_mm: (a.measured.coords() * 1e3).into(),
+            measured_radius_mm: a.radius.map(|r| r * 1e3),
+            outcome: match &a.outcome {
+                Outcome::Picked => "picked".to_string(),
+                Outcome::Missed(why) => format!("missed: {why}"),
+                Outcome::Skipped(why) => format!("skipped: {why}"),
+            },
+            cycle_s: a.cycle_s,
+            motion_s: a.split.motion_s,
+            tool_s: a.split.tool_s,
+        })
+        .collect();
+    let count = |f: fn(&Outcome) -> bool| run.attempts.iter().filter(|a| f(&a.outcome)).count();
+    let picked = count(|o| matches!(o, Outcome::Picked));
+    let missed = count(|o| matches!(o, Outcome::Missed(_)));
+    let attempted = picked + missed;
+    RunReport {
+        crop: crop.name().to_string(),
+        targets: run.attempts.len(),
+        attempted,
+        picked,
+        missed,
+        skipped: count(|o| matches!(o, Outcome::Skipped(_))),
+        seconds,
+        cycle_s_per_target: (attempted > 0).then(|| seconds / attempted as f64),
+        per_target_split: (attempted > 0).then(|| breakdown(run.split, attempted as f64)),
+        split: breakdown(run.split, 1.0),
+        localizer: localizer.to_string(),
+        mount: match cfg.camera.mount {
+            MountKind::EyeInHand => "eye-in-hand",
+            MountKind::EyeToHand => "eye-to-hand",
+        }
+        .to_string(),
+        ended: run.ended.clone(),
+        arm_link,
+        per_target,
+    }
+}
