@@ -5,6 +5,9 @@
 //! file, the tool on the arm's link, and the hand-eye transform file `harvester calibrate handeye`
 //! wrote. Each is checked before anything moves, and a refusal names the field or the file. The loop
 //! is [`crate::runner`]'s, on the host's clock.
+//!
+//! SIGINT and SIGTERM ask the run to end (the current motion ends, the arm retreats and parks, the
+//! report is written, and the process exits 128 + the signal: 130, 143); a second one halts at once.
 
 use crate::config::{
     ArmHardware, CameraHardware, Config, ConfigError, HardwareConfig, MountKind, ToolHardware,
@@ -12,7 +15,7 @@ use crate::config::{
 use crate::finder::Finder;
 use crate::planner::HandEye;
 use crate::report::{ArmLinkReport, Breakdown, RunReport, RunRow};
-use crate::runner::{self, Hardware, RunError, RunOptions, Split, TargetFinder};
+use crate::runner::{self, Hardware, Interrupts, RunError, RunOptions, Split, TargetFinder};
 use crate::sequencer::Outcome;
 use drivers::arm::ArmModel;
 use drivers::arm::link::LinkConfig;
@@ -40,6 +43,34 @@ pub enum FieldError {
     File(String),
     #[error("{0}")]
     Run(#[from] RunError),
+}
+
+/// Operator requests from SIGINT and SIGTERM, once the run has begun.
+static INTERRUPTS: Interrupts = Interrupts::new();
+
+extern "C" fn on_signal(signal: nix::libc::c_int) {
+    INTERRUPTS.raise(signal);
+}
+
+fn catch_stop_signals() -> Result<(), FieldError> {
+    use nix::sys::signal::{SaFlags, SigAction, SigHandler, SigSet, Signal, sigaction};
+    let action = SigAction::new(
+        SigHandler::Handler(on_signal),
+        SaFlags::SA_RESTART,
+        SigSet::empty(),
+    );
+    for signal in [Signal::SIGINT, Signal::SIGTERM] {
+        // SAFETY: the handler only stores to atomics, which is async-signal-safe.
+        unsafe { sigaction(signal, &action) }
+            .map_err(|e| FieldError::File(format!("cannot catch {signal}: {e}")))?;
+    }
+    Ok(())
+}
+
+/// A run's report, and the signal that ended it early, if one did.
+pub struct FieldRun {
+    pub report: RunReport,
+    pub signal: Option<i32>,
 }
 
 /// What the command line may override.
@@ -151,7 +182,7 @@ fn open_camera(cfg: &Config, hw: &HardwareConfig) -> Result<GigeStereo, FieldErr
 }
 
 /// Runs a harvest on the hardware of `cfg`.
-pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<RunReport, FieldError> {
+pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
     let hw = cfg.hardware.as_ref().ok_or_else(|| {
         invalid(
             cfg,
@@ -189,11 +220,13 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<RunReport, FieldError> {
     let period = cfg.sequence.control_period_s;
     runner::bring_up(&mut arm, &clock, period)?;
 
+    catch_stop_signals()?;
     let run_opts = RunOptions {
         crop,
         period_s: period,
         capture_cost_s: None,
         limit_s: clock.now() + LIMIT_S,
+        interrupts: Some(&INTERRUPTS),
     };
     let started = clock.now();
     let rect = &rectification;
@@ -220,7 +253,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<RunReport, FieldError> {
     };
     let link = arm.stats();
     let seconds = clock.now() - started;
-    Ok(report(
+    let report = report(
         crop,
         cfg,
         &outcome,
@@ -233,7 +266,11 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<RunReport, FieldError> {
             timeouts: link.timeouts,
             crc_rejected: link.crc_rejected,
         },
-    ))
+    );
+    Ok(FieldRun {
+        report,
+        signal: INTERRUPTS.signal(),
+    })
 }
 
 fn hardware<'a, T>(

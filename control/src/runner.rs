@@ -23,6 +23,7 @@ use nalgebra::{Isometry3, Vector3};
 use perception::Rectification;
 use perception::Target3d;
 use perception::localize::RectifiedPair;
+use std::sync::atomic::{AtomicI32, AtomicU32, Ordering};
 
 /// Seconds homing may take after bring-up.
 const HOMING_LIMIT_S: f64 = 30.0;
@@ -132,6 +133,39 @@ pub struct RunOutcome {
     pub split: Split,
 }
 
+/// Operator requests to end the run, counted by whoever receives them (in the field, the handler of
+/// SIGINT and SIGTERM). The first lets the current motion end, retreats and parks; a second halts at
+/// once.
+#[derive(Debug, Default)]
+pub struct Interrupts {
+    count: AtomicU32,
+    signal: AtomicI32,
+}
+
+impl Interrupts {
+    pub const fn new() -> Self {
+        Self {
+            count: AtomicU32::new(0),
+            signal: AtomicI32::new(0),
+        }
+    }
+
+    /// Counts one request (async-signal-safe: two atomic stores).
+    pub fn raise(&self, signal: i32) {
+        self.signal.store(signal, Ordering::SeqCst);
+        self.count.fetch_add(1, Ordering::SeqCst);
+    }
+
+    pub fn count(&self) -> u32 {
+        self.count.load(Ordering::SeqCst)
+    }
+
+    /// The signal number of the latest request, if any came.
+    pub fn signal(&self) -> Option<i32> {
+        (self.count() > 0).then(|| self.signal.load(Ordering::SeqCst))
+    }
+}
+
 /// Fixed for one run.
 pub struct RunOptions {
     pub crop: Crop,
@@ -142,6 +176,8 @@ pub struct RunOptions {
     pub capture_cost_s: Option<f64>,
     /// A sequence that has not finished by this time on the runner's clock is a defect.
     pub limit_s: f64,
+    /// Where operator requests to stop arrive, if anywhere.
+    pub interrupts: Option<&'static Interrupts>,
 }
 
 /// The sequencer's context for a run: the planner, the scan and place poses solved once.
@@ -256,6 +292,7 @@ where
     let (mut books, mut story) = (Split::default(), Split::default());
     let mut perception_s = 0.0;
     let mut before = clock.now();
+    let mut interrupts_seen = 0;
 
     while !state.is_finished() {
         let now = clock.now();
@@ -266,8 +303,8 @@ where
         story.book(&state.phase, now - before);
         before = now;
         let was_capturing = state.phase == Phase::Capture;
-        let event = pending
-            .take()
+        let event = interrupted(opts.interrupts, &mut interrupts_seen)
+            .or_else(|| pending.take())
             .or_else(|| poll(arm, tool, &state.phase, &mut awaiting_move));
         let had_event = event.is_some();
         let (next, cmds) = step(ctx, state, event, now);
@@ -338,8 +375,9 @@ where
             clock.wait(opts.period_s);
         }
     }
-    let ended = match &state.phase {
-        Phase::SafeStop(why) => format!("safe stop: {why}"),
+    let ended = match (&state.phase, &state.stop_requested) {
+        (Phase::SafeStop(why), _) => format!("safe stop: {why}"),
+        (_, Some(why)) => format!("stopped: {why}"),
         _ => "done".to_string(),
     };
     // The capture phase's time, less what perception took of it.
@@ -350,6 +388,28 @@ where
         ended,
         ended_at_s: clock.now(),
         split: books,
+    })
+}
+
+/// The event of an operator request not yet seen: the first asks to stop, any later one halts.
+fn interrupted(interrupts: Option<&Interrupts>, seen: &mut u32) -> Option<Event> {
+    let i = interrupts?;
+    let n = i.count();
+    if n <= *seen {
+        return None;
+    }
+    let first = *seen == 0;
+    *seen = n;
+    let name = match i.signal() {
+        Some(2) => "SIGINT".to_string(),
+        Some(15) => "SIGTERM".to_string(),
+        Some(s) => format!("signal {s}"),
+        None => "request".to_string(),
+    };
+    Some(if first {
+        Event::StopRequested(name)
+    } else {
+        Event::Halt(format!("second {name}: halted at once"))
     })
 }
 
@@ -568,6 +628,7 @@ mod tests {
             period_s: 0.005,
             capture_cost_s: Some(0.5),
             limit_s: 600.0,
+            interrupts: None,
         };
         let hw = Hardware {
             arm,

@@ -8,6 +8,9 @@
 //! pre-approach -> approach -> grasp or cut -> retreat -> place -> release -> next; then park.
 //! A rejected approach skips the target with its reason; a failed action is retried, then the target
 //! counts as missed; a fault, an e-stop, or a failure while retreating or carrying goes to a safe stop.
+//! An operator's stop request (SIGINT, SIGTERM) lets the current motion end, retreats along the
+//! approach direction if the tool is at a target, and parks; a halt (a second SIGINT) is a safe stop at
+//! once.
 
 use crate::config::{ActionKind, RetryBudget};
 use crate::planner::{PlannedTarget, Planner, SkippedTarget};
@@ -59,6 +62,10 @@ pub enum Event {
         joints: Joints,
     },
     CaptureFailed(String),
+    /// An operator asks the run to end: finish the current motion, retreat, park.
+    StopRequested(String),
+    /// An operator asks the run to end now: protective stop where the arm is.
+    Halt(String),
 }
 
 /// What the runner must do.
@@ -112,6 +119,8 @@ pub struct State {
     pub target_started_s: f64,
     /// The current target's outcome once known (the action's result), recorded at the end.
     pub outcome: Option<Outcome>,
+    /// Why an operator asked the run to end, once asked.
+    pub stop_requested: Option<String>,
 }
 
 impl State {
@@ -124,6 +133,7 @@ impl State {
             current: 0,
             target_started_s: 0.0,
             outcome: None,
+            stop_requested: None,
         }
     }
 
@@ -179,8 +189,20 @@ impl Context {
     }
 }
 
-/// Enters `phase`: resets its deadline and retries and emits its command.
+/// Enters `phase`: resets its deadline and retries and emits its command. Once a stop is requested
+/// nothing new begins: a capture, an approach, a target or a carry becomes the park, and an action at
+/// the target becomes the retreat.
 fn enter(ctx: &Context, mut s: State, phase: Phase, now: f64, cmds: &mut Vec<Command>) -> State {
+    let phase = match (s.stop_requested.clone(), phase) {
+        (Some(why), Phase::Capture | Phase::PreApproach | Phase::Approach | Phase::Place) => {
+            return stop_and_park(ctx, s, &why, now, cmds);
+        }
+        (Some(why), Phase::Act) => {
+            s.outcome = Some(Outcome::Skipped(format!("stopped: {why}")));
+            Phase::Retreat
+        }
+        (_, phase) => phase,
+    };
     s.phase = phase;
     s.retries = 0;
     match ctx.phase_command(&s) {
@@ -226,6 +248,32 @@ fn next_target(ctx: &Context, mut s: State, now: f64, cmds: &mut Vec<Command>) -
     }
 }
 
+/// Closes the books on every target not yet done (the current one keeps a pick it made) and parks.
+fn stop_and_park(
+    ctx: &Context,
+    mut s: State,
+    why: &str,
+    now: f64,
+    cmds: &mut Vec<Command>,
+) -> State {
+    let first = s.current;
+    for (k, t) in s.plan.iter().enumerate().skip(first) {
+        let outcome = match (&s.outcome, k == first) {
+            (Some(Outcome::Picked), true) => Outcome::Picked,
+            _ => Outcome::Skipped(format!("stopped: {why}")),
+        };
+        cmds.push(Command::Record {
+            target: Box::new(t.clone()),
+            outcome,
+            started_s: if k == first { s.target_started_s } else { now },
+            ended_s: now,
+        });
+    }
+    s.current = s.plan.len();
+    s.outcome = None;
+    enter(ctx, s, Phase::Park, now, cmds)
+}
+
 /// Halts the arm and closes the books on every target not yet done.
 fn safe_stop(mut s: State, why: String, now: f64, cmds: &mut Vec<Command>) -> State {
     cmds.push(Command::ProtectiveStop);
@@ -255,8 +303,27 @@ pub fn step(ctx: &Context, s: State, event: Option<Event>, now: f64) -> (State, 
     if s.is_finished() {
         return (s, cmds);
     }
-    if let Some(Event::ArmFault(why)) = &event {
+    if let Some(Event::ArmFault(why) | Event::Halt(why)) = &event {
         let s = safe_stop(s, why.clone(), now, &mut cmds);
+        return (s, cmds);
+    }
+    if let Some(Event::StopRequested(why)) = event {
+        let mut s = s;
+        if s.stop_requested.is_none() {
+            s.stop_requested = Some(why.clone());
+        }
+        let s = match s.phase {
+            // Nothing has moved yet.
+            Phase::Start => {
+                s.phase = Phase::Done;
+                cmds.push(Command::Finished);
+                s
+            }
+            // Nothing is moving: park at once.
+            Phase::Capture => stop_and_park(ctx, s, &why, now, &mut cmds),
+            // The current motion or action ends first; `enter` begins nothing new after it.
+            _ => s,
+        };
         return (s, cmds);
     }
     let Some(event) = event else {
@@ -603,6 +670,116 @@ mod tests {
         assert!(
             matches!(&outcomes(&cmds)[..], [Outcome::Skipped(w)] if w.contains("outside workspace"))
         );
+    }
+
+    /// The phases a script of events goes through, and every command.
+    fn phases(c: &Context, script: Vec<Option<Event>>) -> (Vec<Phase>, Vec<Command>) {
+        let mut s = State::new();
+        let (mut phases, mut cmds) = (vec![], vec![]);
+        for (i, e) in script.into_iter().enumerate() {
+            let (n, c2) = step(c, s, e, i as f64);
+            s = n;
+            phases.push(s.phase.clone());
+            cmds.extend(c2);
+        }
+        (phases, cmds)
+    }
+
+    #[test]
+    fn a_stop_request_at_the_target_ends_the_approach_then_retreats_and_parks() {
+        let c = ctx(true);
+        let two = [[0.55, 0.0, 0.4], [0.55, 0.1, 0.3]];
+        let stop = || Some(Event::StopRequested("SIGINT".into()));
+        let script = vec![
+            None,
+            Some(Event::ArmSettled),
+            Some(localised(&c, &two)),
+            Some(Event::ArmSettled),
+            stop(),
+            Some(Event::ArmSettled),
+            Some(Event::ArmSettled),
+            Some(Event::ArmSettled),
+        ];
+        let (ph, cmds) = phases(&c, script);
+        use Phase::*;
+        // The approach in progress ends; no grasp, the retreat along the approach line, the park.
+        assert_eq!(
+            ph,
+            [
+                MoveToScan,
+                Capture,
+                PreApproach,
+                Approach,
+                Approach,
+                Retreat,
+                Park,
+                Done
+            ]
+        );
+        assert!(!cmds.iter().any(|c| matches!(c, Command::Tool(_))));
+        let retreat = cmds
+            .iter()
+            .filter_map(|c| match c {
+                Command::MoveLinear(p, _) => Some(*p),
+                _ => None,
+            })
+            .nth(1)
+            .unwrap();
+        assert!((retreat.translation.vector - Vector3::new(0.47, 0.0, 0.4)).norm() < 1e-12);
+        let o = outcomes(&cmds);
+        assert_eq!(o.len(), 2);
+        assert!(
+            o.iter()
+                .all(|o| matches!(o, Outcome::Skipped(w) if w == "stopped: SIGINT"))
+        );
+        assert!(!cmds.iter().any(|c| matches!(c, Command::ProtectiveStop)));
+    }
+
+    #[test]
+    fn a_stop_request_while_carrying_keeps_the_pick_and_parks_without_placing() {
+        let c = ctx(true);
+        let script = vec![
+            None,
+            Some(Event::ArmSettled),
+            Some(localised(&c, &[[0.55, 0.0, 0.4]])),
+            Some(Event::ArmSettled),
+            Some(Event::ArmSettled),
+            Some(Event::ToolDone),
+            Some(Event::StopRequested("SIGTERM".into())),
+            Some(Event::ArmSettled),
+            Some(Event::ArmSettled),
+        ];
+        let (ph, cmds) = phases(&c, script);
+        use Phase::*;
+        assert_eq!(
+            ph,
+            [
+                MoveToScan,
+                Capture,
+                PreApproach,
+                Approach,
+                Act,
+                Retreat,
+                Retreat,
+                Park,
+                Done
+            ]
+        );
+        assert_eq!(outcomes(&cmds), [Outcome::Picked]);
+    }
+
+    #[test]
+    fn a_halt_is_a_protective_stop_at_once() {
+        let c = ctx(true);
+        let mut ev = at_scan(&c, &[[0.55, 0.0, 0.4]]);
+        ev.push((Some(Event::StopRequested("SIGINT".into())), 1.8));
+        ev.push((Some(Event::Halt("second SIGINT".into())), 1.9));
+        let (s, cmds) = run(&c, ev);
+        assert!(matches!(s.phase, Phase::SafeStop(ref w) if w == "second SIGINT"));
+        assert!(matches!(
+            cmds.iter().rev().nth(2),
+            Some(Command::ProtectiveStop)
+        ));
     }
 
     #[test]

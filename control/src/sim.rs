@@ -143,6 +143,7 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         period_s: seq.control_period_s,
         capture_cost_s: Some(CAPTURE_SIM_S),
         limit_s: MAX_SIM_S_PER_TARGET * cfg.sim.targets as f64 + 60.0,
+        interrupts: None,
     };
     let mut taken = TakenLog {
         tool: rig.tool.clone(),

@@ -51,18 +51,18 @@ pub enum Cmd {
     ProbeTouch(crate::cli::probe::ProbeTouchArgs),
 }
 
-/// Runs a parsed command line; the error is one line for the user.
-pub fn run(cli: Cli) -> anyhow::Result<()> {
+/// Runs a parsed command line; the exit status, or the error as one line for the user.
+pub fn run(cli: Cli) -> anyhow::Result<u8> {
     match cli.command {
-        Cmd::Sim(args) => sim::run(args),
+        Cmd::Sim(args) => sim::run(args).map(|()| 0),
         Cmd::Run(args) => run::run(args),
-        Cmd::Bench(args) => crate::cli::bench::run(args),
-        Cmd::Locate(args) => crate::cli::locate::run(args),
-        Cmd::Arm(args) => crate::cli::arm::run(args),
-        Cmd::Calibrate(args) => crate::cli::calibrate::run(args),
-        Cmd::Camera(args) => crate::cli::camera::run(args),
-        Cmd::Disparity(args) => crate::cli::disparity::run(args),
-        Cmd::Detect(args) => crate::cli::detect::run(args),
-        Cmd::ProbeTouch(args) => crate::cli::probe::run(args),
+        Cmd::Bench(args) => crate::cli::bench::run(args).map(|()| 0),
+        Cmd::Locate(args) => crate::cli::locate::run(args).map(|()| 0),
+        Cmd::Arm(args) => crate::cli::arm::run(args).map(|()| 0),
+        Cmd::Calibrate(args) => crate::cli::calibrate::run(args).map(|()| 0),
+        Cmd::Camera(args) => crate::cli::camera::run(args).map(|()| 0),
+        Cmd::Disparity(args) => crate::cli::disparity::run(args).map(|()| 0),
+        Cmd::Detect(args) => crate::cli::detect::run(args).map(|()| 0),
+        Cmd::ProbeTouch(args) => crate::cli::probe::run(args).map(|()| 0),
     }
 }

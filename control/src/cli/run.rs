@@ -21,9 +21,11 @@ pub struct RunArgs {
     pub json: bool,
 }
 
-pub fn run(args: RunArgs) -> anyhow::Result<()> {
+/// The exit status: 0, or 128 + the signal that stopped the run (130 for SIGINT, 143 for SIGTERM).
+pub fn run(args: RunArgs) -> anyhow::Result<u8> {
     let cfg = Config::load(&args.config)?;
-    let report = field::run(&cfg, &FieldOptions { crop: args.crop })?;
+    let run = field::run(&cfg, &FieldOptions { crop: args.crop })?;
+    let report = run.report;
     let json = serde_json::to_string_pretty(&report)?;
     if let Some(path) = &args.report {
         std::fs::write(path, format!("{json}\n"))
@@ -34,5 +36,5 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     } else {
         print!("{}", report.table());
     }
-    Ok(())
+    Ok(run.signal.map_or(0, |s| 128 + u8::try_from(s).unwrap_or(0)))
 }
