@@ -21,3 +21,4 @@ pub mod probe_cli;
 pub mod report;
 pub mod sequencer;
 pub mod sim;
+pub mod supervisor;
