@@ -20,7 +20,7 @@ use nalgebra::Isometry3;
 /// What the supervisor did to the moves it was given.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct SupervisorStats {
-    /// Moves sent on to the arm.
+    /// Moves sent on to the arm and accepted by it.
     pub forwarded: u32,
     /// Of those, moves sent with a lowered speed.
     pub capped: u32,
@@ -322,10 +322,11 @@ mod tests {
         let start = joints_at(&tool_pose([0.45, 0.0, 0.5]));
         let mut arm = supervised(&cfg, start);
         let target = tool_pose([0.55, 0.05, 0.45]);
-        let fast = MotionLimits {
-            velocity: 0.6,
+        let limits_at = |velocity| MotionLimits {
+            velocity,
             acceleration: 1.0,
         };
+        let fast = limits_at(0.6);
         arm.move_linear(&target, fast).unwrap();
         let cap = arm.last_cap().unwrap();
         assert_eq!(cap.rule, Some(CapRule::ReducedSpeed));
@@ -342,11 +343,22 @@ mod tests {
         arm.move_linear(&tool_pose([0.5, 0.0, 0.5]), LIMITS)
             .unwrap();
         assert_eq!(arm.last_cap().unwrap().rule, None);
+        // A joint move: 1.2 rad of J1 at 2 rad/s would take the TCP far past 250 mm/s.
+        let mut turned = arm.state().unwrap().joints;
+        turned[0] += 1.2;
+        arm.move_joints(&turned, limits_at(2.0)).unwrap();
+        let cap = arm.last_cap().unwrap();
+        assert_eq!(cap.rule, Some(CapRule::ReducedSpeed));
+        assert!(cap.allowed.velocity < 0.6, "{cap:?}");
+        assert_eq!(
+            arm.inner().sent.last(),
+            Some(&Sent::Joints(turned, cap.allowed))
+        );
         assert_eq!(
             arm.stats(),
             SupervisorStats {
-                forwarded: 2,
-                capped: 1,
+                forwarded: 3,
+                capped: 2,
                 refused: 0
             }
         );
