@@ -14,3 +14,4 @@ pub mod report;
 pub mod runner;
 pub mod sequencer;
 pub mod sim;
+pub mod supervisor;
