@@ -41,6 +41,9 @@ pub struct Config {
     pub run: RunSection,
     /// `[hardware]`: the camera, arm and tool `harvester run` drives, and the hand-eye file.
     pub hardware: Option<HardwareConfig>,
+    /// `[safety]`: the supervisor's envelope, speed caps and plausibility bounds. `harvester run`
+    /// needs it; `harvester sim` runs behind it when it is given.
+    pub safety: Option<crate::supervisor::SafetyConfig>,
     pub camera: CameraConfig,
     pub sequence: SequenceConfig,
     pub crops: BTreeMap<String, CropConfig>,
@@ -319,6 +322,9 @@ impl Config {
     /// overrides.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let crop = self.crop()?;
+        if let Some(s) = &self.safety {
+            s.validate(&self.source)?;
+        }
         if self.sim.targets == 0 {
             return Err(self.invalid("sim.targets", self.sim.targets, "must be at least 1"));
         }

@@ -14,9 +14,10 @@ use crate::config::{
 };
 use crate::finder::Finder;
 use crate::planner::HandEye;
-use crate::report::{ArmLinkReport, Breakdown, RunReport, RunRow};
+use crate::report::{ArmLinkReport, Breakdown, RunReport, RunRow, SupervisorReport};
 use crate::runner::{self, Hardware, Interrupts, RunError, RunOptions, Split, TargetFinder};
 use crate::sequencer::Outcome;
+use crate::supervisor::SupervisedArm;
 use drivers::arm::ArmModel;
 use drivers::arm::link::LinkConfig;
 use drivers::arm::serial::SerialArm;
@@ -77,6 +78,8 @@ pub struct FieldRun {
 #[derive(Clone, Debug, Default)]
 pub struct FieldOptions {
     pub crop: Option<String>,
+    /// ISO 10218-1's reduced speed (250 mm/s at the TCP) whatever `[safety]` says.
+    pub reduced_speed: bool,
 }
 
 /// A probe or no tool at all (`tool = { kind = "none" }`): touching is the action, so each action
@@ -196,7 +199,23 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
     let ArmHardware::Serial { port, baud, model } = &hw.arm;
     let model = ArmModel::load(model).map_err(|e| FieldError::File(e.to_string()))?;
     let hand_eye = hand_eye(cfg, &hw.hand_eye)?;
-    let ctx = runner::context(cfg, &crop_cfg, &model, hand_eye)?;
+    let mut safety_cfg = cfg.clone();
+    if opts.reduced_speed
+        && let Some(s) = safety_cfg.safety.as_mut()
+    {
+        s.reduced_speed = true;
+    }
+    let supervisor = crate::sim::supervisor(&safety_cfg, &model)?;
+    supervisor
+        .check_hand_eye(&hand_eye, &hw.hand_eye.display().to_string())
+        .map_err(|e| FieldError::File(e.to_string()))?;
+    let ctx = runner::context(
+        cfg,
+        &crop_cfg,
+        &model,
+        hand_eye,
+        Some(std::sync::Arc::new(supervisor.clone())),
+    )?;
     let mut finder = Finder::new(&cfg.detect, crop).map_err(FieldError::File)?;
 
     let mut camera = open_camera(cfg, hw)?;
@@ -214,8 +233,10 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
         baud: *baud,
         ..LinkConfig::default()
     };
-    let mut arm = SerialArm::connect(&port_name, model, link)
+    let serial = SerialArm::connect(&port_name, model, link)
         .map_err(|e| invalid(cfg, "hardware.arm.port", &port_name, e.to_string()))?;
+    let mut serial_tool = serial.tool_handle();
+    let mut arm = SupervisedArm::new(serial, supervisor);
     let clock = SystemClock::default();
     let period = cfg.sequence.control_period_s;
     runner::bring_up(&mut arm, &clock, period)?;
@@ -231,17 +252,14 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
     let started = clock.now();
     let rect = &rectification;
     let outcome = match hw.tool {
-        ToolHardware::Serial => {
-            let mut tool = arm.tool_handle();
-            runner::run(
-                &ctx,
-                hardware(&mut arm, &mut tool, &mut camera, rect),
-                &mut finder,
-                &clock,
-                &run_opts,
-                &mut (),
-            )?
-        }
+        ToolHardware::Serial => runner::run(
+            &ctx,
+            hardware(&mut arm, &mut serial_tool, &mut camera, rect),
+            &mut finder,
+            &clock,
+            &run_opts,
+            &mut (),
+        )?,
         ToolHardware::None => runner::run(
             &ctx,
             hardware(&mut arm, &mut NoTool(None), &mut camera, rect),
@@ -251,9 +269,10 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
             &mut (),
         )?,
     };
-    let link = arm.stats();
+    let link = arm.inner().stats();
+    let refusals = arm.stats();
     let seconds = clock.now() - started;
-    let report = report(
+    let mut report = report(
         crop,
         cfg,
         &outcome,
@@ -267,6 +286,12 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
             crc_rejected: link.crc_rejected,
         },
     );
+    report.supervisor = SupervisorReport {
+        forwarded: refusals.forwarded,
+        capped: refusals.capped,
+        refused: refusals.refused,
+        reduced_speed: opts.reduced_speed || cfg.safety.as_ref().is_some_and(|s| s.reduced_speed),
+    };
     Ok(FieldRun {
         report,
         signal: INTERRUPTS.signal(),
@@ -274,11 +299,11 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
 }
 
 fn hardware<'a, T>(
-    arm: &'a mut SerialArm,
+    arm: &'a mut SupervisedArm<SerialArm>,
     tool: &'a mut T,
     camera: &'a mut GigeStereo,
     rectification: &'a Rectification,
-) -> Hardware<'a, SerialArm, T, GigeStereo> {
+) -> Hardware<'a, SupervisedArm<SerialArm>, T, GigeStereo> {
     Hardware {
         arm,
         tool,
@@ -343,6 +368,7 @@ fn report(
         .to_string(),
         ended: run.ended.clone(),
         arm_link,
+        supervisor: SupervisorReport::default(),
         per_target,
     }
 }

@@ -49,6 +49,8 @@ pub struct Planner {
     /// Unit approach direction, base frame.
     pub approach: Vector3<f64>,
     pub order: Order,
+    /// The safety supervisor's plausibility check of each target, where one runs.
+    pub supervisor: Option<std::sync::Arc<crate::supervisor::Supervisor>>,
 }
 
 /// Samples for checking the straight approach line (one every ~2 mm of an 80 mm standoff).
@@ -99,8 +101,18 @@ impl Planner {
         let mut planned = Vec::new();
         let mut skipped = Vec::new();
         for (i, m) in measurements.iter().enumerate() {
-            let measured = to_base.apply(&Point::<Camera>::from_point(m.centre));
-            match self.approach_for(&measured, from) {
+            let in_camera = Point::<Camera>::from_point(m.centre);
+            let measured = to_base.apply(&in_camera);
+            let approach =
+                self.approach_for(&measured, from)
+                    .and_then(|a| match &self.supervisor {
+                        Some(s) => s
+                            .check_target(&in_camera, &a.0, &a.1)
+                            .map(|()| a)
+                            .map_err(|why| format!("safety supervisor: {why}")),
+                        None => Ok(a),
+                    });
+            match approach {
                 Ok((target_pose, pre_pose, q_pre)) => planned.push(PlannedTarget {
                     measurement: i,
                     measured,
@@ -186,6 +198,7 @@ mod tests {
             standoff: 0.08,
             approach: Vector3::x(),
             order,
+            supervisor: None,
         }
     }
 

@@ -141,7 +141,20 @@ pub struct RunReport {
     /// How the run ended: `done` or `safe stop: <reason>`.
     pub ended: String,
     pub arm_link: ArmLinkReport,
+    pub supervisor: SupervisorReport,
     pub per_target: Vec<RunRow>,
+}
+
+/// What the safety supervisor did with the moves of a run.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct SupervisorReport {
+    /// Moves sent on to the arm.
+    pub forwarded: u32,
+    /// Of those, sent with a lowered speed.
+    pub capped: u32,
+    /// Moves refused before anything was sent.
+    pub refused: u32,
+    pub reduced_speed: bool,
 }
 
 /// Seconds spent taking pairs, localising, moving and acting.

@@ -30,8 +30,9 @@ const HOMING_LIMIT_S: f64 = 30.0;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
-    #[error("{what} pose {pose_mm:?} mm is not reachable: {why}")]
+    #[error("{file}: field `{what}` = {pose_mm:?}: the pose is not reachable: {why}")]
     Pose {
+        file: String,
         what: &'static str,
         pose_mm: [f64; 3],
         why: String,
@@ -186,6 +187,7 @@ pub fn context(
     crop: &CropConfig,
     model: &ArmModel,
     hand_eye: crate::planner::HandEye,
+    supervisor: Option<std::sync::Arc<crate::supervisor::Supervisor>>,
 ) -> Result<Context, RunError> {
     let seq = &cfg.sequence;
     let planner = Planner {
@@ -194,11 +196,30 @@ pub fn context(
         standoff: seq.standoff_mm * 1e-3,
         approach: Vector3::from(seq.approach_direction).normalize(),
         order: crop.order,
+        supervisor,
     };
     let scan_pose = tcp_pose(&planner, seq.scan_tcp_mm);
-    let scan_joints = solve(model, &scan_pose, &model.home, "scan", seq.scan_tcp_mm)?;
+    let solve = |pose: &Isometry3<f64>, from: &Joints, what, mm| {
+        model.inverse(pose, from).map_err(|e| RunError::Pose {
+            file: cfg.source.clone(),
+            what,
+            pose_mm: mm,
+            why: e.to_string(),
+        })
+    };
+    let scan_joints = solve(
+        &scan_pose,
+        &model.home,
+        "sequence.scan_tcp_mm",
+        seq.scan_tcp_mm,
+    )?;
     let place_pose = tcp_pose(&planner, seq.place_tcp_mm);
-    let place_joints = solve(model, &place_pose, &scan_joints, "place", seq.place_tcp_mm)?;
+    let place_joints = solve(
+        &place_pose,
+        &scan_joints,
+        "sequence.place_tcp_mm",
+        seq.place_tcp_mm,
+    )?;
     Ok(Context {
         planner,
         scan_joints,
@@ -217,20 +238,6 @@ pub fn context(
 
 fn tcp_pose(planner: &Planner, mm: [f64; 3]) -> Isometry3<f64> {
     planner.tool_pose_at(&(Vector3::from(mm) * 1e-3))
-}
-
-fn solve(
-    model: &ArmModel,
-    pose: &Isometry3<f64>,
-    from: &Joints,
-    what: &'static str,
-    mm: [f64; 3],
-) -> Result<Joints, RunError> {
-    model.inverse(pose, from).map_err(|e| RunError::Pose {
-        what,
-        pose_mm: mm,
-        why: e.to_string(),
-    })
 }
 
 /// Enables the drives and homes the arm, letting time pass by `period_s` until it reports homed.
@@ -565,7 +572,7 @@ mod tests {
         let model = ArmModel::default_700mm();
         let mount = Transform::from_isometry(cfg.camera.true_mount.isometry());
         let crop = *cfg.crop_config(Crop::Tomato).unwrap();
-        let ctx = context(&cfg, &crop, &model, HandEye::EyeInHand(mount)).unwrap();
+        let ctx = context(&cfg, &crop, &model, HandEye::EyeInHand(mount), None).unwrap();
         (ctx, model)
     }
 

@@ -482,6 +482,7 @@ mod tests {
             standoff: 0.08,
             approach: Vector3::x(),
             order: Order::TopDown,
+            supervisor: None,
         };
         let scan = planner.tool_pose_at(&Vector3::new(0.3, 0.0, 0.56));
         let scan_joints = model.inverse(&scan, &model.home).unwrap();

@@ -20,6 +20,7 @@ use crate::planner::HandEye;
 use crate::report::{ArmLinkReport, Report, TargetRow};
 use crate::runner::{self, Attempt, Hardware, Observer, RunError, RunOptions, TargetFinder};
 use crate::sequencer::Outcome;
+use crate::supervisor::{SupervisedArm, Supervisor};
 use drivers::arm::ArmModel;
 use drivers::arm::link::{LinkConfig, LinkStats};
 use drivers::arm::serial::SerialArm;
@@ -74,6 +75,23 @@ impl Observer for TakenLog {
     }
 }
 
+/// The safety supervisor of `[safety]`: every motion of the run passes it.
+pub fn supervisor(
+    cfg: &Config,
+    model: &ArmModel,
+) -> Result<Supervisor, crate::config::ConfigError> {
+    let safety = cfg
+        .safety
+        .as_ref()
+        .ok_or_else(|| crate::config::ConfigError::Invalid {
+            file: cfg.source.clone(),
+            field: "safety".into(),
+            value: "missing".into(),
+            why: "every motion passes the safety supervisor: give its [safety] limits".into(),
+        })?;
+    Supervisor::new(safety, &cfg.source, model.clone(), cfg.camera.mount)
+}
+
 /// Runs a simulated harvest as configured.
 pub fn run(cfg: &Config) -> Result<Report, SimError> {
     let wall = Instant::now();
@@ -96,7 +114,14 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
             HandEye::EyeToHand(Transform::from_isometry(believed)),
         ),
     };
-    let ctx = runner::context(cfg, &crop_cfg, &model, hand_eye)?;
+    let supervisor = supervisor(cfg, &model)?;
+    let ctx = runner::context(
+        cfg,
+        &crop_cfg,
+        &model,
+        hand_eye,
+        Some(std::sync::Arc::new(supervisor.clone())),
+    )?;
 
     let mut row = RowConfig::new(crop, cfg.sim.targets, cfg.sim.seed);
     row.light = match cfg.sim.light {
@@ -132,9 +157,10 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
     )
     .map_err(|e| SimError::Arm(format!("{e:#}")))?;
     let path = controller.path().display().to_string();
-    let mut arm = SerialArm::connect(&path, model.clone(), LinkConfig::default())
+    let arm = SerialArm::connect(&path, model.clone(), LinkConfig::default())
         .map_err(|e| SimError::Arm(format!("{path}: {e}")))?;
     let mut tool = arm.tool_handle();
+    let mut arm = SupervisedArm::new(arm, supervisor);
     let clock = rig.clock.clone();
     runner::bring_up(&mut arm, &clock, seq.control_period_s)?;
 
@@ -162,7 +188,7 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         &opts,
         &mut taken,
     )?;
-    let link = arm.stats();
+    let link = arm.inner().stats();
     drop(tool);
     drop(arm);
     controller

@@ -13,6 +13,9 @@ pub struct RunArgs {
     /// tomato | sugarcane | goji | camellia (default: the config's [run] crop).
     #[arg(long)]
     pub crop: Option<String>,
+    /// ISO 10218-1's reduced speed: 250 mm/s at the TCP (a person may be near).
+    #[arg(long)]
+    pub reduced_speed: bool,
     /// Write the JSON report here.
     #[arg(long)]
     pub report: Option<PathBuf>,
@@ -24,7 +27,11 @@ pub struct RunArgs {
 /// The exit status: 0, or 128 + the signal that stopped the run (130 for SIGINT, 143 for SIGTERM).
 pub fn run(args: RunArgs) -> anyhow::Result<u8> {
     let cfg = Config::load(&args.config)?;
-    let run = field::run(&cfg, &FieldOptions { crop: args.crop })?;
+    let opts = FieldOptions {
+        crop: args.crop,
+        reduced_speed: args.reduced_speed,
+    };
+    let run = field::run(&cfg, &opts)?;
     let report = run.report;
     let json = serde_json::to_string_pretty(&report)?;
     if let Some(path) = &args.report {

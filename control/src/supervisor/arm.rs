@@ -92,6 +92,25 @@ impl<A: Arm> Arm for SupervisedArm<A> {
         self.arm.state()
     }
 
+    fn sample(&mut self) -> Result<ArmState, ArmError> {
+        self.arm.sample()
+    }
+
+    fn enable(&mut self) -> Result<(), ArmError> {
+        self.arm.enable()
+    }
+
+    /// Homing is a joint move to the model's home, and its whole path is checked like any other's
+    /// before the controller is asked to home.
+    fn home(&mut self) -> Result<(), ArmError> {
+        let from = self.arm.sample()?.joints;
+        let home = self.arm.model().home;
+        if let Err(v) = self.supervisor.envelope().check_joint_move(&from, &home) {
+            return Err(self.refuse(v.code(), format!("homing: {v}")));
+        }
+        self.arm.home()
+    }
+
     fn move_joints(&mut self, target: &Joints, limits: MotionLimits) -> Result<(), ArmError> {
         if !limits.is_valid() {
             return Err(self.refuse(
@@ -99,7 +118,8 @@ impl<A: Arm> Arm for SupervisedArm<A> {
                 format!("rule `finite`: limits {limits:?} must be finite and positive"),
             ));
         }
-        let from = self.arm.state()?.joints;
+        // The start from a sample taken now: where the arm is, not where the stream last said it was.
+        let from = self.arm.sample()?.joints;
         let path = match self.supervisor.envelope().check_joint_move(&from, target) {
             Ok(p) => p,
             Err(v) => return Err(self.refuse(v.code(), v.to_string())),
@@ -121,7 +141,7 @@ impl<A: Arm> Arm for SupervisedArm<A> {
                 format!("rule `finite`: limits {limits:?} must be finite and positive"),
             ));
         }
-        let from = self.arm.state()?.joints;
+        let from = self.arm.sample()?.joints;
         if let Err(v) = self.supervisor.envelope().check_linear_move(&from, target) {
             return Err(self.refuse(v.code(), v.to_string()));
         }
@@ -140,7 +160,7 @@ impl<A: Arm> Arm for SupervisedArm<A> {
     }
 
     fn reset(&mut self) -> Result<(), ArmError> {
-        if self.arm.state()?.estop {
+        if self.arm.sample()?.estop {
             return Err(self.refuse(
                 RejectCode::EStopLatched,
                 "rule `e-stop`: the e-stop is latched; release it at the machine and reset it with \
@@ -168,6 +188,7 @@ mod tests {
         Stop,
         ProtectiveStop,
         Reset,
+        Home,
     }
 
     /// The mock arm, recording every command it receives, with an e-stop that can be latched.
@@ -198,6 +219,16 @@ mod tests {
             let mut s = self.mock.state()?;
             s.estop = self.estop;
             Ok(s)
+        }
+        fn sample(&mut self) -> Result<ArmState, ArmError> {
+            self.state()
+        }
+        fn enable(&mut self) -> Result<(), ArmError> {
+            self.mock.enable()
+        }
+        fn home(&mut self) -> Result<(), ArmError> {
+            self.sent.push(Sent::Home);
+            self.mock.home()
         }
         fn move_joints(&mut self, target: &Joints, limits: MotionLimits) -> Result<(), ArmError> {
             self.sent.push(Sent::Joints(*target, limits));

@@ -84,6 +84,7 @@ mod tests {
             standoff: 0.08,
             approach: Vector3::x(),
             order: Order::TopDown,
+            supervisor: None,
         };
         let scan = model
             .inverse(&tool_pose([0.3, 0.0, 0.56]), &model.home)
