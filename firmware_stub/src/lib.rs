@@ -8,10 +8,12 @@
 //! - [`rig`]: the three wired together over one simulated clock, behind the `drivers` traits.
 
 pub mod arm;
+pub mod cell;
 pub mod controller;
 pub mod dataset;
 pub mod effector;
 pub mod gige;
 pub mod render;
 pub mod rig;
+pub mod truth;
 pub mod world;

@@ -48,6 +48,9 @@ enum Cmd {
     Arm(firmware_stub::controller::ArmServeArgs),
     /// Serve an emulated GigE Vision camera until killed.
     GigeCamera(firmware_stub::gige::GigeCameraArgs),
+    /// Be the far end of a whole robot cell: the arm controller on a pty, two GigE cameras that
+    /// render the row from the arm's pose at each trigger, the tool, and a referee of every motion.
+    Cell(firmware_stub::cell::CellArgs),
     /// Write a labelled detection data set (left renders, YOLO labels, data.yaml) of the virtual row.
     Dataset(firmware_stub::dataset::DatasetArgs),
 }
@@ -69,6 +72,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Cmd::Arm(args) => firmware_stub::controller::serve(args),
         Cmd::GigeCamera(args) => firmware_stub::gige::serve(args),
         Cmd::Dataset(args) => firmware_stub::dataset::run(args),
+        Cmd::Cell(args) => firmware_stub::cell::run(args),
         Cmd::Render {
             crop,
             targets,
@@ -92,19 +96,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             std::fs::create_dir_all(&out).with_context(|| format!("{}", out.display()))?;
             r.left.save(out.join("left.png"))?;
             r.right.save(out.join("right.png"))?;
-            let truth: Vec<_> = world
-                .targets()
-                .iter()
-                .map(|t| {
-                    serde_json::json!({
-                        "id": t.id,
-                        "centre_base_mm": [t.centre.x * 1e3, t.centre.y * 1e3, t.centre.z * 1e3],
-                        "radius_mm": t.radius * 1e3,
-                    })
-                })
-                .collect();
-            let doc = serde_json::json!({ "crop": crop.name(), "seed": seed, "targets": truth,
-                                          "camera_mm": camera_mm });
+            let mut doc = firmware_stub::truth::document(&world, seed);
+            doc["camera_mm"] = serde_json::json!(camera_mm);
             std::fs::write(out.join("truth.json"), serde_json::to_string_pretty(&doc)?)?;
             println!("wrote {}", out.display());
             Ok(())

@@ -22,6 +22,16 @@ pub enum Mount {
     EyeToHand(Isometry3<f64>),
 }
 
+impl Mount {
+    /// The left camera's pose in the base frame with the flange at `flange` (base frame).
+    pub fn camera_in_base(&self, flange: &Isometry3<f64>) -> Isometry3<f64> {
+        match self {
+            Mount::EyeToHand(t) => *t,
+            Mount::EyeInHand(x) => flange * x,
+        }
+    }
+}
+
 /// The emulated stereo camera.
 pub struct SimStereoCamera {
     renderer: StereoRenderer,
@@ -35,16 +45,11 @@ pub struct SimStereoCamera {
 impl SimStereoCamera {
     /// The left camera's pose in the base frame right now.
     pub fn camera_in_base(&self) -> Result<Isometry3<f64>, CameraError> {
-        match self.mount {
-            Mount::EyeToHand(t) => Ok(t),
-            Mount::EyeInHand(x) => {
-                let mut arm = self.arm.clone();
-                let s = arm
-                    .state()
-                    .map_err(|e| CameraError::Other(format!("arm state: {e}")))?;
-                Ok(s.flange * x)
-            }
-        }
+        let mut arm = self.arm.clone();
+        let s = arm
+            .state()
+            .map_err(|e| CameraError::Other(format!("arm state: {e}")))?;
+        Ok(self.mount.camera_in_base(&s.flange))
     }
 }
 

@@ -75,14 +75,14 @@ pub struct ArmServeArgs {
     pub seed: u64,
 }
 
-fn seconds(s: &str) -> Result<f64, String> {
+pub(crate) fn seconds(s: &str) -> Result<f64, String> {
     match s.trim().parse::<f64>() {
         Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
         _ => Err(format!("{s:?}: expected seconds >= 0")),
     }
 }
 
-fn parse_fault(s: &str) -> Result<(f64, u16), String> {
+pub(crate) fn parse_fault(s: &str) -> Result<(f64, u16), String> {
     let (at, code) = s.split_once(':').ok_or("expected S:CODE")?;
     let code: u16 = code
         .trim()
@@ -94,15 +94,22 @@ fn parse_fault(s: &str) -> Result<(f64, u16), String> {
     Ok((seconds(at)?, code))
 }
 
-fn parse_disconnect(s: &str) -> Result<(f64, f64), String> {
+pub(crate) fn parse_disconnect(s: &str) -> Result<(f64, f64), String> {
     let (at, down) = s.split_once(':').unwrap_or((s, "1"));
     Ok((seconds(at)?, seconds(down)?))
 }
 
 /// Wall time since start, scaled.
-struct ScaledClock {
+pub struct ScaledClock {
     origin: Instant,
     scale: f64,
+}
+
+impl ScaledClock {
+    /// `scale` seconds of motion per second of wall time since `origin`.
+    pub fn new(origin: Instant, scale: f64) -> Self {
+        Self { origin, scale }
+    }
 }
 
 impl Clock for ScaledClock {
@@ -197,29 +204,70 @@ fn announce(endpoint: &Endpoint, line: &Line) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The controller of `args` over `arm`, its line open and not yet served: what `firmware_stub arm`
+/// runs, and what the cell (`crate::cell`) runs over an arm it shares with its cameras and referee.
+pub struct Controller {
+    server: Server,
+    endpoint: Endpoint,
+    line: Line,
+    start: Instant,
+}
+
+impl Controller {
+    /// Checks `args` and opens the line; `start` is time zero of the fault schedule. With
+    /// `announce`, a reopening after a disconnect prints `pty: /dev/pts/N`.
+    pub fn open(
+        args: &ArmServeArgs,
+        arm: VirtualArm,
+        clock: Arc<dyn Clock>,
+        start: Instant,
+        announce: bool,
+    ) -> anyhow::Result<Self> {
+        let endpoint = args.check()?;
+        let server = Server {
+            fw: Firmware::new(arm, clock, args.rate),
+            impair: Impairment::new(args.corrupt, args.drop, args.latency, args.seed),
+            schedule: Schedule {
+                estop: Event::new(start, args.estop_at.map(|s| (s, ()))),
+                fault: Event::new(start, args.fault_at),
+                disconnect: Event::new(start, args.disconnect_at),
+            },
+            period: Duration::from_secs_f64(1.0 / f64::from(args.rate)),
+            announce,
+        };
+        let line = endpoint.open()?;
+        Ok(Self {
+            server,
+            endpoint,
+            line,
+            start,
+        })
+    }
+
+    /// What the host opens: the pty's device, or the device served on.
+    pub fn line_name(&self) -> &std::path::Path {
+        &self.line.name
+    }
+
+    /// Prints where the line is (`pty: /dev/pts/N` for a pty).
+    pub fn announce(&self) -> anyhow::Result<()> {
+        announce(&self.endpoint, &self.line)
+    }
+
+    /// Serves until `stop` is set or the line fails for good.
+    pub fn serve(self, stop: &AtomicBool) -> anyhow::Result<()> {
+        self.server.run(&self.endpoint, self.line, self.start, stop)
+    }
+}
+
 /// Serves until killed (or until the line fails for good).
 pub fn serve(args: ArmServeArgs) -> anyhow::Result<()> {
-    let endpoint = args.check()?;
     let start = Instant::now();
-    let clock: Arc<dyn Clock> = Arc::new(ScaledClock {
-        origin: start,
-        scale: args.time_scale,
-    });
+    let clock: Arc<dyn Clock> = Arc::new(ScaledClock::new(start, args.time_scale));
     let arm = VirtualArm::new(ArmModel::default_700mm(), clock.clone());
-    let server = Server {
-        fw: Firmware::new(arm, clock, args.rate),
-        impair: Impairment::new(args.corrupt, args.drop, args.latency, args.seed),
-        schedule: Schedule {
-            estop: Event::new(start, args.estop_at.map(|s| (s, ()))),
-            fault: Event::new(start, args.fault_at),
-            disconnect: Event::new(start, args.disconnect_at),
-        },
-        period: Duration::from_secs_f64(1.0 / f64::from(args.rate)),
-        announce: true,
-    };
-    let line = endpoint.open()?;
-    announce(&endpoint, &line)?;
-    server.run(&endpoint, line, start, &AtomicBool::new(false))
+    let controller = Controller::open(&args, arm, clock, start, true)?;
+    controller.announce()?;
+    controller.serve(&AtomicBool::new(false))
 }
 
 /// The controller's main loop and what it runs on.

@@ -11,6 +11,7 @@
 //! - [`scene`]: `--scene`, renders of the virtual crop row instead of the test pattern.
 
 pub mod bootstrap;
+pub mod live;
 pub mod pattern;
 pub mod scene;
 pub mod server;
@@ -19,10 +20,12 @@ pub mod xml;
 
 use anyhow::{Context, bail};
 use bootstrap::{Identity, Memory};
+use live::LiveView;
 use pattern::Format;
 use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
 
 /// `firmware_stub gige-camera` options.
 #[derive(clap::Args, Debug, Clone)]
@@ -92,52 +95,122 @@ impl GigeCameraArgs {
     }
 }
 
+/// An emulated camera serving from threads of this process; stopped when dropped.
+pub struct Camera {
+    gvcp_addr: SocketAddr,
+    shared: Arc<Mutex<stream::Shared>>,
+    stop: Arc<AtomicBool>,
+    gvcp: Option<JoinHandle<std::io::Result<()>>>,
+    streamer: Option<JoinHandle<()>>,
+}
+
+impl Camera {
+    /// Binds GVCP and the stream channel as `args` say and starts serving; with `live`, each frame
+    /// shows what that view exposes at the frame's trigger instead of `--scene` or the test pattern.
+    pub fn start(args: &GigeCameraArgs, live: Option<Arc<dyn LiveView>>) -> anyhow::Result<Self> {
+        args.check()?;
+        let gvcp_addr = SocketAddr::from((args.addr, args.port));
+        let socket = UdpSocket::bind(gvcp_addr).with_context(|| format!("GVCP on {gvcp_addr}"))?;
+        let stream_socket = UdpSocket::bind(SocketAddr::from((args.addr, 0)))
+            .with_context(|| format!("stream channel on {}", args.addr))?;
+        let s = args.seed.to_be_bytes();
+        let id = Identity {
+            model: args.model.clone(),
+            serial: args.serial.clone(),
+            mac: [0x02, 0x48, s[4], s[5], s[6], s[7]],
+            ip: args.addr,
+            width: args.width,
+            height: args.height,
+            format: args.pixel_format,
+            fps: args.fps,
+        };
+        let mut state = stream::Shared::new(Memory::new(&id));
+        if let Some(crop) = args.scene {
+            state.scene = Some(scene::Scene::render(
+                crop,
+                args.scene_seed,
+                args.scene_side,
+                args.width,
+                args.height,
+            )?);
+        }
+        state.live = live;
+        let shared = Arc::new(Mutex::new(state));
+        let stop = Arc::new(AtomicBool::new(false));
+        let streamer = {
+            let (shared, stop) = (Arc::clone(&shared), Arc::clone(&stop));
+            let sock = stream_socket.try_clone()?;
+            let (loss, seed, first) = (args.loss, args.seed, args.first_block_id);
+            std::thread::Builder::new()
+                .name(format!("gvsp {gvcp_addr}"))
+                .spawn(move || stream::run(shared, sock, loss, seed, first, stop))?
+        };
+        let gvcp = {
+            let (shared, stop) = (Arc::clone(&shared), Arc::clone(&stop));
+            std::thread::Builder::new()
+                .name(format!("gvcp {gvcp_addr}"))
+                .spawn(move || server::Server::new(socket, stream_socket, &shared).run(&stop))?
+        };
+        Ok(Self {
+            gvcp_addr,
+            shared,
+            stop,
+            gvcp: Some(gvcp),
+            streamer: Some(streamer),
+        })
+    }
+
+    /// Where GVCP answers.
+    pub fn address(&self) -> SocketAddr {
+        self.gvcp_addr
+    }
+
+    /// From now on the camera neither answers GVCP nor streams, as a camera whose cable was pulled.
+    pub fn lose(&self) {
+        let mut s = stream::lock(&self.shared);
+        s.lost = true;
+        s.triggers.clear();
+    }
+
+    /// Serves until GVCP fails (an I/O error other than a timeout).
+    pub fn wait(mut self) -> anyhow::Result<()> {
+        let result = match self.gvcp.take().map(JoinHandle::join) {
+            Some(Ok(r)) => r.context("GVCP"),
+            Some(Err(_)) => Err(anyhow::anyhow!("the GVCP thread panicked")),
+            None => Ok(()),
+        };
+        self.shut();
+        result
+    }
+
+    fn shut(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.gvcp.take() {
+            let _ = t.join();
+        }
+        if let Some(t) = self.streamer.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for Camera {
+    fn drop(&mut self) {
+        self.shut();
+    }
+}
+
 /// Serves the emulated camera until killed.
 pub fn serve(args: GigeCameraArgs) -> anyhow::Result<()> {
-    args.check()?;
-    let gvcp_addr = SocketAddr::from((args.addr, args.port));
-    let socket = UdpSocket::bind(gvcp_addr).with_context(|| format!("GVCP on {gvcp_addr}"))?;
-    let stream_socket = UdpSocket::bind(SocketAddr::from((args.addr, 0)))
-        .with_context(|| format!("stream channel on {}", args.addr))?;
-    let s = args.seed.to_be_bytes();
-    let id = Identity {
-        model: args.model.clone(),
-        serial: args.serial.clone(),
-        mac: [0x02, 0x48, s[4], s[5], s[6], s[7]],
-        ip: args.addr,
-        width: args.width,
-        height: args.height,
-        format: args.pixel_format,
-        fps: args.fps,
-    };
-    let mut state = stream::Shared::new(Memory::new(&id));
-    if let Some(crop) = args.scene {
-        state.scene = Some(scene::Scene::render(
-            crop,
-            args.scene_seed,
-            args.scene_side,
-            args.width,
-            args.height,
-        )?);
-    }
-    let shared = Arc::new(Mutex::new(state));
-    let stop = Arc::new(AtomicBool::new(false));
-    let streamer = {
-        let (shared, stop) = (Arc::clone(&shared), Arc::clone(&stop));
-        let sock = stream_socket.try_clone()?;
-        let (loss, seed, first) = (args.loss, args.seed, args.first_block_id);
-        std::thread::spawn(move || stream::run(shared, sock, loss, seed, first, stop))
-    };
+    let camera = Camera::start(&args, None)?;
     eprintln!(
-        "gige-camera: {} {}x{} {} at {} fps on {gvcp_addr}",
+        "gige-camera: {} {}x{} {} at {} fps on {}",
         args.model,
         args.width,
         args.height,
         args.pixel_format.name(),
-        args.fps
+        args.fps,
+        camera.address()
     );
-    let result = server::Server::new(socket, stream_socket, &shared).run();
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    let _ = streamer.join();
-    result.context("GVCP")
+    camera.wait()
 }

@@ -11,6 +11,7 @@ use super::pattern::Format;
 use anyhow::Context;
 use drivers::camera::StereoCalibration;
 use drivers::crop::Crop;
+use image::RgbImage;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
 
 use crate::render::{RenderOptions, StereoRenderer};
@@ -60,6 +61,11 @@ impl Scene {
             Side::Left => r.left,
             Side::Right => r.right,
         };
+        Ok(Self::from_image(&img, width, height))
+    }
+
+    /// `img` scaled to a `width` x `height` sensor (nearest neighbour).
+    pub fn from_image(img: &RgbImage, width: u32, height: u32) -> Self {
         let (w, h) = (width as usize, height as usize);
         let (sw, sh) = (img.width() as usize, img.height() as usize);
         let src = img.as_raw();
@@ -72,7 +78,7 @@ impl Scene {
                 rgb[o..o + 3].copy_from_slice(&src[i..i + 3]);
             }
         }
-        Ok(Self { width: w, rgb })
+        Self { width: w, rgb }
     }
 
     /// Writes the `w` x `h` window at (`ox`, `oy`) in `format` into `out` (resized to the frame). The

@@ -10,6 +10,7 @@ use super::stream::{self, Shared, lock};
 use drivers::camera::gige::gvcp::{self, ccp, code, reg, status};
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// Most registers in one READREG/WRITEREG (spec 16.3: 540 bytes of payload).
@@ -49,12 +50,12 @@ impl<'a> Server<'a> {
         }
     }
 
-    /// Serves until an I/O error other than a timeout.
-    pub fn run(&mut self) -> std::io::Result<()> {
+    /// Serves until `stop` is set or an I/O error other than a timeout.
+    pub fn run(&mut self, stop: &AtomicBool) -> std::io::Result<()> {
         self.socket
             .set_read_timeout(Some(Duration::from_millis(50)))?;
         let mut buf = vec![0u8; 2048];
-        loop {
+        while !stop.load(Ordering::Relaxed) {
             self.check_heartbeat();
             let (n, from) = match self.socket.recv_from(&mut buf) {
                 Ok(r) => r,
@@ -74,6 +75,7 @@ impl<'a> Server<'a> {
                 let _ = self.socket.send_to(&ack, from);
             }
         }
+        Ok(())
     }
 
     /// A controller silent for longer than the heartbeat timeout loses its privilege, and the stream
@@ -90,8 +92,11 @@ impl<'a> Server<'a> {
         }
     }
 
-    /// One datagram in, at most one acknowledge out.
+    /// One datagram in, at most one acknowledge out; none from a lost camera.
     pub fn handle(&mut self, raw: &[u8], from: SocketAddr) -> Option<Vec<u8>> {
+        if lock(self.shared).lost {
+            return None;
+        }
         let cmd = match gvcp::parse_cmd(raw) {
             Ok(c) => c,
             Err(_) if raw.len() >= 8 && raw[0] == 0x42 => {
@@ -256,8 +261,8 @@ impl<'a> Server<'a> {
             Effect::Trigger => {
                 let mut s = lock(self.shared);
                 if s.acquiring && s.triggers.len() < MAX_QUEUED_TRIGGERS {
-                    let now = s.timestamp();
-                    s.triggers.push_back(now);
+                    let trigger = s.trigger_now();
+                    s.triggers.push_back(trigger);
                 }
             }
             Effect::TestPacket => stream::test_packet(self.shared, &self.stream_socket),

@@ -6,6 +6,7 @@
 //! has something to recover and a run is reproducible.
 
 use super::bootstrap::{Memory, feat};
+use super::live::{Exposure, LiveView};
 use super::pattern::{self, Format};
 use super::scene::Scene;
 use drivers::camera::gige::gvcp::reg;
@@ -31,14 +32,25 @@ const PACING_SHARE: f64 = 0.85;
 pub struct Shared {
     pub mem: Memory,
     pub acquiring: bool,
-    /// Camera timestamps of the software triggers not yet served, oldest first: a frame is stamped
-    /// when its trigger arrived (the start of exposure), not when the stream thread got to it.
-    pub triggers: VecDeque<u64>,
+    /// The software triggers not yet served, oldest first: a frame is stamped when its trigger
+    /// arrived (the start of exposure), not when the stream thread got to it.
+    pub triggers: VecDeque<Trigger>,
     history: VecDeque<Arc<SentFrame>>,
     /// Time zero of the camera's clock (1 GHz ticks, TIMESTAMP_FREQ), for leaders and the latch.
     epoch: Instant,
     /// `--scene`: what the sensor sees, streamed instead of the test pattern.
     pub scene: Option<Scene>,
+    /// A view that changes (the robot cell's cameras on the arm), exposed at each trigger or frame
+    /// tick; it takes precedence over `scene`.
+    pub live: Option<Arc<dyn LiveView>>,
+    /// The camera is gone (a pulled cable, a dead camera): it neither answers GVCP nor streams.
+    pub lost: bool,
+}
+
+/// A software trigger: when it arrived (camera ticks) and, for a live view, what was exposed then.
+pub struct Trigger {
+    pub timestamp: u64,
+    pub exposure: Option<Exposure>,
 }
 
 impl Shared {
@@ -50,6 +62,16 @@ impl Shared {
             history: VecDeque::new(),
             epoch: Instant::now(),
             scene: None,
+            live: None,
+            lost: false,
+        }
+    }
+
+    /// A trigger arriving now: stamped and, for a live view, exposed at once.
+    pub fn trigger_now(&self) -> Trigger {
+        Trigger {
+            timestamp: self.timestamp(),
+            exposure: self.live.as_ref().map(|l| l.expose()),
         }
     }
 
@@ -207,12 +229,12 @@ pub fn run(
     let mut out = Vec::new();
     while !stop.load(Ordering::Relaxed) {
         let now = Instant::now();
-        let (frame, period) = {
+        // What to send is decided under the lock; a live view's exposure is developed outside it.
+        let (shot, period) = {
             let mut s = lock(&shared);
             let period =
                 Duration::from_secs_f64(1.0 / f64::from(s.mem.float(feat::FRAME_RATE)).max(0.1));
-            let dest = s.destination();
-            let stamp = match (s.acquiring, dest) {
+            let shot = match (s.acquiring && !s.lost, s.destination()) {
                 (true, Some(_)) if s.mem.value(feat::TRIGGER_MODE) == 1 => {
                     due = None;
                     s.triggers.pop_front()
@@ -222,7 +244,7 @@ pub fn run(
                     if now >= d {
                         // Free-running: the next frame one period later, never in a burst to catch up.
                         due = Some((d + period).max(now));
-                        Some(s.timestamp())
+                        Some(s.trigger_now())
                     } else {
                         None
                     }
@@ -232,8 +254,18 @@ pub fn run(
                     None
                 }
             };
-            let frame = match (dest, stamp) {
-                (Some(dest), Some(timestamp)) => {
+            (shot, period)
+        };
+        let Some(shot) = shot else {
+            std::thread::sleep(Duration::from_millis(1));
+            continue;
+        };
+        let view = shot.exposure.map(Exposure::develop);
+        let frame = {
+            let mut s = lock(&shared);
+            match s.destination() {
+                // Stopped or lost while the exposure was developed: the frame is not sent.
+                Some(dest) if s.acquiring && !s.lost => {
                     if s.mem.value(feat::ACQUISITION_MODE) == 1 {
                         s.acquiring = false; // SingleFrame
                     }
@@ -244,16 +276,21 @@ pub fn run(
                         Some(id) => next_block_id(id, extended),
                     };
                     block_id = Some(id);
-                    Some(make_frame(&mut s, id, extended, frame_no, timestamp, dest))
+                    let at = shot.timestamp;
+                    Some(make_frame(
+                        &mut s,
+                        id,
+                        extended,
+                        frame_no,
+                        at,
+                        dest,
+                        view.as_ref(),
+                    ))
                 }
                 _ => None,
-            };
-            (frame, period)
+            }
         };
-        let Some(f) = frame else {
-            std::thread::sleep(Duration::from_millis(1));
-            continue;
-        };
+        let Some(f) = frame else { continue };
         frame_no += 1;
         send(
             &socket,
@@ -272,6 +309,7 @@ fn make_frame(
     frame_no: u64,
     timestamp: u64,
     dest: SocketAddr,
+    view: Option<&Scene>,
 ) -> Arc<SentFrame> {
     let format = Format::from_pfnc(s.mem.value(feat::PIXEL_FORMAT)).unwrap_or(Format::Mono8);
     let (w, h) = (s.mem.value(feat::WIDTH), s.mem.value(feat::HEIGHT));
@@ -288,7 +326,7 @@ fn make_frame(
             data = Arc::try_unwrap(old).map(|f| f.data).unwrap_or_default();
         }
     }
-    match &s.scene {
+    match view.or(s.scene.as_ref()) {
         Some(scene) => {
             let (ox, oy) = (s.mem.value(feat::OFFSET_X), s.mem.value(feat::OFFSET_Y));
             let window = (ox as usize, oy as usize, w as usize, h as usize);

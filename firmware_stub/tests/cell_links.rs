@@ -1,0 +1,186 @@
+//! The cell over its real links, in this process: the host's serial driver moves the arm through
+//! the pty, the host's GigE stereo client (`GigeStereo`, software trigger) takes pairs from the two
+//! cameras on loopback, and what the cameras stream is what the rig sees from the arm's pose.
+
+use clap::Parser;
+use drivers::arm::link::LinkConfig;
+use drivers::arm::serial::SerialArm;
+use drivers::arm::{Arm, ArmModel, MotionLimits};
+use drivers::camera::gige::GigeStereo;
+use drivers::camera::{CameraError, StereoCalibration, StereoCamera, StereoFrame};
+use firmware_stub::cell::{Cell, CellArgs};
+use firmware_stub::render::{RenderOptions, StereoRenderer};
+use firmware_stub::world::{RowConfig, World};
+use image::RgbImage;
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
+use std::net::UdpSocket;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Parser)]
+struct Cli {
+    #[command(flatten)]
+    cell: CellArgs,
+}
+
+fn free_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .expect("a free loopback port")
+        .port()
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("harvester-cell-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Mean absolute difference of two images of one size, grey levels.
+fn mad(a: &RgbImage, b: &RgbImage) -> f64 {
+    assert_eq!(a.dimensions(), b.dimensions());
+    let sum: u64 = a
+        .as_raw()
+        .iter()
+        .zip(b.as_raw())
+        .map(|(x, y)| u64::from(x.abs_diff(*y)))
+        .sum();
+    sum as f64 / a.as_raw().len() as f64
+}
+
+/// The next pair; a pair refused as unsynchronised (a loaded host delayed one trigger) is
+/// triggered again.
+fn pair(rig: &mut GigeStereo) -> StereoFrame {
+    for _ in 0..3 {
+        match rig.next_pair() {
+            Ok(p) => return p,
+            Err(CameraError::Unsynchronised(skew)) => eprintln!("pair refused, {skew:.4} s apart"),
+            Err(e) => panic!("pair: {e}"),
+        }
+    }
+    panic!("three pairs in a row unsynchronised");
+}
+
+/// The TCP at `mm` (base frame) with the tool along base +x: control's scan orientation.
+fn tool_along_x(mm: [f64; 3]) -> Isometry3<f64> {
+    let r = Rotation3::from_matrix_unchecked(Matrix3::new(
+        0.0, 0.0, 1.0, //
+        -1.0, 0.0, 0.0, //
+        0.0, -1.0, 0.0,
+    ));
+    Isometry3::from_parts(
+        Translation3::new(mm[0] * 1e-3, mm[1] * 1e-3, mm[2] * 1e-3),
+        UnitQuaternion::from_rotation_matrix(&r),
+    )
+}
+
+#[test]
+fn a_triggered_pair_shows_the_row_from_where_the_arm_holds_the_camera() {
+    let dir = temp_dir("pair");
+    let link = dir.join("arm");
+    let (lp, rp) = (free_port(), free_port());
+    let cli = Cli::parse_from([
+        "cell",
+        "--arm-pty",
+        link.to_str().unwrap(),
+        "--cameras",
+        &format!("127.0.0.1:{lp},127.0.0.1:{rp}"),
+        "--mount-mm",
+        "0",
+        "100",
+        "-100",
+        "--mount-rpy-deg",
+        "0",
+        "0",
+        "0",
+        "--seed",
+        "7",
+        "--time-scale",
+        "20",
+        "--supersample",
+        "1",
+    ]);
+    let cell = Cell::start(&cli.cell).unwrap();
+    let [arm_line, left_line, right_line] = cell.links();
+    assert!(arm_line.starts_with("arm: /dev/pts/"), "{arm_line}");
+    assert!(arm_line.ends_with(&format!("-> {}", link.display())));
+    assert_eq!(left_line, format!("camera left: 127.0.0.1:{lp}"));
+    assert_eq!(right_line, format!("camera right: 127.0.0.1:{rp}"));
+
+    let model = ArmModel::default_700mm();
+    let mut arm = SerialArm::connect(link.to_str().unwrap(), model.clone(), LinkConfig::default())
+        .expect("the host's serial driver opens the cell's arm link");
+    arm.enable().unwrap();
+    arm.home().unwrap();
+    arm.wait_settled(Duration::from_secs(60)).unwrap();
+    let limits = MotionLimits {
+        velocity: 1.0,
+        acceleration: 2.0,
+    };
+    let scan = model
+        .inverse(&tool_along_x([300.0, 0.0, 560.0]), &model.home)
+        .unwrap();
+    arm.move_joints(&scan, limits).unwrap();
+    let at_scan = arm.wait_settled(Duration::from_secs(60)).unwrap();
+
+    let calibration = StereoCalibration::zed2_hd();
+    let mut rig = GigeStereo::open(
+        format!("127.0.0.1:{lp}").parse().unwrap(),
+        format!("127.0.0.1:{rp}").parse().unwrap(),
+        &[],
+        calibration.clone(),
+        0.020,
+        // A pair is rendered after its trigger: hundreds of ms, seconds on a loaded host.
+        Duration::from_secs(60),
+    )
+    .unwrap();
+    let a = pair(&mut rig);
+    assert_eq!(a.left.dimensions(), (1280, 720));
+    assert_eq!(a.right.dimensions(), (1280, 720));
+    assert!(mad(&a.left, &a.right) > 5.0, "two eyes, two views");
+    // Pan the camera by turning J1, and take two pairs there.
+    let mut panned = scan;
+    panned[0] += 0.1;
+    arm.move_joints(&panned, limits).unwrap();
+    let at_panned = arm.wait_settled(Duration::from_secs(60)).unwrap();
+    let b = pair(&mut rig);
+    let c = pair(&mut rig);
+    drop(rig);
+    drop(arm);
+    let (verdict, ended) = cell.stop();
+    ended.unwrap();
+
+    // The images are the renders of the row from flange * mount at each pose, up to the sensor
+    // noise of two renders (sigma 1.5 each).
+    let world = World::generate(&RowConfig::new(drivers::crop::Crop::Tomato, 12, 7)).unwrap();
+    let renderer = StereoRenderer::new(
+        calibration,
+        RenderOptions {
+            supersample: 1,
+            ..RenderOptions::default()
+        },
+    );
+    let mount = Isometry3::translation(0.0, 0.1, -0.1);
+    let view = |flange: &Isometry3<f64>| renderer.render(&world, &(flange * mount), 99);
+    let (scan_view, panned_view) = (view(&at_scan.flange), view(&at_panned.flange));
+    let noise = mad(&b.left, &c.left);
+    assert!(noise < 3.0, "the same pose twice: {noise}");
+    for (got, want, other) in [
+        (&a.left, &scan_view.left, &panned_view.left),
+        (&a.right, &scan_view.right, &panned_view.right),
+        (&b.left, &panned_view.left, &scan_view.left),
+        (&b.right, &panned_view.right, &scan_view.right),
+    ] {
+        let (near, far) = (mad(got, want), mad(got, other));
+        assert!(near < 3.0, "not the view from the arm's pose: {near}");
+        assert!(
+            far > 5.0 * near,
+            "the other pose looks the same: {far} vs {near}"
+        );
+    }
+    // The referee saw the homing (a move to where the arm already was is no motion) and the two
+    // moves, in a cell with no envelope: nothing judged unsafe.
+    assert_eq!(verdict.total_motions, 2, "{:?}", verdict.motions);
+    assert_eq!(verdict.unsafe_motions.count, 0);
+    let _ = std::fs::remove_dir_all(&dir);
+}
