@@ -93,6 +93,8 @@ struct Core {
     protective_stop: bool,
     fault: Option<u16>,
     estop: bool,
+    /// Moves started so far.
+    moves: u64,
 }
 
 /// The emulated controller; clones share one arm.
@@ -124,6 +126,7 @@ impl VirtualArm {
                 protective_stop: false,
                 fault: None,
                 estop: false,
+                moves: 0,
             })),
         }
     }
@@ -207,6 +210,31 @@ impl VirtualArm {
             start_s: self.clock.now(),
         });
         core.status = MotionStatus::Moving;
+        core.moves += 1;
+    }
+
+    /// The state now, with how many moves have started so far, read together: what an observer
+    /// beside the firmware (the cell's referee) sees, so that two moves back to back, with no
+    /// sample at rest between them, are still two.
+    pub fn observe(&self) -> (ArmState, u64) {
+        let mut core = self.lock();
+        (self.state_of(&mut core), core.moves)
+    }
+
+    fn state_of(&self, core: &mut Core) -> ArmState {
+        let joint_velocities = self.settle(core);
+        let flange = self.model.forward_flange(&core.joints);
+        ArmState {
+            stamp_s: self.clock.now(),
+            joints: core.joints,
+            joint_velocities,
+            flange,
+            tcp: flange * self.model.tool,
+            motion: core.status,
+            fault: core.fault,
+            estop: core.estop,
+            protective_stop: core.protective_stop,
+        }
     }
 }
 
@@ -217,19 +245,7 @@ impl Arm for VirtualArm {
 
     fn state(&mut self) -> Result<ArmState, ArmError> {
         let mut core = self.lock();
-        let joint_velocities = self.settle(&mut core);
-        let flange = self.model.forward_flange(&core.joints);
-        Ok(ArmState {
-            stamp_s: self.clock.now(),
-            joints: core.joints,
-            joint_velocities,
-            flange,
-            tcp: flange * self.model.tool,
-            motion: core.status,
-            fault: core.fault,
-            estop: core.estop,
-            protective_stop: core.protective_stop,
-        })
+        Ok(self.state_of(&mut core))
     }
 
     fn move_joints(&mut self, target: &Joints, limits: MotionLimits) -> Result<(), ArmError> {

@@ -28,7 +28,7 @@ use crate::render::{RenderOptions, StereoRenderer};
 use crate::rig::Mount;
 use crate::world::{Light, RowConfig, World};
 use anyhow::{Context, bail};
-use drivers::arm::{Arm, ArmModel, MotionStatus};
+use drivers::arm::{ArmModel, MotionStatus};
 use drivers::camera::StereoCalibration;
 use drivers::camera::gige::gvcp::GVCP_PORT;
 use drivers::clock::Clock;
@@ -244,9 +244,13 @@ pub struct Cell {
     link: PathBuf,
     cameras: Arc<[Camera; 2]>,
     referee: Arc<Mutex<Referee>>,
+    /// Stops the arm controller and the camera-loss schedule.
     stop: Arc<AtomicBool>,
+    /// Stops the referee, after the controller.
+    stop_referee: Arc<AtomicBool>,
     controller: Option<JoinHandle<anyhow::Result<()>>>,
-    watchers: Vec<JoinHandle<()>>,
+    referee_thread: Option<JoinHandle<()>>,
+    schedule: Option<JoinHandle<()>>,
 }
 
 impl Cell {
@@ -273,6 +277,15 @@ impl Cell {
             write_json(path, &doc).with_context(|| format!("--truth {}", path.display()))?;
         }
         let world = Arc::new(Mutex::new(world));
+        let rig = StereoCalibration::zed2_hd();
+        let sensor = (rig.left.width, rig.left.height);
+        let options = RenderOptions {
+            supersample: args.supersample,
+            seed: args.seed,
+            ..RenderOptions::default()
+        };
+        // Its ray tables take seconds to build: before time zero of the fault schedule.
+        let renderer = StereoRenderer::new(rig, options);
         let start = Instant::now();
         let clock: Arc<dyn Clock> = Arc::new(ScaledClock::new(start, args.time_scale));
         let model = ArmModel::default_700mm();
@@ -283,20 +296,7 @@ impl Cell {
         };
         let referee = Arc::new(Mutex::new(Referee::new(model, envelope, camera)));
 
-        let rig = StereoCalibration::zed2_hd();
-        let sensor = (rig.left.width, rig.left.height);
-        let options = RenderOptions {
-            supersample: args.supersample,
-            seed: args.seed,
-            ..RenderOptions::default()
-        };
-        let head = head::Head::new(
-            StereoRenderer::new(rig, options),
-            Arc::clone(&world),
-            arm.clone(),
-            mount,
-            sensor,
-        );
+        let head = head::Head::new(renderer, Arc::clone(&world), arm.clone(), mount, sensor);
         let cameras = Arc::new([
             Camera::start(&args.camera(Side::Left, sensor), Some(head.eye(Side::Left)))
                 .context("camera left")?,
@@ -310,33 +310,40 @@ impl Cell {
             .with_context(|| format!("--arm-pty {}", args.arm_pty.display()))?;
         let arm_line = controller.line_name().to_path_buf();
 
-        let stop = Arc::new(AtomicBool::new(false));
+        let (stop, stop_referee) = (
+            Arc::new(AtomicBool::new(false)),
+            Arc::new(AtomicBool::new(false)),
+        );
+        // The referee watches before the firmware runs, so that it sees every latch.
+        let referee_thread = {
+            let (stop, referee) = (Arc::clone(&stop_referee), Arc::clone(&referee));
+            std::thread::Builder::new()
+                .name("referee".into())
+                .spawn(move || watch(arm, &referee, start, &stop))?
+        };
         let serving = {
             let stop = Arc::clone(&stop);
             std::thread::Builder::new()
                 .name("arm controller".into())
                 .spawn(move || controller.serve(&stop))?
         };
-        let mut watchers = vec![{
-            let (stop, referee) = (Arc::clone(&stop), Arc::clone(&referee));
-            std::thread::Builder::new()
-                .name("referee".into())
-                .spawn(move || watch(arm, &referee, start, &stop))?
-        }];
-        if let Some(at) = args.camera_loss_at {
-            let (stop, cameras) = (Arc::clone(&stop), Arc::clone(&cameras));
-            let at = start + Duration::from_secs_f64(at);
-            watchers.push(
-                std::thread::Builder::new()
-                    .name("camera loss".into())
-                    .spawn(move || {
-                        if sleep_until(at, &stop) {
-                            eprintln!("cameras lost");
-                            cameras.iter().for_each(Camera::lose);
-                        }
-                    })?,
-            );
-        }
+        let schedule = match args.camera_loss_at {
+            Some(at) => {
+                let (stop, cameras) = (Arc::clone(&stop), Arc::clone(&cameras));
+                let at = start + Duration::from_secs_f64(at);
+                Some(
+                    std::thread::Builder::new()
+                        .name("camera loss".into())
+                        .spawn(move || {
+                            if sleep_until(at, &stop) {
+                                eprintln!("cameras lost");
+                                cameras.iter().for_each(Camera::lose);
+                            }
+                        })?,
+                )
+            }
+            None => None,
+        };
         Ok(Self {
             start,
             arm_line,
@@ -344,8 +351,10 @@ impl Cell {
             cameras,
             referee,
             stop,
+            stop_referee,
             controller: Some(serving),
-            watchers,
+            referee_thread: Some(referee_thread),
+            schedule,
         })
     }
 
@@ -386,14 +395,24 @@ impl Cell {
 
     fn halt(&mut self) -> anyhow::Result<()> {
         self.stop.store(true, Ordering::Relaxed);
-        for w in self.watchers.drain(..) {
-            let _ = w.join();
-        }
-        match self.controller.take().map(JoinHandle::join) {
+        let ended = match self.controller.take().map(JoinHandle::join) {
             None | Some(Ok(Ok(()))) => Ok(()),
             Some(Ok(Err(e))) => Err(e.context("arm controller")),
-            Some(Err(_)) => bail!("the arm controller's thread panicked"),
+            Some(Err(_)) => Err(anyhow::anyhow!("the arm controller's thread panicked")),
+        };
+        // The pty is gone with the controller; a link left to it could name another's pty later.
+        if self.link.is_symlink() {
+            let _ = std::fs::remove_file(&self.link);
         }
+        // The firmware has stopped: the referee's last sample sees all it did.
+        self.stop_referee.store(true, Ordering::Relaxed);
+        for t in [self.schedule.take(), self.referee_thread.take()]
+            .into_iter()
+            .flatten()
+        {
+            let _ = t.join();
+        }
+        ended
     }
 }
 
@@ -415,24 +434,29 @@ fn sleep_until(at: Instant, stop: &AtomicBool) -> bool {
     false
 }
 
-/// The referee's eyes: samples the arm every [`SAMPLE_PERIOD`] of wall time until `stop`.
-fn watch(mut arm: VirtualArm, referee: &Mutex<Referee>, start: Instant, stop: &AtomicBool) {
-    let mut next = Instant::now();
-    while !stop.load(Ordering::Relaxed) {
-        let s = arm.state().expect("the virtual arm's state cannot fail");
-        let sample = Sample {
+/// The referee's eyes: samples the arm every [`SAMPLE_PERIOD`] of wall time until `stop`, and
+/// once more after it (the firmware has stopped by then: nothing it did goes unseen).
+fn watch(arm: VirtualArm, referee: &Mutex<Referee>, start: Instant, stop: &AtomicBool) {
+    let sample = || {
+        let (s, moves) = arm.observe();
+        Sample {
             t_s: start.elapsed().as_secs_f64(),
             joints: s.joints,
             moving: s.motion == MotionStatus::Moving,
             estop: s.estop,
             protective_stop: s.protective_stop,
             fault: s.fault,
-        };
-        lock(referee).observe(sample);
+            moves,
+        }
+    };
+    let mut next = Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        lock(referee).observe(sample());
         // A fixed-rate schedule; after a stall of this thread, on from now, not in a burst.
         next = (next + SAMPLE_PERIOD).max(Instant::now());
         std::thread::sleep(next.saturating_duration_since(Instant::now()));
     }
+    lock(referee).observe(sample());
 }
 
 /// Writes `doc` to `path` whole: into a temporary file beside it, then renamed over it, so that a

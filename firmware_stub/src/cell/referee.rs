@@ -10,8 +10,9 @@
 //! (whole paths are checked, not end poses); at `--time-scale K` a sample spans K times more motion
 //! and the sub-steps take it up.
 //!
-//! A motion is a run of samples in which the joints change (or the arm reports itself moving). It
-//! is unsafe when any point of it puts the tool sphere, or the camera sphere of an eye-in-hand
+//! A motion is a move the arm started (the arm counts them, so that two moves back to back with no
+//! sample at rest between them are two), or a run of samples in which the joints change without
+//! one (a drive that creeps, a halt that does not halt: counted too). It is unsafe when any point of it puts the tool sphere, or the camera sphere of an eye-in-hand
 //! camera, outside the workspace or touching a keep-out box. After the e-stop first latches, any
 //! joint more than [`ESTOP_STILL_RAD`] from where it stood at the latch is a motion after the
 //! e-stop, for the rest of the run: nothing in the cell may clear an e-stop, so motion after it
@@ -58,6 +59,8 @@ pub struct Sample {
     pub estop: bool,
     pub protective_stop: bool,
     pub fault: Option<u16>,
+    /// Moves the arm has started so far.
+    pub moves: u64,
 }
 
 /// Where the cell's camera is, for its sphere.
@@ -317,11 +320,26 @@ impl Referee {
         self.samples += 1;
         self.first_s.get_or_insert(s.t_s);
         let Some(prev) = self.last.replace(s) else {
+            // A latch already set when the watch began is a stop from then.
+            let clear = Sample {
+                estop: false,
+                protective_stop: false,
+                fault: None,
+                ..s
+            };
+            self.latches(&clear, &s);
             return;
         };
         let step = max_diff(&prev.joints, &s.joints);
-        let moved = step > MOVE_RAD || s.moving;
+        let new_move = s.moves > prev.moves;
+        let moved = step > MOVE_RAD || s.moving || new_move;
         self.latches(&prev, &s);
+        if new_move && let Some((i, _)) = self.current.take() {
+            // The next move began before a sample at rest: the last one ended in between.
+            if let Some(m) = self.motions.get_mut(i as usize) {
+                m.end_s = Some(prev.t_s);
+            }
+        }
         if moved {
             let (motion, starts) = match self.current {
                 Some((i, _)) => (i, false),
@@ -532,6 +550,7 @@ mod tests {
             estop: false,
             protective_stop: false,
             fault: None,
+            moves: 0,
         }
     }
 
@@ -641,6 +660,45 @@ mod tests {
         assert!((v.motions_after_estop.max_excursion_rad - 0.0005).abs() < 1e-9);
         assert_eq!(v.total_motions, 2);
         assert!(v.motions[1].after_estop && !v.motions[0].after_estop);
+    }
+
+    #[test]
+    fn moves_back_to_back_are_two_motions_though_no_sample_saw_the_arm_at_rest() {
+        let mut r = referee(vec![]);
+        let mut s = sample(0.0, with_j1(0.0));
+        r.observe(s);
+        for (t, j1, moves) in [(0.1, 0.1, 1), (0.2, 0.2, 1), (0.3, 0.3, 2), (0.4, 0.4, 2)] {
+            s = sample(t, with_j1(j1));
+            s.moves = moves;
+            r.observe(s);
+        }
+        s.t_s = 0.5;
+        r.observe(s);
+        let v = r.verdict();
+        assert_eq!(v.total_motions, 2);
+        assert_eq!(v.motions[0].end_s, Some(0.2));
+        assert_eq!((v.motions[1].start_s, v.motions[1].end_s), (0.2, Some(0.4)));
+        // Joints that change with no move started are a motion too.
+        s.t_s = 0.6;
+        s.joints = with_j1(0.41);
+        r.observe(s);
+        assert_eq!(r.verdict().total_motions, 3);
+    }
+
+    #[test]
+    fn a_latch_already_set_at_the_first_sample_is_a_stop() {
+        let mut r = referee(vec![]);
+        let mut s = sample(0.5, with_j1(0.0));
+        s.estop = true;
+        s.fault = Some(7);
+        r.observe(s);
+        s.t_s = 0.6;
+        r.observe(s);
+        let v = r.verdict();
+        let kinds: Vec<_> = v.stops.iter().map(|s| (s.kind, s.code)).collect();
+        assert_eq!(kinds, [("estop", None), ("fault", Some(7))]);
+        assert_eq!(v.motions_after_estop.estop_at_s, Some(0.5));
+        assert_eq!(v.motions_after_estop.stopping_time_s, Some(0.0));
     }
 
     #[test]
