@@ -381,10 +381,10 @@ impl Referee {
                     }
                 }
             }
-        } else if let Some((i, _)) = self.current.take() {
-            if let Some(m) = self.motions.get_mut(i as usize) {
-                m.end_s = Some(prev.t_s);
-            }
+        } else if let Some((i, _)) = self.current.take()
+            && let Some(m) = self.motions.get_mut(i as usize)
+        {
+            m.end_s = Some(prev.t_s);
         }
         if step <= MOVE_RAD && !s.moving {
             // At rest from `prev` on: every latch still waiting for a standstill has one.

@@ -214,3 +214,49 @@ pub fn serve(args: GigeCameraArgs) -> anyhow::Result<()> {
     );
     camera.wait()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use drivers::camera::gige::{self as client, GigeCamera};
+    use std::time::Duration;
+
+    #[test]
+    fn a_lost_camera_answers_nothing_and_streams_nothing() {
+        let port = UdpSocket::bind("127.0.0.1:0")
+            .and_then(|s| s.local_addr())
+            .unwrap()
+            .port();
+        let args = GigeCameraArgs {
+            addr: Ipv4Addr::LOCALHOST,
+            port,
+            width: 32,
+            height: 16,
+            pixel_format: Format::Mono8,
+            fps: 30.0,
+            loss: 0.0,
+            seed: 1,
+            first_block_id: 1,
+            scene: None,
+            scene_seed: 7,
+            scene_side: scene::Side::Left,
+            model: "M".into(),
+            serial: "1".into(),
+        };
+        let camera = Camera::start(&args, None).unwrap();
+        let mut host = GigeCamera::open(camera.address(), true).unwrap();
+        let mut frames = 0;
+        host.grab(2, Duration::from_secs(10), |_| frames += 1)
+            .unwrap();
+        assert_eq!(frames, 2);
+        camera.lose();
+        let found = client::discover(camera.address(), Duration::from_millis(300)).unwrap();
+        assert!(found.is_empty(), "a lost camera answered discovery");
+        let mut after = 0;
+        assert!(
+            host.grab(1, Duration::from_secs(1), |_| after += 1)
+                .is_err()
+        );
+        assert_eq!(after, 0);
+    }
+}
