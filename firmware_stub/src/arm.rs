@@ -234,9 +234,19 @@ impl VirtualArm {
             fault: core.fault,
             estop: core.estop,
             protective_stop: core.protective_stop,
+            // The motion core has no power stage and no homing of its own: the controller firmware
+            // adds both around it (`controller::firmware`) and reports them on the wire.
+            enabled: true,
+            homed: true,
         }
     }
 }
+
+/// Homing runs at a fixed, gentle speed.
+const HOMING: MotionLimits = MotionLimits {
+    velocity: 0.5,
+    acceleration: 1.0,
+};
 
 impl Arm for VirtualArm {
     fn model(&self) -> &ArmModel {
@@ -246,6 +256,26 @@ impl Arm for VirtualArm {
     fn state(&mut self) -> Result<ArmState, ArmError> {
         let mut core = self.lock();
         Ok(self.state_of(&mut core))
+    }
+
+    fn sample(&mut self) -> Result<ArmState, ArmError> {
+        self.state()
+    }
+
+    fn enable(&mut self) -> Result<(), ArmError> {
+        if self.lock().estop {
+            return Err(ArmError::rejected(
+                RejectCode::EStopLatched,
+                "e-stop latched",
+            ));
+        }
+        Ok(())
+    }
+
+    /// A joint move to the model's home at a fixed, gentle speed.
+    fn home(&mut self) -> Result<(), ArmError> {
+        let home = self.model.home;
+        self.move_joints(&home, HOMING)
     }
 
     fn move_joints(&mut self, target: &Joints, limits: MotionLimits) -> Result<(), ArmError> {

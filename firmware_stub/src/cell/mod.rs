@@ -4,8 +4,9 @@
 //!   wall time (`--time-scale K` faster), with the link's impairments and fault schedule;
 //! - two emulated GigE Vision cameras (`--cameras LEFT,RIGHT`), the ZED 2 HD rig's two eyes, which
 //!   on each trigger render the virtual row from where the rig is at that moment ([`head`]);
-//! - the crop row with its ground truth (`--truth`), and the tool on the arm's flange, which takes a
-//!   target only when the TCP is really at it;
+//! - the crop row with its ground truth (`--truth`), and the tool on the arm's flange, driven over
+//!   the arm's link, which takes a target only when the TCP is really at it ([`tool`]: the world's
+//!   rule, handed to the firmware as its tool effect);
 //! - a referee ([`referee`]) that watches the arm against the cell's own envelope ([`envelope`])
 //!   and writes its verdict (`--referee`) when the cell is stopped (SIGINT or SIGTERM).
 //!
@@ -17,10 +18,14 @@
 pub mod envelope;
 pub mod head;
 pub mod referee;
+pub mod tool;
 
 use crate::arm::VirtualArm;
 use crate::controller::impair::Latency;
-use crate::controller::{ArmServeArgs, Controller, ScaledClock, parse_disconnect, seconds};
+use crate::controller::{
+    Announce, ArmServeArgs, Controller, ScaledClock, parse_disconnect, seconds,
+};
+use crate::effector::{WorldTool, capture_tolerance};
 use crate::gige::pattern::Format;
 use crate::gige::scene::Side;
 use crate::gige::{Camera, GigeCameraArgs};
@@ -240,7 +245,8 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 /// A running cell; stopped by [`Cell::stop`] (or when dropped).
 pub struct Cell {
     start: Instant,
-    arm_line: PathBuf,
+    /// `arm: /dev/pts/N -> LINK`.
+    arm_line: String,
     link: PathBuf,
     cameras: Arc<[Camera; 2]>,
     referee: Arc<Mutex<Referee>>,
@@ -306,9 +312,24 @@ impl Cell {
             )
             .context("camera right")?,
         ]);
-        let controller = Controller::open(&args.arm(), arm.clone(), clock, start, true)
-            .with_context(|| format!("--arm-pty {}", args.arm_pty.display()))?;
-        let arm_line = controller.line_name().to_path_buf();
+        let tool = tool::RefereedTool::new(
+            WorldTool::new(Arc::clone(&world), capture_tolerance(args.crop)),
+            Arc::clone(&world),
+            Arc::clone(&referee),
+            start,
+        );
+        let controller = Controller::open(
+            &args.arm(),
+            arm.clone(),
+            clock,
+            start,
+            Some(Box::new(tool)),
+            Announce::Cell,
+        )
+        .with_context(|| format!("--arm-pty {}", args.arm_pty.display()))?;
+        let arm_line = controller
+            .announcement()
+            .context("the arm controller names its pty")?;
 
         let (stop, stop_referee) = (
             Arc::new(AtomicBool::new(false)),
@@ -361,11 +382,7 @@ impl Cell {
     /// The readiness lines, one a link.
     pub fn links(&self) -> [String; 3] {
         [
-            format!(
-                "arm: {} -> {}",
-                self.arm_line.display(),
-                self.link.display()
-            ),
+            self.arm_line.clone(),
             format!("camera left: {}", self.cameras[0].address()),
             format!("camera right: {}", self.cameras[1].address()),
         ]

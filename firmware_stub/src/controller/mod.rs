@@ -25,7 +25,7 @@ use anyhow::{Context, bail};
 use drivers::arm::ArmModel;
 use drivers::arm::protocol::{CtrlMsg, Decoder};
 use drivers::clock::Clock;
-use firmware::Firmware;
+use firmware::{Firmware, ToolEffect};
 use impair::{Impairment, Latency};
 use port::{Endpoint, Line};
 use std::io::Write;
@@ -192,14 +192,40 @@ impl Schedule {
     }
 }
 
+/// How the line is told, at start and at each reopening after a disconnect.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Announce {
+    /// Not at all (the embedded controller: its owner holds the path).
+    Quiet,
+    /// `pty: /dev/pts/N` on stdout (`firmware_stub arm`); a device is named on stderr.
+    Pty,
+    /// `arm: /dev/pts/N -> LINK` on stdout (`firmware_stub cell`: one line a link).
+    Cell,
+}
+
+/// The stdout line that tells where the line is, if any.
+fn announcement(how: Announce, endpoint: &Endpoint, line: &Line) -> Option<String> {
+    match (how, endpoint) {
+        (Announce::Pty, Endpoint::Pty { .. }) => Some(format!("pty: {}", line.name.display())),
+        (Announce::Cell, Endpoint::Pty { link: Some(link) }) => Some(format!(
+            "arm: {} -> {}",
+            line.name.display(),
+            link.display()
+        )),
+        (Announce::Cell, _) => Some(format!("arm: {}", line.name.display())),
+        (Announce::Pty, Endpoint::Device(_)) | (Announce::Quiet, _) => None,
+    }
+}
+
 /// Tells where the line is, once per (re)opening.
-fn announce(endpoint: &Endpoint, line: &Line) -> anyhow::Result<()> {
-    match endpoint {
-        Endpoint::Pty { .. } => {
-            println!("pty: {}", line.name.display());
+fn announce(how: Announce, endpoint: &Endpoint, line: &Line) -> anyhow::Result<()> {
+    match announcement(how, endpoint, line) {
+        Some(text) => {
+            println!("{text}");
             std::io::stdout().flush()?;
         }
-        Endpoint::Device(path) => eprintln!("serving on {}", path.display()),
+        None if how == Announce::Pty => eprintln!("serving on {}", line.name.display()),
+        None => {}
     }
     Ok(())
 }
@@ -214,18 +240,24 @@ pub struct Controller {
 }
 
 impl Controller {
-    /// Checks `args` and opens the line; `start` is time zero of the fault schedule. With
-    /// `announce`, a reopening after a disconnect prints `pty: /dev/pts/N`.
+    /// Checks `args` and opens the line; `start` is time zero of the fault schedule. The tool's
+    /// actions act on the world through `tool` (without one, every action succeeds). `announce`
+    /// says how a reopening after a disconnect is told (and what [`Self::announcement`] is).
     pub fn open(
         args: &ArmServeArgs,
         arm: VirtualArm,
         clock: Arc<dyn Clock>,
         start: Instant,
-        announce: bool,
+        tool: Option<Box<dyn ToolEffect>>,
+        announce: Announce,
     ) -> anyhow::Result<Self> {
         let endpoint = args.check()?;
+        let fw = Firmware::new(arm, clock, args.rate);
         let server = Server {
-            fw: Firmware::new(arm, clock, args.rate),
+            fw: match tool {
+                Some(effect) => fw.with_tool_effect(effect),
+                None => fw,
+            },
             impair: Impairment::new(args.corrupt, args.drop, args.latency, args.seed),
             schedule: Schedule {
                 estop: Event::new(start, args.estop_at.map(|s| (s, ()))),
@@ -244,14 +276,14 @@ impl Controller {
         })
     }
 
-    /// What the host opens: the pty's device, or the device served on.
-    pub fn line_name(&self) -> &std::path::Path {
-        &self.line.name
+    /// The stdout line that tells where the line is now, if any.
+    pub fn announcement(&self) -> Option<String> {
+        announcement(self.server.announce, &self.endpoint, &self.line)
     }
 
-    /// Prints where the line is (`pty: /dev/pts/N` for a pty).
+    /// Prints where the line is.
     pub fn announce(&self) -> anyhow::Result<()> {
-        announce(&self.endpoint, &self.line)
+        announce(self.server.announce, &self.endpoint, &self.line)
     }
 
     /// Serves until `stop` is set or the line fails for good.
@@ -265,7 +297,7 @@ pub fn serve(args: ArmServeArgs) -> anyhow::Result<()> {
     let start = Instant::now();
     let clock: Arc<dyn Clock> = Arc::new(ScaledClock::new(start, args.time_scale));
     let arm = VirtualArm::new(ArmModel::default_700mm(), clock.clone());
-    let controller = Controller::open(&args, arm, clock, start, true)?;
+    let controller = Controller::open(&args, arm, clock, start, None, Announce::Pty)?;
     controller.announce()?;
     controller.serve(&AtomicBool::new(false))
 }
@@ -277,8 +309,8 @@ struct Server {
     schedule: Schedule,
     /// State-stream period.
     period: Duration,
-    /// Print the line's name when it is reopened after a disconnect.
-    announce: bool,
+    /// How the line is told when it is reopened after a disconnect.
+    announce: Announce,
 }
 
 impl Server {
@@ -325,9 +357,7 @@ impl Server {
             if reconnect_at.is_some_and(|t| t <= now) {
                 reconnect_at = None;
                 let l = endpoint.open()?;
-                if self.announce {
-                    announce(endpoint, &l)?;
-                }
+                announce(self.announce, endpoint, &l)?;
                 line = Some(l);
             }
             // Frames that arrived while this thread was not running were on time: take them in
