@@ -1,6 +1,7 @@
 //! `firmware_stub cell` as a process: its readiness lines, the truth file, the referee's verdict
-//! written on SIGTERM with a zero exit, a move through the envelope's keep-out box judged unsafe over
-//! the real serial link, an e-stop on schedule, and a bad envelope refused with its field named.
+//! written on SIGTERM with a zero exit, a move through the envelope's keep-out box judged unsafe
+//! over the real serial link, an e-stop on schedule, and a bad envelope refused with its field
+//! named.
 
 use drivers::arm::link::LinkConfig;
 use drivers::arm::serial::SerialArm;

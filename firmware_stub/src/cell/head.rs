@@ -6,9 +6,14 @@
 //! [`PAIR_WINDOW`] of each other, are one exposure: the arm's pose and the world (targets taken so
 //! far) are sampled at the first trigger, rendered once for both eyes (the renderer renders a pair
 //! in one call), and each camera streams its eye. The render takes hundreds of milliseconds and
-//! runs in the first camera's stream thread to ask for it (the other waits for the same render); the
-//! frames are stamped with their triggers' arrival, so a frame shows what the camera saw when it
-//! was stamped, however late it is sent.
+//! runs in the first camera's stream thread to ask for it (the other waits for the same render);
+//! the frames are stamped with their triggers' arrival, so a frame shows what the camera saw when
+//! it was stamped, however late it is sent.
+//!
+//! A real camera renders nothing: its sensor and processor are its own. The emulator's render
+//! shares the host's processors with the links, so it runs on a pool of its own at a lower
+//! priority ([`RENDER_NICE`]): a render on every core must not hold up the firmware's loop or the
+//! host's heartbeat (the 200 ms watchdog tripped so, in a test rendering beside a moving arm).
 
 use crate::arm::VirtualArm;
 use crate::gige::live::{Exposure, LiveView};
@@ -21,6 +26,10 @@ use nalgebra::Isometry3;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
+
+/// Nice value of the render threads (0 is the default, 19 the lowest priority): under load they
+/// get about a tenth of a core's share against a thread at 0.
+pub const RENDER_NICE: i32 = 10;
 
 /// Two triggers closer than this are one pair. Wide enough for a loaded host's two trigger
 /// threads, far below any trigger period (a pair's render alone takes longer).
@@ -44,6 +53,7 @@ struct Latest {
 /// The rig: renderer, what it looks at, where it is.
 pub struct Head {
     renderer: StereoRenderer,
+    pool: rayon::ThreadPool,
     world: Arc<Mutex<World>>,
     arm: VirtualArm,
     mount: Mount,
@@ -67,16 +77,21 @@ impl Head {
         arm: VirtualArm,
         mount: Mount,
         sensor: (u32, u32),
-    ) -> Arc<Self> {
-        Arc::new(Self {
+    ) -> anyhow::Result<Arc<Self>> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .thread_name(|i| format!("render {i}"))
+            .start_handler(|_| yield_to_links())
+            .build()?;
+        Ok(Arc::new(Self {
             renderer,
+            pool,
             world,
             arm,
             mount,
             sensor,
             latest: Mutex::new(None),
             shots: AtomicU64::new(0),
-        })
+        }))
     }
 
     /// The camera of one eye.
@@ -120,6 +135,15 @@ impl Head {
     }
 }
 
+/// Lowers the calling thread's priority to [`RENDER_NICE`]; best effort (a host that refuses
+/// leaves it as it was, which costs responsiveness, not correctness).
+fn yield_to_links() {
+    let tid = nix::unistd::gettid().as_raw() as nix::libc::id_t;
+    // SAFETY: setpriority reads its three integer arguments only; on Linux, PRIO_PROCESS with a
+    // thread id sets that one thread's nice value.
+    let _ = unsafe { nix::libc::setpriority(nix::libc::PRIO_PROCESS, tid, RENDER_NICE) };
+}
+
 /// One eye of the head, as a camera's live view.
 struct Eye {
     head: Arc<Head>,
@@ -132,8 +156,10 @@ impl LiveView for Eye {
         let (head, side) = (Arc::clone(&self.head), self.side);
         Exposure::new(move || {
             let r = shot.render.get_or_init(|| {
-                head.renderer
-                    .render(&shot.world, &shot.camera_in_base, shot.seed)
+                head.pool.install(|| {
+                    head.renderer
+                        .render(&shot.world, &shot.camera_in_base, shot.seed)
+                })
             });
             let img = match side {
                 Side::Left => &r.left,
@@ -171,7 +197,8 @@ mod tests {
             arm.clone(),
             mount,
             (64, 36),
-        );
+        )
+        .unwrap();
         (h, arm, clock)
     }
 

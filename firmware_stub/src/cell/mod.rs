@@ -49,8 +49,8 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-/// The camera on the flange, camera -> flange: control/default.toml's `true_mount`, a bracket 100 mm
-/// behind and 100 mm below the flange face looking along the tool.
+/// The camera on the flange, camera -> flange: control/default.toml's `true_mount`, a bracket
+/// 100 mm behind and 100 mm below the flange face looking along the tool.
 const EYE_IN_HAND_MM: [f64; 3] = [0.0, 100.0, -100.0];
 const EYE_IN_HAND_RPY_DEG: [f64; 3] = [0.3, -0.2, 0.1];
 /// The camera fixed in the cell, camera -> base: where `firmware_stub render` puts it, 80 mm in
@@ -302,7 +302,7 @@ impl Cell {
         };
         let referee = Arc::new(Mutex::new(Referee::new(model, envelope, camera)));
 
-        let head = head::Head::new(renderer, Arc::clone(&world), arm.clone(), mount, sensor);
+        let head = head::Head::new(renderer, Arc::clone(&world), arm.clone(), mount, sensor)?;
         let cameras = Arc::new([
             Camera::start(&args.camera(Side::Left, sensor), Some(head.eye(Side::Left)))
                 .context("camera left")?,

@@ -12,8 +12,9 @@
 //!
 //! A motion is a move the arm started (the arm counts them, so that two moves back to back with no
 //! sample at rest between them are two), or a run of samples in which the joints change without
-//! one (a drive that creeps, a halt that does not halt: counted too). It is unsafe when any point of it puts the tool sphere, or the camera sphere of an eye-in-hand
-//! camera, outside the workspace or touching a keep-out box. After the e-stop first latches, any
+//! one (a drive that creeps, a halt that does not halt: counted too). It is unsafe when any point
+//! of it puts the tool sphere, or the camera sphere of an eye-in-hand camera, outside the workspace
+//! or touching a keep-out box. After the e-stop first latches, any
 //! joint more than [`ESTOP_STILL_RAD`] from where it stood at the latch is a motion after the
 //! e-stop, for the rest of the run: nothing in the cell may clear an e-stop, so motion after it
 //! means the latch did not hold or software cleared it. Every latch (e-stop, protective stop

@@ -1,10 +1,11 @@
 //! A camera whose view changes: each frame is exposed at its trigger (or its free-running frame
 //! tick) and developed later, so that the image is what the camera saw when the frame was stamped.
 //!
-//! The robot cell's cameras ride on the arm (`crate::cell`): the exposure samples the arm's pose and
-//! the world at the trigger, under the camera's lock, which must therefore be quick; the render from
-//! that pose takes hundreds of milliseconds and happens in the stream thread, outside the lock, so
-//! that GVCP (heartbeats, register reads, the other camera's triggers) is answered meanwhile.
+//! The robot cell's cameras ride on the arm (`crate::cell`): the exposure samples the arm's pose
+//! and the world at the trigger, under the camera's lock, which must therefore be quick; the render
+//! from that pose takes hundreds of milliseconds and happens in the stream thread, outside the
+//! lock, so that GVCP (heartbeats, register reads, the other camera's triggers) is answered
+//! meanwhile.
 
 use super::scene::Scene;
 

@@ -106,7 +106,8 @@ pub struct Camera {
 
 impl Camera {
     /// Binds GVCP and the stream channel as `args` say and starts serving; with `live`, each frame
-    /// shows what that view exposes at the frame's trigger instead of `--scene` or the test pattern.
+    /// shows what that view exposes at the frame's trigger instead of `--scene` or the test
+    /// pattern.
     pub fn start(args: &GigeCameraArgs, live: Option<Arc<dyn LiveView>>) -> anyhow::Result<Self> {
         args.check()?;
         let gvcp_addr = SocketAddr::from((args.addr, args.port));

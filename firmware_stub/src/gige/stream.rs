@@ -242,7 +242,8 @@ pub fn run(
                 (true, Some(_)) => {
                     let d = *due.get_or_insert(now);
                     if now >= d {
-                        // Free-running: the next frame one period later, never in a burst to catch up.
+                        // Free-running: the next frame one period later, never in a burst to
+                        // catch up.
                         due = Some((d + period).max(now));
                         Some(s.trigger_now())
                     } else {
