@@ -265,3 +265,26 @@ fn a_bad_envelope_is_refused_with_its_field_and_a_nonzero_exit() {
     assert!(out.stdout.is_empty(), "no link was announced");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_missing_arm_model_file_is_refused_by_name() {
+    let dir = temp_dir("badmodel");
+    let mut args = base_args(&dir);
+    args.extend([
+        "--arm-model".into(),
+        dir.join("no-such-arm.toml").display().to_string(),
+    ]);
+    let out = Command::new(env!("CARGO_BIN_EXE_firmware_stub"))
+        .arg("cell")
+        .args(&args)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("no-such-arm.toml") && !err.contains("panicked"),
+        "{err}"
+    );
+    assert!(out.stdout.is_empty(), "no link was announced");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -13,6 +13,7 @@
 //! (come within its radius of) any keep-out box. `camera_sphere` is judged only for a camera on
 //! the arm (eye-in-hand): a camera fixed in the cell does not move with the arm.
 
+use drivers::pose::mm_to_m;
 use nalgebra::{Point3, Vector3};
 use serde::Deserialize;
 use std::path::Path;
@@ -214,8 +215,8 @@ impl Envelope {
                 ));
             }
             Ok(Aabb {
-                min: Vector3::from(min) / 1e3,
-                max: Vector3::from(max) / 1e3,
+                min: Vector3::from(min.map(mm_to_m)),
+                max: Vector3::from(max.map(mm_to_m)),
             })
         };
         let sphere = |field: &str, s: &FileSphere| {
@@ -234,8 +235,8 @@ impl Envelope {
                 ));
             }
             Ok(Sphere {
-                centre: Point3::from(Vector3::from(s.centre_mm) / 1e3),
-                radius: s.radius_mm / 1e3,
+                centre: Point3::from(s.centre_mm.map(mm_to_m)),
+                radius: mm_to_m(s.radius_mm),
             })
         };
         if raw.keep_out.len() > MAX_KEEP_OUT {

@@ -32,17 +32,18 @@ use crate::gige::{Camera, GigeCameraArgs};
 use crate::render::{RenderOptions, StereoRenderer};
 use crate::rig::Mount;
 use crate::world::{Light, RowConfig, World};
-use anyhow::{Context, bail};
+use anyhow::{Context, anyhow};
 use drivers::arm::{ArmModel, MotionStatus};
 use drivers::camera::StereoCalibration;
-use drivers::camera::gige::gvcp::GVCP_PORT;
+use drivers::camera::gige::parse_address;
 use drivers::clock::Clock;
 use drivers::crop::Crop;
+use drivers::pose::PoseMmDeg;
 use envelope::Envelope;
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use nalgebra::Isometry3;
 use referee::{Referee, SAMPLE_PERIOD, Sample, Verdict};
 use std::io::Write;
-use std::net::SocketAddrV4;
+use std::net::{SocketAddr, SocketAddrV4};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -82,6 +83,9 @@ pub struct CellArgs {
     /// The cameras are fixed in the cell, not on the flange.
     #[arg(long)]
     pub eye_to_hand: bool,
+    /// The arm's model file (drivers::arm::model_file) [default: the built-in 700 mm arm].
+    #[arg(long, value_name = "FILE")]
+    pub arm_model: Option<PathBuf>,
     /// The crop of the row: tomato, sugarcane, goji or camellia.
     #[arg(long, default_value = "tomato")]
     pub crop: Crop,
@@ -134,11 +138,9 @@ pub struct CellArgs {
 }
 
 fn parse_cameras(s: &str) -> Result<(SocketAddrV4, SocketAddrV4), String> {
-    let one = |a: &str| -> Result<SocketAddrV4, String> {
-        let a = a.trim();
-        a.parse::<SocketAddrV4>()
-            .or_else(|_| a.parse().map(|ip| SocketAddrV4::new(ip, GVCP_PORT)))
-            .map_err(|_| format!("{a:?}: expected IPV4 or IPV4:PORT"))
+    let one = |a: &str| match parse_address(a.trim())? {
+        SocketAddr::V4(v4) => Ok(v4),
+        SocketAddr::V6(v6) => Err(format!("{v6}: an IPv4 address")),
     };
     let (l, r) = s
         .split_once(',')
@@ -158,16 +160,9 @@ fn parse_light(s: &str) -> Result<Light, String> {
     }
 }
 
-/// A pose from millimetres and roll-pitch-yaw degrees (control's `PoseMmDeg` convention).
-fn pose(xyz_mm: &[f64], rpy_deg: &[f64]) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::new(xyz_mm[0] * 1e-3, xyz_mm[1] * 1e-3, xyz_mm[2] * 1e-3),
-        UnitQuaternion::from_euler_angles(
-            rpy_deg[0].to_radians(),
-            rpy_deg[1].to_radians(),
-            rpy_deg[2].to_radians(),
-        ),
-    )
+/// A pose from millimetres and roll-pitch-yaw degrees.
+fn pose(xyz_mm: [f64; 3], rpy_deg: [f64; 3]) -> Isometry3<f64> {
+    PoseMmDeg { xyz_mm, rpy_deg }.isometry()
 }
 
 impl CellArgs {
@@ -178,14 +173,16 @@ impl CellArgs {
         } else {
             (EYE_IN_HAND_MM, EYE_IN_HAND_RPY_DEG)
         };
-        let xyz = self.mount_mm.clone().unwrap_or(xyz.to_vec());
-        let rpy = self.mount_rpy_deg.clone().unwrap_or(rpy.to_vec());
-        for (name, v) in [("--mount-mm", &xyz), ("--mount-rpy-deg", &rpy)] {
-            if !v.iter().all(|x| x.is_finite()) {
-                bail!("{name} {v:?}: must be finite");
-            }
-        }
-        let p = pose(&xyz, &rpy);
+        let three = |name: &str, v: &Option<Vec<f64>>, default: [f64; 3]| match v.as_deref() {
+            None => Ok(default),
+            Some(v) => match <[f64; 3]>::try_from(v) {
+                Ok(v) if v.iter().all(|x| x.is_finite()) => Ok(v),
+                _ => Err(anyhow!("{name} {v:?}: three finite numbers")),
+            },
+        };
+        let xyz = three("--mount-mm", &self.mount_mm, xyz)?;
+        let rpy = three("--mount-rpy-deg", &self.mount_rpy_deg, rpy)?;
+        let p = pose(xyz, rpy);
         Ok(if self.eye_to_hand {
             Mount::EyeToHand(p)
         } else {
@@ -263,6 +260,10 @@ impl Cell {
     /// Builds the row, writes the truth, opens every link and starts serving them.
     pub fn start(args: &CellArgs) -> anyhow::Result<Self> {
         let mount = args.mount()?;
+        let model = match &args.arm_model {
+            Some(path) => ArmModel::load(path)?,
+            None => ArmModel::default_700mm(),
+        };
         let envelope = args
             .envelope
             .as_deref()
@@ -294,7 +295,6 @@ impl Cell {
         let renderer = StereoRenderer::new(rig, options);
         let start = Instant::now();
         let clock: Arc<dyn Clock> = Arc::new(ScaledClock::new(start, args.time_scale));
-        let model = ArmModel::default_700mm();
         let arm = VirtualArm::new(model.clone(), clock.clone());
         let camera = match mount {
             Mount::EyeInHand(x) => referee::Camera::OnFlange(x),
@@ -415,7 +415,7 @@ impl Cell {
         let ended = match self.controller.take().map(JoinHandle::join) {
             None | Some(Ok(Ok(()))) => Ok(()),
             Some(Ok(Err(e))) => Err(e.context("arm controller")),
-            Some(Err(_)) => Err(anyhow::anyhow!("the arm controller's thread panicked")),
+            Some(Err(_)) => Err(anyhow!("the arm controller's thread panicked")),
         };
         // The pty is gone with the controller; a link left to it could name another's pty later.
         if self.link.is_symlink() {
@@ -531,7 +531,7 @@ pub fn run(args: CellArgs) -> anyhow::Result<()> {
             eprintln!("{sig}: cell stopped");
             ended
         }
-        None => ended.and(Err(anyhow::anyhow!("the arm controller stopped"))),
+        None => ended.and(Err(anyhow!("the arm controller stopped"))),
     }
 }
 
@@ -542,7 +542,7 @@ mod tests {
 
     #[test]
     fn the_fixed_camera_by_default_looks_along_base_x_from_firmware_stub_renders_place() {
-        let p = pose(&EYE_TO_HAND_MM, &EYE_TO_HAND_RPY_DEG);
+        let p = pose(EYE_TO_HAND_MM, EYE_TO_HAND_RPY_DEG);
         let want = Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
         let got = p.rotation.to_rotation_matrix().into_inner();
         assert!((got - want).abs().max() < 1e-12, "{got}");
@@ -556,6 +556,6 @@ mod tests {
         assert_eq!(r.to_string(), "127.0.0.3:4000");
         assert!(parse_cameras("127.0.0.2").is_err());
         assert!(parse_cameras("127.0.0.2,127.0.0.2:3956").is_err());
-        assert!(parse_cameras("127.0.0.2,localhost").is_err());
+        assert!(parse_cameras("127.0.0.2,nowhere.invalid").is_err());
     }
 }
