@@ -180,6 +180,10 @@ mod tests {
     use nalgebra::Point3;
 
     fn head() -> (Arc<Head>, VirtualArm, SimClock) {
+        head_at(Mount::EyeInHand(Isometry3::translation(0.0, 0.1, -0.1)))
+    }
+
+    fn head_at(mount: Mount) -> (Arc<Head>, VirtualArm, SimClock) {
         let clock = SimClock::new();
         let arm = VirtualArm::new(ArmModel::default_700mm(), Arc::new(clock.clone()));
         let world = World::single_sphere(Point3::new(0.5, 0.0, 0.4), 0.04);
@@ -190,7 +194,6 @@ mod tests {
         cal.right.width = 64;
         cal.right.height = 36;
         let renderer = StereoRenderer::new(cal, RenderOptions::default());
-        let mount = Mount::EyeInHand(Isometry3::translation(0.0, 0.1, -0.1));
         let h = Head::new(
             renderer,
             Arc::new(Mutex::new(world)),
@@ -238,5 +241,23 @@ mod tests {
         assert!((after.translation.vector - before.translation.vector).norm() > 0.05);
         let want = flange * Isometry3::translation(0.0, 0.1, -0.1);
         assert!((after.translation.vector - want.translation.vector).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_camera_fixed_in_the_cell_stays_where_it_is_when_the_arm_moves() {
+        let fixed = Isometry3::translation(0.08, 0.0, 0.46);
+        let (h, mut arm, clock) = head_at(Mount::EyeToHand(fixed));
+        let mut q = arm.model().home;
+        q[0] += 0.3;
+        arm.move_joints(
+            &q,
+            drivers::arm::MotionLimits {
+                velocity: 1.0,
+                acceleration: 2.0,
+            },
+        )
+        .unwrap();
+        clock.advance(5.0);
+        assert_eq!(h.shot(Side::Left, Instant::now()).camera_in_base, fixed);
     }
 }
