@@ -11,7 +11,7 @@
 use super::firmware::{Firmware, ToolEffect};
 use super::impair::{Impairment, Latency};
 use super::port::Endpoint;
-use super::{Schedule, Server};
+use super::{Announce, Schedule, Server};
 use crate::arm::VirtualArm;
 use anyhow::Context;
 use drivers::clock::Clock;
@@ -54,7 +54,7 @@ impl EmbeddedController {
             impair: Impairment::new(0.0, 0.0, Latency::default(), 0),
             schedule: Schedule::none(Instant::now()),
             period: Duration::from_secs_f64(1.0 / f64::from(state_hz)),
-            announce: false,
+            announce: Announce::Quiet,
         };
         let flag = stop.clone();
         let thread = std::thread::Builder::new()

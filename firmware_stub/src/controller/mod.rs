@@ -25,7 +25,7 @@ use anyhow::{Context, bail};
 use drivers::arm::ArmModel;
 use drivers::arm::protocol::{CtrlMsg, Decoder};
 use drivers::clock::Clock;
-use firmware::Firmware;
+use firmware::{Firmware, ToolEffect};
 use impair::{Impairment, Latency};
 use port::{Endpoint, Line};
 use std::io::Write;
@@ -75,14 +75,14 @@ pub struct ArmServeArgs {
     pub seed: u64,
 }
 
-fn seconds(s: &str) -> Result<f64, String> {
+pub(crate) fn seconds(s: &str) -> Result<f64, String> {
     match s.trim().parse::<f64>() {
         Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
         _ => Err(format!("{s:?}: expected seconds >= 0")),
     }
 }
 
-fn parse_fault(s: &str) -> Result<(f64, u16), String> {
+pub(crate) fn parse_fault(s: &str) -> Result<(f64, u16), String> {
     let (at, code) = s.split_once(':').ok_or("expected S:CODE")?;
     let code: u16 = code
         .trim()
@@ -94,15 +94,22 @@ fn parse_fault(s: &str) -> Result<(f64, u16), String> {
     Ok((seconds(at)?, code))
 }
 
-fn parse_disconnect(s: &str) -> Result<(f64, f64), String> {
+pub(crate) fn parse_disconnect(s: &str) -> Result<(f64, f64), String> {
     let (at, down) = s.split_once(':').unwrap_or((s, "1"));
     Ok((seconds(at)?, seconds(down)?))
 }
 
 /// Wall time since start, scaled.
-struct ScaledClock {
+pub struct ScaledClock {
     origin: Instant,
     scale: f64,
+}
+
+impl ScaledClock {
+    /// `scale` seconds of motion per second of wall time since `origin`.
+    pub fn new(origin: Instant, scale: f64) -> Self {
+        Self { origin, scale }
+    }
 }
 
 impl Clock for ScaledClock {
@@ -185,41 +192,114 @@ impl Schedule {
     }
 }
 
+/// How the line is told, at start and at each reopening after a disconnect.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Announce {
+    /// Not at all (the embedded controller: its owner holds the path).
+    Quiet,
+    /// `pty: /dev/pts/N` on stdout (`firmware_stub arm`); a device is named on stderr.
+    Pty,
+    /// `arm: /dev/pts/N -> LINK` on stdout (`firmware_stub cell`: one line a link).
+    Cell,
+}
+
+/// The stdout line that tells where the line is, if any.
+fn announcement(how: Announce, endpoint: &Endpoint, line: &Line) -> Option<String> {
+    match (how, endpoint) {
+        (Announce::Pty, Endpoint::Pty { .. }) => Some(format!("pty: {}", line.name.display())),
+        (Announce::Cell, Endpoint::Pty { link: Some(link) }) => Some(format!(
+            "arm: {} -> {}",
+            line.name.display(),
+            link.display()
+        )),
+        (Announce::Cell, _) => Some(format!("arm: {}", line.name.display())),
+        (Announce::Pty, Endpoint::Device(_)) | (Announce::Quiet, _) => None,
+    }
+}
+
 /// Tells where the line is, once per (re)opening.
-fn announce(endpoint: &Endpoint, line: &Line) -> anyhow::Result<()> {
-    match endpoint {
-        Endpoint::Pty { .. } => {
-            println!("pty: {}", line.name.display());
+fn announce(how: Announce, endpoint: &Endpoint, line: &Line) -> anyhow::Result<()> {
+    match announcement(how, endpoint, line) {
+        Some(text) => {
+            println!("{text}");
             std::io::stdout().flush()?;
         }
-        Endpoint::Device(path) => eprintln!("serving on {}", path.display()),
+        None if how == Announce::Pty => eprintln!("serving on {}", line.name.display()),
+        None => {}
     }
     Ok(())
 }
 
+/// The controller of `args` over `arm`, its line open and not yet served: what `firmware_stub arm`
+/// runs, and what the cell (`crate::cell`) runs over an arm it shares with its cameras and referee.
+pub struct Controller {
+    server: Server,
+    endpoint: Endpoint,
+    line: Line,
+    start: Instant,
+}
+
+impl Controller {
+    /// Checks `args` and opens the line; `start` is time zero of the fault schedule. The tool's
+    /// actions act on the world through `tool` (without one, every action succeeds). `announce`
+    /// says how a reopening after a disconnect is told (and what [`Self::announcement`] is).
+    pub fn open(
+        args: &ArmServeArgs,
+        arm: VirtualArm,
+        clock: Arc<dyn Clock>,
+        start: Instant,
+        tool: Option<Box<dyn ToolEffect>>,
+        announce: Announce,
+    ) -> anyhow::Result<Self> {
+        let endpoint = args.check()?;
+        let fw = Firmware::new(arm, clock, args.rate);
+        let server = Server {
+            fw: match tool {
+                Some(effect) => fw.with_tool_effect(effect),
+                None => fw,
+            },
+            impair: Impairment::new(args.corrupt, args.drop, args.latency, args.seed),
+            schedule: Schedule {
+                estop: Event::new(start, args.estop_at.map(|s| (s, ()))),
+                fault: Event::new(start, args.fault_at),
+                disconnect: Event::new(start, args.disconnect_at),
+            },
+            period: Duration::from_secs_f64(1.0 / f64::from(args.rate)),
+            announce,
+        };
+        let line = endpoint.open()?;
+        Ok(Self {
+            server,
+            endpoint,
+            line,
+            start,
+        })
+    }
+
+    /// The stdout line that tells where the line is now, if any.
+    pub fn announcement(&self) -> Option<String> {
+        announcement(self.server.announce, &self.endpoint, &self.line)
+    }
+
+    /// Prints where the line is.
+    pub fn announce(&self) -> anyhow::Result<()> {
+        announce(self.server.announce, &self.endpoint, &self.line)
+    }
+
+    /// Serves until `stop` is set or the line fails for good.
+    pub fn serve(self, stop: &AtomicBool) -> anyhow::Result<()> {
+        self.server.run(&self.endpoint, self.line, self.start, stop)
+    }
+}
+
 /// Serves until killed (or until the line fails for good).
 pub fn serve(args: ArmServeArgs) -> anyhow::Result<()> {
-    let endpoint = args.check()?;
     let start = Instant::now();
-    let clock: Arc<dyn Clock> = Arc::new(ScaledClock {
-        origin: start,
-        scale: args.time_scale,
-    });
+    let clock: Arc<dyn Clock> = Arc::new(ScaledClock::new(start, args.time_scale));
     let arm = VirtualArm::new(ArmModel::default_700mm(), clock.clone());
-    let server = Server {
-        fw: Firmware::new(arm, clock, args.rate),
-        impair: Impairment::new(args.corrupt, args.drop, args.latency, args.seed),
-        schedule: Schedule {
-            estop: Event::new(start, args.estop_at.map(|s| (s, ()))),
-            fault: Event::new(start, args.fault_at),
-            disconnect: Event::new(start, args.disconnect_at),
-        },
-        period: Duration::from_secs_f64(1.0 / f64::from(args.rate)),
-        announce: true,
-    };
-    let line = endpoint.open()?;
-    announce(&endpoint, &line)?;
-    server.run(&endpoint, line, start, &AtomicBool::new(false))
+    let controller = Controller::open(&args, arm, clock, start, None, Announce::Pty)?;
+    controller.announce()?;
+    controller.serve(&AtomicBool::new(false))
 }
 
 /// The controller's main loop and what it runs on.
@@ -229,8 +309,8 @@ struct Server {
     schedule: Schedule,
     /// State-stream period.
     period: Duration,
-    /// Print the line's name when it is reopened after a disconnect.
-    announce: bool,
+    /// How the line is told when it is reopened after a disconnect.
+    announce: Announce,
 }
 
 impl Server {
@@ -277,9 +357,7 @@ impl Server {
             if reconnect_at.is_some_and(|t| t <= now) {
                 reconnect_at = None;
                 let l = endpoint.open()?;
-                if self.announce {
-                    announce(endpoint, &l)?;
-                }
+                announce(self.announce, endpoint, &l)?;
                 line = Some(l);
             }
             // Frames that arrived while this thread was not running were on time: take them in
