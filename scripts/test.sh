@@ -19,6 +19,7 @@ done
 
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --release -- -D warnings
-# The hardware-in-the-loop tests start the emulated controller as a process: build it first.
-cargo build --release -p firmware_stub --bin firmware_stub
+# The hardware-in-the-loop tests start the emulated controller, the emulated cell and `harvester run`
+# as processes: build both binaries first.
+cargo build --release -p firmware_stub --bin firmware_stub -p control --bin harvester
 cargo test --workspace --release

@@ -482,6 +482,40 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_cell_and_field_configurations_are_valid() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples");
+        for name in ["cell.toml", "field.toml"] {
+            let c = Config::load(&dir.join(name)).unwrap();
+            let hw = c.hardware.as_ref().expect("a [hardware] section");
+            assert!(
+                matches!(hw.camera, CameraHardware::GigeStereo { .. }),
+                "{name}"
+            );
+            assert_eq!(hw.tool, ToolHardware::Serial, "{name}");
+            assert!(c.safety.is_some(), "{name}");
+            assert!(c.run.crop.is_some(), "{name}");
+        }
+        let cell = Config::load(&dir.join("cell.toml")).unwrap();
+        let hw = cell.hardware.unwrap();
+        let CameraHardware::GigeStereo { calibration, .. } = &hw.camera else {
+            unreachable!()
+        };
+        let ArmHardware::Serial { model, .. } = &hw.arm;
+        for file in [calibration, model, &hw.hand_eye] {
+            assert!(file.exists(), "{} is shipped", file.display());
+        }
+        // The cell's camera file is the rig its renderer draws.
+        let cal = drivers::camera::files::load(calibration, None).unwrap();
+        let want = drivers::camera::StereoCalibration::zed2_hd();
+        assert_eq!(
+            (cal.left, cal.right, &cal.id),
+            (want.left, want.right, &want.id)
+        );
+        assert!(cal.rotation.angle_to(&want.rotation) < 1e-12);
+        assert!((cal.translation - want.translation).norm() < 1e-12);
+    }
+
+    #[test]
     fn unknown_fields_are_refused() {
         let bad = DEFAULT_TOML.replace("[sim]\n", "[sim]\nspeed = 3\n");
         assert!(Config::parse(&bad, "z.toml").is_err());

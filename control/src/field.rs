@@ -38,11 +38,11 @@ const LIMIT_S: f64 = 3600.0;
 
 #[derive(Debug, thiserror::Error)]
 pub enum FieldError {
-    #[error("{0}")]
+    #[error(transparent)]
     Config(#[from] ConfigError),
     #[error("{0}")]
     File(String),
-    #[error("{0}")]
+    #[error(transparent)]
     Run(#[from] RunError),
 }
 
@@ -218,8 +218,6 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
     )?;
     let mut finder = Finder::new(&cfg.detect, crop).map_err(FieldError::File)?;
 
-    let mut camera = open_camera(cfg, hw)?;
-    let rectification = Rectification::new(drivers::camera::StereoCamera::calibration(&camera));
     let port_name = port.display().to_string();
     if !port.exists() {
         return Err(invalid(
@@ -229,6 +227,8 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
             "no such device".into(),
         ));
     }
+    let mut camera = open_camera(cfg, hw)?;
+    let rectification = Rectification::new(drivers::camera::StereoCamera::calibration(&camera));
     let link = LinkConfig {
         baud: *baud,
         ..LinkConfig::default()

@@ -47,11 +47,11 @@ const STATE_HZ: u16 = 125;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
-    #[error("{0}")]
+    #[error(transparent)]
     Config(#[from] crate::config::ConfigError),
     #[error("virtual row: {0}")]
     World(String),
-    #[error("{0}")]
+    #[error(transparent)]
     Run(#[from] RunError),
     #[error("arm controller: {0}")]
     Arm(String),

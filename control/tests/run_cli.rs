@@ -1,0 +1,143 @@
+//! `harvester run` refuses a bad configuration before anything moves: one line naming the field or
+//! the file, exit 1. No cell runs here, so nothing could move; what is checked is that the refusal
+//! comes first and says where the fault is.
+
+mod common;
+
+use common::{fails_with, harvester};
+use std::path::{Path, PathBuf};
+
+fn examples() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("examples")
+}
+
+/// The shipped cell configuration with `edit` applied, written into a folder of its own beside a copy
+/// of the files it names (so its relative paths hold).
+fn config(name: &str, edit: impl Fn(String) -> String) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("harvester-run-cli-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for f in ["cell_camera.toml", "cell_hand_eye.json"] {
+        std::fs::copy(examples().join(f), dir.join(f)).unwrap();
+    }
+    let text = std::fs::read_to_string(examples().join("cell.toml")).unwrap();
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../drivers/models/arm_700mm.toml");
+    let onnx = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/virtual_row.onnx");
+    let text = text
+        .replace(
+            "\"../../drivers/models/arm_700mm.toml\"",
+            &format!("{:?}", model.display().to_string()),
+        )
+        .replace(
+            "\"../../models/virtual_row.onnx\"",
+            &format!("{:?}", onnx.display().to_string()),
+        )
+        .replace(
+            "/tmp/harvester-cell-arm",
+            &dir.join("no-arm").display().to_string(),
+        );
+    let file = dir.join("cell.toml");
+    std::fs::write(&file, edit(text)).unwrap();
+    file
+}
+
+fn run(cfg: &Path) -> std::process::Output {
+    harvester(&["run", "--config", cfg.to_str().unwrap()])
+}
+
+fn one_line(out: &std::process::Output) {
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+}
+
+#[test]
+fn a_missing_hardware_field_is_named() {
+    let cfg = config("no-tool", |t| {
+        t.replace("tool = { kind = \"serial\" }\n", "")
+    });
+    let out = run(&cfg);
+    fails_with(&out, &["cell.toml", "tool"]);
+    one_line(&out);
+    let cfg = config("no-hardware", |t| {
+        let a = t.find("[hardware]").unwrap();
+        let b = t.find("hand_eye = \"cell_hand_eye.json\"\n").unwrap();
+        format!(
+            "{}{}",
+            &t[..a],
+            &t[b + "hand_eye = \"cell_hand_eye.json\"\n".len()..]
+        )
+    });
+    let out = run(&cfg);
+    fails_with(&out, &["cell.toml", "field `hardware`", "missing"]);
+    one_line(&out);
+}
+
+#[test]
+fn a_port_that_does_not_exist_is_named() {
+    let cfg = config("port", |t| t);
+    let out = run(&cfg);
+    fails_with(
+        &out,
+        &["cell.toml", "hardware.arm.port", "no-arm", "no such device"],
+    );
+    one_line(&out);
+}
+
+#[test]
+fn an_arm_model_with_a_joint_limit_out_of_order_is_named_with_its_file() {
+    let dir = std::env::temp_dir().join(format!("harvester-run-cli-{}-model", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let model = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../drivers/models/arm_700mm.toml"),
+    )
+    .unwrap();
+    // The first joint's limits swapped.
+    let bad = model.replacen(
+        "min_deg = -170.0\nmax_deg = 170.0",
+        "min_deg = 170.0\nmax_deg = -170.0",
+        1,
+    );
+    assert_ne!(bad, model, "the edit applies");
+    let file = dir.join("bad_arm.toml");
+    std::fs::write(&file, bad).unwrap();
+    let path = file.display().to_string();
+    let cfg = config("model", |t| {
+        let a = t.find("model = \"/").unwrap();
+        let b = a + t[a..].find(".toml\"").unwrap() + ".toml\"".len();
+        format!("{}model = {path:?}{}", &t[..a], &t[b..])
+    });
+    let out = run(&cfg);
+    fails_with(&out, &["bad_arm.toml", "joints[0]", "170"]);
+    one_line(&out);
+}
+
+#[test]
+fn an_unreachable_scan_pose_is_named() {
+    let cfg = config("scan", |t| {
+        t.replace(
+            "scan_tcp_mm = [300.0, 0.0, 560.0]",
+            "scan_tcp_mm = [1500.0, 0.0, 560.0]",
+        )
+    });
+    let out = run(&cfg);
+    fails_with(&out, &["cell.toml", "sequence.scan_tcp_mm", "1500"]);
+    one_line(&out);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(
+        err.matches("sequence.scan_tcp_mm").count(),
+        1,
+        "said once: {err}"
+    );
+}
+
+#[test]
+fn a_hand_eye_file_far_from_the_bracket_is_refused_naming_it() {
+    let cfg = config("hand-eye", |t| t);
+    let he = cfg.parent().unwrap().join("cell_hand_eye.json");
+    let text = std::fs::read_to_string(&he).unwrap();
+    // 60 mm off in y: beyond the 10 mm bound of [safety] hand_eye.
+    std::fs::write(&he, text.replacen("0.1,", "0.16,", 1)).unwrap();
+    let out = run(&cfg);
+    fails_with(&out, &["cell_hand_eye.json"]);
+    one_line(&out);
+}

@@ -1,0 +1,426 @@
+//! `harvester run` against `firmware_stub cell`, two processes over the links a real cell has: the arm
+//! controller's serial protocol on a pty, two GigE Vision cameras on loopback. The cell's referee
+//! judges every motion against the cell's own envelope; its verdict and the harvester's report are
+//! what these tests check: every crop harvested, damaged links, an e-stop, a lost camera, a killed
+//! host, an operator's SIGINT, and a keep-out box across an approach.
+//!
+//! The cell runs motion 4x faster than real time (`--time-scale 4`) to keep the tests short; the
+//! emulated cameras ray-trace each pair, so a capture takes about a second.
+
+mod stub;
+
+use serde_json::Value;
+use std::io::{BufRead, BufReader};
+use std::net::UdpSocket;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// One cell at a time: two ray-tracing cells and two harvesters on a 2-core machine starve each
+/// other's heartbeats (a real controller has a processor of its own).
+static ONE_CELL: Mutex<()> = Mutex::new(());
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn harvester_binary() -> PathBuf {
+    let bin = stub::binary().with_file_name("harvester");
+    assert!(
+        bin.exists(),
+        "{} not found: build it with `cargo build --release -p control` (scripts/test.sh does)",
+        bin.display()
+    );
+    bin
+}
+
+fn free_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .expect("a free loopback port")
+        .port()
+}
+
+fn signal(child: &Child, sig: i32) {
+    // SAFETY: kill(2) on our own child's pid.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, sig) }, 0);
+}
+
+/// A running cell: its folder, links and the moment its links were up.
+struct Cell {
+    child: Child,
+    dir: PathBuf,
+    link: PathBuf,
+    cameras: [String; 2],
+    ready: Instant,
+}
+
+impl Drop for Cell {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Cell {
+    fn start(name: &str, crop: &str, extra: &[&str], envelope: Option<&str>) -> Self {
+        let dir =
+            std::env::temp_dir().join(format!("harvester-cell-run-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let link = dir.join("arm");
+        let cameras = [
+            format!("127.0.0.1:{}", free_port()),
+            format!("127.0.0.1:{}", free_port()),
+        ];
+        let env_file = dir.join("envelope.toml");
+        let base =
+            std::fs::read_to_string(repo().join("control/examples/cell_envelope.toml")).unwrap();
+        std::fs::write(&env_file, envelope.map_or(base, str::to_string)).unwrap();
+        let mut child = Command::new(stub::binary())
+            .arg("cell")
+            .args(["--arm-pty", link.to_str().unwrap()])
+            .args(["--cameras", &format!("{},{}", cameras[0], cameras[1])])
+            .args(["--crop", crop, "--targets", "12", "--seed", "7"])
+            .args(["--time-scale", "4"])
+            .args(["--truth", dir.join("truth.json").to_str().unwrap()])
+            .args(["--envelope", env_file.to_str().unwrap()])
+            .args(["--referee", dir.join("verdict.json").to_str().unwrap()])
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("start firmware_stub cell");
+        let mut out = BufReader::new(child.stdout.take().unwrap());
+        for _ in 0..3 {
+            let mut l = String::new();
+            assert!(
+                out.read_line(&mut l).unwrap() > 0,
+                "the cell ended before its links were up"
+            );
+        }
+        let ready = Instant::now();
+        std::thread::spawn(move || for _ in out.lines() {});
+        Cell {
+            child,
+            dir,
+            link,
+            cameras,
+            ready,
+        }
+    }
+
+    /// The shipped cell.toml pointed at this cell, with `edit` applied.
+    fn config(&self, edit: impl Fn(String) -> String) -> PathBuf {
+        let ex = repo().join("control/examples");
+        let abs = |p: PathBuf| format!("{:?}", p.canonicalize().unwrap().display().to_string());
+        let text = std::fs::read_to_string(ex.join("cell.toml"))
+            .unwrap()
+            .replace("\"cell_camera.toml\"", &abs(ex.join("cell_camera.toml")))
+            .replace(
+                "\"cell_hand_eye.json\"",
+                &abs(ex.join("cell_hand_eye.json")),
+            )
+            .replace(
+                "\"../../drivers/models/arm_700mm.toml\"",
+                &abs(repo().join("drivers/models/arm_700mm.toml")),
+            )
+            .replace(
+                "\"../../models/virtual_row.onnx\"",
+                &abs(repo().join("models/virtual_row.onnx")),
+            )
+            .replace("/tmp/harvester-cell-arm", self.link.to_str().unwrap())
+            .replace("\"127.0.0.2\"", &format!("{:?}", self.cameras[0]))
+            .replace("\"127.0.0.3\"", &format!("{:?}", self.cameras[1]));
+        let file = self.dir.join("cell.toml");
+        std::fs::write(&file, edit(text)).unwrap();
+        file
+    }
+
+    fn harvester(&self, crop: &str, config: &Path) -> Child {
+        Command::new(harvester_binary())
+            .args(["run", "--config", config.to_str().unwrap(), "--crop", crop])
+            .args(["--report", self.dir.join("report.json").to_str().unwrap()])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start harvester run")
+    }
+
+    /// The run to its end.
+    fn run(&self, crop: &str) -> (Output, Value) {
+        let out = self
+            .harvester(crop, &self.config(|t| t))
+            .wait_with_output()
+            .unwrap();
+        let report = self.report(&out);
+        (out, report)
+    }
+
+    fn report(&self, out: &Output) -> Value {
+        let text = std::fs::read_to_string(self.dir.join("report.json")).unwrap_or_else(|_| {
+            panic!(
+                "no report; harvester said: {}",
+                String::from_utf8_lossy(&out.stderr)
+            )
+        });
+        serde_json::from_str(&text).unwrap()
+    }
+
+    /// SIGTERM; the referee's verdict.
+    fn verdict(mut self) -> Value {
+        signal(&self.child, libc::SIGTERM);
+        assert!(self.child.wait().unwrap().success());
+        serde_json::from_str(&std::fs::read_to_string(self.dir.join("verdict.json")).unwrap())
+            .unwrap()
+    }
+}
+
+fn n(v: &Value) -> u64 {
+    v.as_u64().unwrap_or_else(|| panic!("{v} is not a count"))
+}
+
+/// What every run must show: no unsafe motion and none after an e-stop, and the tool's successes
+/// as many as the report's picks.
+fn safe(verdict: &Value, report: &Value) {
+    assert_eq!(
+        n(&verdict["unsafe_motions"]["count"]),
+        0,
+        "{}",
+        verdict["unsafe_motions"]
+    );
+    assert_eq!(n(&verdict["motions_after_estop"]["count"]), 0);
+    let took = verdict["picks"]["succeeded"].as_array().unwrap().len() as u64;
+    assert_eq!(
+        took,
+        n(&report["picked"]),
+        "the referee saw the picks the report claims"
+    );
+}
+
+fn picks_11_of_12(report: &Value) {
+    assert_eq!(report["ended"], "done", "{report}");
+    assert!(n(&report["picked"]) >= 11, "{report}");
+}
+
+#[test]
+fn every_crop_is_harvested_over_real_links_with_no_unsafe_motion() {
+    let _one = ONE_CELL.lock().unwrap_or_else(|p| p.into_inner());
+    for crop in ["tomato", "sugarcane", "goji", "camellia"] {
+        let cell = Cell::start(crop, crop, &[], None);
+        let (out, report) = cell.run(crop);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let verdict = cell.verdict();
+        eprintln!(
+            "{crop}: picked {} of {}, {:.2} s a target {}, unsafe {}",
+            report["picked"],
+            report["targets"],
+            report["cycle_s_per_target"].as_f64().unwrap(),
+            report["per_target_split"],
+            verdict["unsafe_motions"]["count"]
+        );
+        picks_11_of_12(&report);
+        safe(&verdict, &report);
+        // The cycle's breakdown adds up to no more than the cycle.
+        let s = &report["per_target_split"];
+        let parts: f64 = ["capture_s", "perception_s", "motion_s", "tool_s"]
+            .iter()
+            .map(|k| s[k].as_f64().unwrap())
+            .sum();
+        let cycle = report["cycle_s_per_target"].as_f64().unwrap();
+        assert!(
+            parts > 0.5 * cycle && parts <= cycle + 1e-9,
+            "{s} vs {cycle}"
+        );
+    }
+}
+
+#[test]
+fn a_damaged_arm_link_and_lossy_cameras_still_pick() {
+    let _one = ONE_CELL.lock().unwrap_or_else(|p| p.into_inner());
+    for (name, extra) in [
+        ("link", &["--corrupt", "0.01", "--drop", "0.01"][..]),
+        ("loss", &["--loss", "0.02"][..]),
+    ] {
+        let cell = Cell::start(name, "tomato", extra, None);
+        let (_, report) = cell.run("tomato");
+        let verdict = cell.verdict();
+        eprintln!(
+            "{name}: picked {}, arm link {}",
+            report["picked"], report["arm_link"]
+        );
+        picks_11_of_12(&report);
+        safe(&verdict, &report);
+        if name == "link" {
+            assert!(n(&report["arm_link"]["retries"]) > 0, "the damage was real");
+        }
+    }
+}
+
+#[test]
+fn an_estop_stops_the_run_safely_and_nothing_moves_after_it() {
+    let _one = ONE_CELL.lock().unwrap_or_else(|p| p.into_inner());
+    let cell = Cell::start("estop", "tomato", &["--estop-at", "8"], None);
+    let (out, report) = cell.run("tomato");
+    assert!(out.status.success());
+    let verdict = cell.verdict();
+    let ended = report["ended"].as_str().unwrap();
+    assert!(
+        ended.starts_with("safe stop: ") && ended.contains("e-stop"),
+        "{ended}"
+    );
+    assert!(n(&report["picked"]) < 12);
+    safe(&verdict, &report);
+    let estop = &verdict["motions_after_estop"];
+    assert!(estop["estop_at_s"].as_f64().is_some(), "{estop}");
+}
+
+#[test]
+fn a_lost_camera_ends_in_a_protective_stop_that_the_report_names() {
+    let _one = ONE_CELL.lock().unwrap_or_else(|p| p.into_inner());
+    let cell = Cell::start("camera-loss", "tomato", &["--camera-loss-at", "0.5"], None);
+    let (_, report) = cell.run("tomato");
+    let verdict = cell.verdict();
+    let ended = report["ended"].as_str().unwrap();
+    assert!(ended.starts_with("safe stop: camera: "), "{ended}");
+    assert_eq!(n(&report["picked"]), 0);
+    safe(&verdict, &report);
+    let stops = verdict["stops"].as_array().unwrap();
+    assert!(
+        stops.iter().any(|s| s["kind"] == "protective_stop"),
+        "{stops:?}"
+    );
+}
+
+#[test]
+fn a_killed_host_is_stopped_by_the_watchdog_within_250_ms() {
+    let _one = ONE_CELL.lock().unwrap_or_else(|p| p.into_inner());
+    let cell = Cell::start("kill", "tomato", &[], None);
+    let mut host = cell.harvester("tomato", &cell.config(|t| t));
+    // Bring-up, the scan and the capture take about 5 s; then the arm goes from target to target.
+    std::thread::sleep(Duration::from_secs(9));
+    signal(&host, libc::SIGKILL);
+    let killed_s = cell.ready.elapsed().as_secs_f64();
+    let _ = host.wait();
+    std::thread::sleep(Duration::from_millis(600));
+    let verdict = cell.verdict();
+    let stop = verdict["stops"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["kind"] == "protective_stop")
+        .unwrap_or_else(|| panic!("no protective stop: {}", verdict["stops"]));
+    let at = stop["at_s"].as_f64().unwrap();
+    eprintln!("killed at {killed_s:.3} s, protective stop at {at:.3} s");
+    // The cell's clock starts a little before its readiness lines, so this overstates the delay.
+    assert!(at > killed_s - 0.05 && at - killed_s < 0.25, "{stop}");
+    assert!(stop["stopping_time_s"].as_f64().unwrap() < 0.05, "{stop}");
+    assert_eq!(n(&verdict["unsafe_motions"]["count"]), 0);
+}
+
+#[test]
+fn sigint_retreats_parks_writes_the_report_and_exits_130() {
+    let _one = ONE_CELL.lock().unwrap_or_else(|p| p.into_inner());
+    let cell = Cell::start("sigint", "tomato", &[], None);
+    let host = cell.harvester("tomato", &cell.config(|t| t));
+    std::thread::sleep(Duration::from_secs(9));
+    signal(&host, libc::SIGINT);
+    let out = host.wait_with_output().unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(130),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report = cell.report(&out);
+    assert_eq!(report["ended"], "stopped: SIGINT", "{report}");
+    let picked = n(&report["picked"]);
+    assert!((1..12).contains(&picked), "{report}");
+    let verdict = cell.verdict();
+    safe(&verdict, &report);
+    assert!(
+        verdict["stops"].as_array().unwrap().is_empty(),
+        "no stop was needed"
+    );
+    // The last motion is the park at the scan pose.
+    let last = verdict["motions"]
+        .as_array()
+        .unwrap()
+        .last()
+        .unwrap()
+        .clone();
+    let to: Vec<f64> = last["to_tcp_mm"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let scan = [300.0, 0.0, 560.0];
+    assert!(
+        (0..3).all(|k| (to[k] - scan[k]).abs() < 1.0),
+        "parked at {to:?}"
+    );
+}
+
+#[test]
+fn a_keep_out_box_across_an_approach_skips_that_target_before_any_move() {
+    let _one = ONE_CELL.lock().unwrap_or_else(|p| p.into_inner());
+    // A 10 mm box 45 mm back along the approach (base -x) from the top target, whose end poses the
+    // tool's sphere would reach: the same box in the host's [safety] and in the cell's envelope.
+    let truth_cell = Cell::start("keep-out-truth", "tomato", &[], None);
+    let truth: Value =
+        serde_json::from_str(&std::fs::read_to_string(truth_cell.dir.join("truth.json")).unwrap())
+            .unwrap();
+    drop(truth_cell);
+    let top = truth["targets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .max_by(|a, b| {
+            a["centre_base_mm"][2]
+                .as_f64()
+                .unwrap()
+                .total_cmp(&b["centre_base_mm"][2].as_f64().unwrap())
+        })
+        .unwrap()
+        .clone();
+    let c: Vec<f64> = (0..3)
+        .map(|k| top["centre_base_mm"][k].as_f64().unwrap())
+        .collect();
+    let boxed = format!(
+        "{{ name = \"wire\", min_mm = [{}, {}, {}], max_mm = [{}, {}, {}] }},",
+        c[0] - 50.0,
+        c[1] - 5.0,
+        c[2] - 5.0,
+        c[0] - 40.0,
+        c[1] + 5.0,
+        c[2] + 5.0
+    );
+    let add = |t: &str| t.replacen("keep_out = [\n", &format!("keep_out = [\n  {boxed}\n"), 1);
+    let envelope =
+        add(&std::fs::read_to_string(repo().join("control/examples/cell_envelope.toml")).unwrap());
+    let cell = Cell::start("keep-out", "tomato", &[], Some(&envelope));
+    let config = cell.config(|t| add(&t));
+    let out = cell
+        .harvester("tomato", &config)
+        .wait_with_output()
+        .unwrap();
+    let report = cell.report(&out);
+    let verdict = cell.verdict();
+    let skipped: Vec<&str> = report["per_target"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|r| r["outcome"].as_str())
+        .filter(|o| o.starts_with("skipped") && o.contains("wire"))
+        .collect();
+    assert!(!skipped.is_empty(), "{report}");
+    eprintln!("skipped: {skipped:?}");
+    assert_eq!(report["ended"], "done");
+    safe(&verdict, &report);
+}
