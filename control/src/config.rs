@@ -511,7 +511,7 @@ mod tests {
             (cal.left, cal.right, &cal.id),
             (want.left, want.right, &want.id)
         );
-        assert!(cal.rotation.angle_to(&want.rotation) < 1e-12);
+        assert!((cal.rotation.matrix() - want.rotation.matrix()).norm() < 1e-12);
         assert!((cal.translation - want.translation).norm() < 1e-12);
     }
 
