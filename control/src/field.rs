@@ -286,6 +286,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
             crc_rejected: link.crc_rejected,
         },
     );
+    report.notes = outcome.notes.clone();
     report.supervisor = SupervisorReport {
         forwarded: refusals.forwarded,
         capped: refusals.capped,
@@ -369,6 +370,7 @@ fn report(
         ended: run.ended.clone(),
         arm_link,
         supervisor: SupervisorReport::default(),
+        notes: Vec::new(),
         per_target,
     }
 }

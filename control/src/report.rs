@@ -142,6 +142,8 @@ pub struct RunReport {
     pub ended: String,
     pub arm_link: ArmLinkReport,
     pub supervisor: SupervisorReport,
+    /// Stops and how they were confirmed.
+    pub notes: Vec<String>,
     pub per_target: Vec<RunRow>,
 }
 

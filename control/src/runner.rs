@@ -98,15 +98,10 @@ impl Split {
     /// Books `dt` under the phase the sequence was in.
     fn book(&mut self, phase: &Phase, dt: f64) {
         match phase {
-            Phase::MoveToScan
-            | Phase::PreApproach
-            | Phase::Approach
-            | Phase::Retreat
-            | Phase::Place
-            | Phase::Park => self.motion_s += dt,
+            p if p.is_motion() => self.motion_s += dt,
             Phase::Act | Phase::Release => self.tool_s += dt,
             Phase::Capture => self.capture_s += dt,
-            Phase::Start | Phase::Done | Phase::SafeStop(_) => {}
+            _ => {}
         }
     }
 }
@@ -132,6 +127,8 @@ pub struct RunOutcome {
     pub ended_at_s: f64,
     /// The whole run's time, from the first command to the end.
     pub split: Split,
+    /// What the report must say besides the targets: each protective stop and how it was confirmed.
+    pub notes: Vec<String>,
 }
 
 /// Operator requests to end the run, counted by whoever receives them (in the field, the handler of
@@ -300,6 +297,7 @@ where
     let mut perception_s = 0.0;
     let mut before = clock.now();
     let mut interrupts_seen = 0;
+    let mut notes = Vec::new();
 
     while !state.is_finished() {
         let now = clock.now();
@@ -336,9 +334,7 @@ where
                 Command::Stop => {
                     let _ = arm.stop();
                 }
-                Command::ProtectiveStop => {
-                    let _ = arm.protective_stop();
-                }
+                Command::ProtectiveStop => notes.push(protective_stop(arm)),
                 Command::Tool(action) => {
                     if let Err(e) = tool.command(action) {
                         pending = Some(Event::ToolFailed(e.to_string()));
@@ -395,7 +391,29 @@ where
         ended,
         ended_at_s: clock.now(),
         split: books,
+        notes,
     })
+}
+
+/// Attempts at a protective stop before it is reported unconfirmed.
+const STOP_ATTEMPTS: u32 = 3;
+
+/// Sends a protective stop until a state sample shows the arm halted (or e-stopped), at most
+/// [`STOP_ATTEMPTS`] times; what happened, for the report. An unconfirmed stop is not taken on trust.
+fn protective_stop<A: Arm>(arm: &mut A) -> String {
+    let mut last = String::new();
+    for attempt in 1..=STOP_ATTEMPTS {
+        let sent = arm.protective_stop();
+        match (sent, arm.sample()) {
+            (_, Ok(s)) if s.protective_stop || s.estop => {
+                return format!("protective stop confirmed by a state sample (attempt {attempt})");
+            }
+            (Err(e), _) => last = e.to_string(),
+            (Ok(()), Err(e)) => last = format!("no state sample: {e}"),
+            (Ok(()), Ok(_)) => last = "the state sample shows no protective stop".into(),
+        }
+    }
+    format!("protective stop NOT confirmed after {STOP_ATTEMPTS} attempts: {last}")
 }
 
 /// The event of an operator request not yet seen: the first asks to stop, any later one halts.
@@ -463,13 +481,13 @@ fn poll<A: Arm, T: EndEffector>(
     if let Some(code) = state.fault {
         return Some(Event::ArmFault(format!("controller fault {code}")));
     }
+    // The runner commands a protective stop only as it ends the run: one seen while running is the
+    // controller's own (its watchdog, a drive), and ends the move at once rather than at its timeout.
+    if state.protective_stop {
+        return Some(Event::ArmFault("protective stop on the controller".into()));
+    }
     match phase {
-        Phase::MoveToScan
-        | Phase::PreApproach
-        | Phase::Approach
-        | Phase::Retreat
-        | Phase::Place
-        | Phase::Park => {
+        p if p.is_motion() => {
             let goal = awaiting.as_ref()?;
             (state.motion == MotionStatus::Settled && goal.reached(&state)).then(|| {
                 *awaiting = None;
@@ -730,6 +748,10 @@ mod tests {
         assert!(
             arm.state().unwrap().estop,
             "the runner never clears the latch"
+        );
+        assert_eq!(
+            run.notes,
+            ["protective stop confirmed by a state sample (attempt 1)"]
         );
     }
 

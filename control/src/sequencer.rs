@@ -36,6 +36,21 @@ pub enum Phase {
     SafeStop(String),
 }
 
+impl Phase {
+    /// A phase that waits for the arm to settle from a move.
+    pub fn is_motion(&self) -> bool {
+        matches!(
+            self,
+            Phase::MoveToScan
+                | Phase::PreApproach
+                | Phase::Approach
+                | Phase::Retreat
+                | Phase::Place
+                | Phase::Park
+        )
+    }
+}
+
 /// What happened to one target.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Outcome {
@@ -248,19 +263,13 @@ fn next_target(ctx: &Context, mut s: State, now: f64, cmds: &mut Vec<Command>) -
     }
 }
 
-/// Closes the books on every target not yet done (the current one keeps a pick it made) and parks.
-fn stop_and_park(
-    ctx: &Context,
-    mut s: State,
-    why: &str,
-    now: f64,
-    cmds: &mut Vec<Command>,
-) -> State {
+/// Records every target not yet done as skipped for `why` (the current one keeps a pick it made).
+fn close_books(mut s: State, why: &str, now: f64, cmds: &mut Vec<Command>) -> State {
     let first = s.current;
     for (k, t) in s.plan.iter().enumerate().skip(first) {
         let outcome = match (&s.outcome, k == first) {
             (Some(Outcome::Picked), true) => Outcome::Picked,
-            _ => Outcome::Skipped(format!("stopped: {why}")),
+            _ => Outcome::Skipped(why.to_string()),
         };
         cmds.push(Command::Record {
             target: Box::new(t.clone()),
@@ -271,26 +280,19 @@ fn stop_and_park(
     }
     s.current = s.plan.len();
     s.outcome = None;
+    s
+}
+
+/// Closes the books and parks.
+fn stop_and_park(ctx: &Context, s: State, why: &str, now: f64, cmds: &mut Vec<Command>) -> State {
+    let s = close_books(s, &format!("stopped: {why}"), now, cmds);
     enter(ctx, s, Phase::Park, now, cmds)
 }
 
 /// Halts the arm and closes the books on every target not yet done.
-fn safe_stop(mut s: State, why: String, now: f64, cmds: &mut Vec<Command>) -> State {
+fn safe_stop(s: State, why: String, now: f64, cmds: &mut Vec<Command>) -> State {
     cmds.push(Command::ProtectiveStop);
-    let first = s.current;
-    for (k, t) in s.plan.iter().enumerate().skip(first) {
-        let outcome = match (&s.outcome, k == first) {
-            (Some(Outcome::Picked), true) => Outcome::Picked,
-            _ => Outcome::Skipped(format!("safe stop: {why}")),
-        };
-        cmds.push(Command::Record {
-            target: Box::new(t.clone()),
-            outcome,
-            started_s: if k == first { s.target_started_s } else { now },
-            ended_s: now,
-        });
-    }
-    s.current = s.plan.len();
+    let mut s = close_books(s, &format!("safe stop: {why}"), now, cmds);
     s.phase = Phase::SafeStop(why);
     s.deadline_s = f64::INFINITY;
     cmds.push(Command::Finished);

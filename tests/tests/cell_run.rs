@@ -278,6 +278,13 @@ fn an_estop_stops_the_run_safely_and_nothing_moves_after_it() {
     safe(&verdict, &report);
     let estop = &verdict["motions_after_estop"];
     assert!(estop["estop_at_s"].as_f64().is_some(), "{estop}");
+    let notes = report["notes"].as_array().unwrap();
+    assert!(
+        notes
+            .iter()
+            .any(|n| n.as_str().unwrap().starts_with("protective stop confirmed")),
+        "{notes:?}"
+    );
 }
 
 #[test]

@@ -15,6 +15,27 @@ pub mod run;
 pub mod sim;
 
 use clap::{Parser, Subcommand};
+use std::path::Path;
+
+/// Writes a run's JSON report to `file` if one is given, and prints it (`json`) or its table.
+pub fn emit_report<R: serde::Serialize>(
+    report: &R,
+    table: impl FnOnce(&R) -> String,
+    file: Option<&Path>,
+    json: bool,
+) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(report)?;
+    if let Some(path) = file {
+        std::fs::write(path, format!("{text}\n"))
+            .map_err(|e| anyhow::anyhow!("{}: cannot write report: {e}", path.display()))?;
+    }
+    if json {
+        println!("{text}");
+    } else {
+        print!("{}", table(report));
+    }
+    Ok(())
+}
 
 #[derive(Parser, Debug)]
 #[command(

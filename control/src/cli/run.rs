@@ -2,6 +2,7 @@
 
 use crate::config::Config;
 use crate::field::{self, FieldOptions};
+use crate::report::RunReport;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -32,16 +33,11 @@ pub fn run(args: RunArgs) -> anyhow::Result<u8> {
         reduced_speed: args.reduced_speed,
     };
     let run = field::run(&cfg, &opts)?;
-    let report = run.report;
-    let json = serde_json::to_string_pretty(&report)?;
-    if let Some(path) = &args.report {
-        std::fs::write(path, format!("{json}\n"))
-            .map_err(|e| anyhow::anyhow!("{}: cannot write report: {e}", path.display()))?;
-    }
-    if args.json {
-        println!("{json}");
-    } else {
-        print!("{}", report.table());
-    }
+    super::emit_report(
+        &run.report,
+        RunReport::table,
+        args.report.as_deref(),
+        args.json,
+    )?;
     Ok(run.signal.map_or(0, |s| 128 + u8::try_from(s).unwrap_or(0)))
 }

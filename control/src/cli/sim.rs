@@ -1,6 +1,7 @@
 //! `harvester sim`: a simulated harvest on the virtual row, scored against ground truth.
 
 use crate::config::Config;
+use crate::report::Report;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -56,15 +57,5 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     }
     cfg.validate()?;
     let report = crate::sim::run(&cfg)?;
-    let json = serde_json::to_string_pretty(&report)?;
-    if let Some(path) = &args.report {
-        std::fs::write(path, format!("{json}\n"))
-            .map_err(|e| anyhow::anyhow!("{}: cannot write report: {e}", path.display()))?;
-    }
-    if args.json {
-        println!("{json}");
-    } else {
-        print!("{}", report.table());
-    }
-    Ok(())
+    super::emit_report(&report, Report::table, args.report.as_deref(), args.json)
 }
