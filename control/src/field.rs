@@ -248,6 +248,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
         capture_cost_s: None,
         limit_s: clock.now() + LIMIT_S,
         interrupts: Some(&INTERRUPTS),
+        state_period_s: 1.0 / f64::from(arm.inner().state_hz().max(1)),
     };
     let started = clock.now();
     let rect = &rectification;

@@ -13,6 +13,7 @@
 use crate::config::{Config, CropConfig};
 use crate::planner::{PlannedTarget, Planner, SkippedTarget};
 use crate::sequencer::{Command, Context, Event, Outcome, Phase, State, step};
+use crate::supervisor::liveness::{Liveness, Verdict};
 use drivers::arm::{Arm, ArmError, ArmModel, ArmState, Joints, MotionStatus};
 use drivers::camera::StereoCamera;
 use drivers::clock::{Clock, SimClock, SystemClock};
@@ -176,6 +177,10 @@ pub struct RunOptions {
     pub limit_s: f64,
     /// Where operator requests to stop arrive, if anywhere.
     pub interrupts: Option<&'static Interrupts>,
+    /// The controller's state period, seconds: a state whose stamp has not advanced for three of
+    /// them is a dead controller and ends the run in a protective stop
+    /// ([`crate::supervisor::liveness`]). Frames have their camera's own timeout (the capture's).
+    pub state_period_s: f64,
 }
 
 /// The sequencer's context for a run: the planner, the scan and place poses solved once.
@@ -298,6 +303,7 @@ where
     let mut before = clock.now();
     let mut interrupts_seen = 0;
     let mut notes = Vec::new();
+    let mut liveness = Liveness::new(opts.state_period_s, f64::INFINITY, clock.now());
 
     while !state.is_finished() {
         let now = clock.now();
@@ -310,7 +316,16 @@ where
         let was_capturing = state.phase == Phase::Capture;
         let event = interrupted(opts.interrupts, &mut interrupts_seen)
             .or_else(|| pending.take())
-            .or_else(|| poll(arm, tool, &state.phase, &mut awaiting_move));
+            .or_else(|| {
+                poll(
+                    arm,
+                    tool,
+                    &state.phase,
+                    &mut awaiting_move,
+                    &mut liveness,
+                    now,
+                )
+            });
         let had_event = event.is_some();
         let (next, cmds) = step(ctx, state, event, now);
         state = next;
@@ -470,11 +485,17 @@ fn poll<A: Arm, T: EndEffector>(
     tool: &mut T,
     phase: &Phase,
     awaiting: &mut Option<MoveGoal>,
+    liveness: &mut Liveness,
+    now: f64,
 ) -> Option<Event> {
     let state = match arm.sample() {
         Ok(s) => s,
         Err(e) => return Some(Event::ArmFault(e.to_string())),
     };
+    liveness.arm_state(state.stamp_s, now);
+    if let Verdict::ProtectiveStop(why) = liveness.verdict(now) {
+        return Some(Event::ArmFault(why));
+    }
     if state.estop {
         return Some(Event::ArmFault("e-stop".into()));
     }
@@ -654,6 +675,7 @@ mod tests {
             capture_cost_s: Some(0.5),
             limit_s: 600.0,
             interrupts: None,
+            state_period_s: 0.008,
         };
         let hw = Hardware {
             arm,
@@ -753,6 +775,27 @@ mod tests {
             run.notes,
             ["protective stop confirmed by a state sample (attempt 1)"]
         );
+    }
+
+    #[test]
+    fn a_controller_whose_state_stops_advancing_ends_in_a_protective_stop() {
+        let (ctx, model) = setup();
+        let mut arm = MockArm::new(model.clone());
+        arm.freeze();
+        let mut tool = MockEffector::new();
+        let mut cam = camera(1);
+        let targets = seen_from_scan(&ctx, &model, &ROW);
+        let run = harvest(&mut arm, &mut tool, &mut cam, targets, &ctx);
+        assert!(
+            run.ended.starts_with("safe stop: ") && run.ended.contains("stamp"),
+            "{}",
+            run.ended
+        );
+        assert!(
+            tool.actions.is_empty(),
+            "nothing was picked on a dead controller"
+        );
+        assert!(arm.state().unwrap().protective_stop);
     }
 
     #[test]

@@ -170,6 +170,7 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         capture_cost_s: Some(CAPTURE_SIM_S),
         limit_s: MAX_SIM_S_PER_TARGET * cfg.sim.targets as f64 + 60.0,
         interrupts: None,
+        state_period_s: 1.0 / f64::from(STATE_HZ),
     };
     let mut taken = TakenLog {
         tool: rig.tool.clone(),

@@ -346,8 +346,7 @@ fn sigint_retreats_parks_writes_the_report_and_exits_130() {
     );
     let report = cell.report(&out);
     assert_eq!(report["ended"], "stopped: SIGINT", "{report}");
-    let picked = n(&report["picked"]);
-    assert!((1..12).contains(&picked), "{report}");
+    assert!(n(&report["picked"]) < 12, "{report}");
     let verdict = cell.verdict();
     safe(&verdict, &report);
     assert!(

@@ -19,6 +19,9 @@ pub struct MockArm {
     homed: bool,
     /// The e-stop latches when this many moves have been accepted (the last one halted at once).
     estop_after_moves: Option<usize>,
+    /// Samples taken: each is stamped 1 ms after the last, as a live controller's are, until frozen.
+    samples: u64,
+    frozen: bool,
     /// Accepted move targets, in order.
     pub moves: Vec<Joints>,
 }
@@ -36,6 +39,8 @@ impl MockArm {
             enabled: false,
             homed: false,
             estop_after_moves: None,
+            samples: 0,
+            frozen: false,
             moves: Vec::new(),
         }
     }
@@ -44,6 +49,12 @@ impl MockArm {
     /// where it started (a button pressed at the start of a move, for tests of what follows).
     pub fn estop_at_move(&mut self, n: usize) {
         self.estop_after_moves = Some(n);
+    }
+
+    /// A controller that still answers but whose state no longer advances: every later sample
+    /// carries the same stamp.
+    pub fn freeze(&mut self) {
+        self.frozen = true;
     }
 
     /// The hardware e-stop: latched, motion halted.
@@ -101,8 +112,11 @@ impl Arm for MockArm {
 
     fn state(&mut self) -> Result<ArmState, ArmError> {
         let flange = self.model.forward_flange(&self.joints);
+        if !self.frozen {
+            self.samples += 1;
+        }
         Ok(ArmState {
-            stamp_s: 0.0,
+            stamp_s: self.samples as f64 * 1e-3,
             joints: self.joints,
             joint_velocities: [0.0; 6],
             flange,
