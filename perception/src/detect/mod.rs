@@ -4,9 +4,10 @@
 //! stereo matching. A [`Detector`] takes the exported file as it is: it reads the head's layout from
 //! the output shapes and the ultralytics metadata ([`layout`]), letterboxes the image ([`letterbox`]),
 //! runs the model through ONNX Runtime, loaded at run time from the pip wheel ([`runtime`]), and
-//! decodes boxes and masks back to image pixels ([`decode`], [`nms`]). The same runtime seam serves
-//! learned stereo models later.
+//! decodes boxes and masks back to image pixels ([`decode`], [`nms`]). [`coco`] scores detections
+//! against ground truth. The same runtime seam serves learned stereo models later.
 
+pub mod coco;
 pub mod decode;
 pub mod draw;
 pub mod layout;
