@@ -1,4 +1,8 @@
-//! The harvester controller: configuration, the picking sequence, planning, and the simulated harvest.
+//! The harvester controller. The core: [`config`], the [`runner`] (one loop, generic over the
+//! drivers' traits) with the pure [`sequencer`], the [`planner`], the safety [`supervisor`] every
+//! motion passes, the [`finder`] and the [`report`]s; its two front ends over real links, the
+//! simulated harvest ([`sim`]) and the field runtime ([`field`]); the benches; and apart from it all
+//! the `harvester` command line ([`cli`], one file a subcommand, parsing and formatting only).
 //!
 //! Layering: `control` uses `perception`, `handeye` and `drivers`, and the `firmware_stub` emulators for
 //! `harvester sim`; nothing depends on `control`.
