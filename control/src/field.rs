@@ -33,7 +33,7 @@ use std::time::Duration;
 
 /// Pairs whose two frames lie further apart than this are refused and taken again.
 const PAIRING_TOLERANCE_S: f64 = 0.010;
-/// A run that has not ended after this long per expected target is stuck (wall seconds).
+/// A run that has not ended after this long (wall seconds) is stuck.
 const LIMIT_S: f64 = 3600.0;
 
 #[derive(Debug, thiserror::Error)]
@@ -205,7 +205,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
     {
         s.reduced_speed = true;
     }
-    let supervisor = crate::sim::supervisor(&safety_cfg, &model)?;
+    let supervisor = crate::supervisor::Supervisor::for_run(&safety_cfg, &model)?;
     supervisor
         .check_hand_eye(&hand_eye, &hw.hand_eye.display().to_string())
         .map_err(|e| FieldError::File(e.to_string()))?;

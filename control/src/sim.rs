@@ -75,23 +75,6 @@ impl Observer for TakenLog {
     }
 }
 
-/// The safety supervisor of `[safety]`: every motion of the run passes it.
-pub fn supervisor(
-    cfg: &Config,
-    model: &ArmModel,
-) -> Result<Supervisor, crate::config::ConfigError> {
-    let safety = cfg
-        .safety
-        .as_ref()
-        .ok_or_else(|| crate::config::ConfigError::Invalid {
-            file: cfg.source.clone(),
-            field: "safety".into(),
-            value: "missing".into(),
-            why: "every motion passes the safety supervisor: give its [safety] limits".into(),
-        })?;
-    Supervisor::new(safety, &cfg.source, model.clone(), cfg.camera.mount)
-}
-
 /// Runs a simulated harvest as configured.
 pub fn run(cfg: &Config) -> Result<Report, SimError> {
     let wall = Instant::now();
@@ -114,7 +97,7 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
             HandEye::EyeToHand(Transform::from_isometry(believed)),
         ),
     };
-    let supervisor = supervisor(cfg, &model)?;
+    let supervisor = Supervisor::for_run(cfg, &model)?;
     let ctx = runner::context(
         cfg,
         &crop_cfg,
