@@ -199,13 +199,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
     let ArmHardware::Serial { port, baud, model } = &hw.arm;
     let model = ArmModel::load(model).map_err(|e| FieldError::File(e.to_string()))?;
     let hand_eye = hand_eye(cfg, &hw.hand_eye)?;
-    let mut safety_cfg = cfg.clone();
-    if opts.reduced_speed
-        && let Some(s) = safety_cfg.safety.as_mut()
-    {
-        s.reduced_speed = true;
-    }
-    let supervisor = crate::supervisor::Supervisor::for_run(&safety_cfg, &model)?;
+    let supervisor = crate::supervisor::Supervisor::for_run(cfg, &model, opts.reduced_speed)?;
     supervisor
         .check_hand_eye(&hand_eye, &hw.hand_eye.display().to_string())
         .map_err(|e| FieldError::File(e.to_string()))?;
@@ -273,7 +267,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
     let link = arm.inner().stats();
     let refusals = arm.stats();
     let seconds = clock.now() - started;
-    let mut report = report(
+    let report = report(
         crop,
         cfg,
         &outcome,
@@ -286,14 +280,14 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
             timeouts: link.timeouts,
             crc_rejected: link.crc_rejected,
         },
+        SupervisorReport {
+            forwarded: refusals.forwarded,
+            capped: refusals.capped,
+            refused: refusals.refused,
+            reduced_speed: opts.reduced_speed
+                || cfg.safety.as_ref().is_some_and(|s| s.reduced_speed),
+        },
     );
-    report.notes = outcome.notes.clone();
-    report.supervisor = SupervisorReport {
-        forwarded: refusals.forwarded,
-        capped: refusals.capped,
-        refused: refusals.refused,
-        reduced_speed: opts.reduced_speed || cfg.safety.as_ref().is_some_and(|s| s.reduced_speed),
-    };
     Ok(FieldRun {
         report,
         signal: INTERRUPTS.signal(),
@@ -330,6 +324,7 @@ fn report(
     seconds: f64,
     localizer: &str,
     arm_link: ArmLinkReport,
+    supervisor: SupervisorReport,
 ) -> RunReport {
     let per_target: Vec<RunRow> = run
         .attempts
@@ -370,8 +365,8 @@ fn report(
         .to_string(),
         ended: run.ended.clone(),
         arm_link,
-        supervisor: SupervisorReport::default(),
-        notes: Vec::new(),
+        supervisor,
+        notes: run.notes.clone(),
         per_target,
     }
 }

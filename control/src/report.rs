@@ -148,7 +148,7 @@ pub struct RunReport {
 }
 
 /// What the safety supervisor did with the moves of a run.
-#[derive(Clone, Copy, Debug, Default, Serialize)]
+#[derive(Clone, Copy, Debug, Serialize)]
 pub struct SupervisorReport {
     /// Moves sent on to the arm.
     pub forwarded: u32,

@@ -97,7 +97,7 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
             HandEye::EyeToHand(Transform::from_isometry(believed)),
         ),
     };
-    let supervisor = Supervisor::for_run(cfg, &model)?;
+    let supervisor = Supervisor::for_run(cfg, &model, false)?;
     let ctx = runner::context(
         cfg,
         &crop_cfg,

@@ -84,10 +84,17 @@ fn tool_along_x(mm: [f64; 3]) -> Isometry3<f64> {
     )
 }
 
-#[test]
-fn a_triggered_pair_shows_the_row_from_where_the_arm_holds_the_camera() {
-    let _turn = one_cell();
-    let dir = temp_dir("pair");
+/// Where a test's cell lives: its folder, the arm's pty link and the two cameras' ports.
+struct Links {
+    dir: PathBuf,
+    link: PathBuf,
+    lp: u16,
+    rp: u16,
+}
+
+/// A cell on the flange mount 0 100 -100 mm (no rotation), seed 7, motion 20x, one sample a pixel.
+fn start(name: &str) -> (Cell, Links) {
+    let dir = temp_dir(name);
     let link = dir.join("arm");
     let (lp, rp) = (free_port(), free_port());
     let cli = Cli::parse_from([
@@ -112,6 +119,13 @@ fn a_triggered_pair_shows_the_row_from_where_the_arm_holds_the_camera() {
         "1",
     ]);
     let cell = Cell::start(&cli.cell).unwrap();
+    (cell, Links { dir, link, lp, rp })
+}
+
+#[test]
+fn a_triggered_pair_shows_the_row_from_where_the_arm_holds_the_camera() {
+    let _turn = one_cell();
+    let (cell, Links { dir, link, lp, rp }) = start("pair");
     let [arm_line, left_line, right_line] = cell.links();
     assert!(arm_line.starts_with("arm: /dev/pts/"), "{arm_line}");
     assert!(arm_line.ends_with(&format!("-> {}", link.display())));
@@ -227,31 +241,7 @@ fn tool_outcome(tool: &mut impl EndEffector) -> ToolStatus {
 #[test]
 fn a_grasp_at_a_true_centre_takes_the_target_out_of_the_picture_and_a_miss_takes_nothing() {
     let _turn = one_cell();
-    let dir = temp_dir("pick");
-    let link = dir.join("arm");
-    let (lp, rp) = (free_port(), free_port());
-    let cli = Cli::parse_from([
-        "cell",
-        "--arm-pty",
-        link.to_str().unwrap(),
-        "--cameras",
-        &format!("127.0.0.1:{lp},127.0.0.1:{rp}"),
-        "--mount-mm",
-        "0",
-        "100",
-        "-100",
-        "--mount-rpy-deg",
-        "0",
-        "0",
-        "0",
-        "--seed",
-        "7",
-        "--time-scale",
-        "20",
-        "--supersample",
-        "1",
-    ]);
-    let cell = Cell::start(&cli.cell).unwrap();
+    let (cell, Links { dir, link, lp, rp }) = start("pick");
     let model = ArmModel::default_700mm();
     let limits = MotionLimits {
         velocity: 1.0,

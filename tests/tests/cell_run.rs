@@ -331,7 +331,7 @@ fn a_killed_host_is_stopped_by_the_watchdog_within_250_ms() {
 }
 
 #[test]
-fn sigint_retreats_parks_writes_the_report_and_exits_130() {
+fn sigint_ends_the_motion_parks_writes_the_report_and_exits_130() {
     let _one = ONE_CELL.lock().unwrap_or_else(|p| p.into_inner());
     let cell = Cell::start("sigint", "tomato", &[], None);
     let host = cell.harvester("tomato", &cell.config(|t| t));

@@ -74,6 +74,16 @@ impl<A: Arm> SupervisedArm<A> {
         ArmError::rejected(code, format!("safety supervisor: {detail} (not sent)"))
     }
 
+    fn check_limits(&mut self, limits: MotionLimits) -> Result<(), ArmError> {
+        if limits.is_valid() {
+            return Ok(());
+        }
+        Err(self.refuse(
+            RejectCode::InvalidArgument,
+            format!("rule `finite`: limits {limits:?} must be finite and positive"),
+        ))
+    }
+
     fn forwarded(&mut self, capped: Capped) {
         self.stats.forwarded += 1;
         if capped.rule.is_some() {
@@ -112,12 +122,7 @@ impl<A: Arm> Arm for SupervisedArm<A> {
     }
 
     fn move_joints(&mut self, target: &Joints, limits: MotionLimits) -> Result<(), ArmError> {
-        if !limits.is_valid() {
-            return Err(self.refuse(
-                RejectCode::InvalidArgument,
-                format!("rule `finite`: limits {limits:?} must be finite and positive"),
-            ));
-        }
+        self.check_limits(limits)?;
         // The start from a sample taken now: where the arm is, not where the stream last said it was.
         let from = self.arm.sample()?.joints;
         let path = match self.supervisor.envelope().check_joint_move(&from, target) {
@@ -135,12 +140,7 @@ impl<A: Arm> Arm for SupervisedArm<A> {
         target: &Isometry3<f64>,
         limits: MotionLimits,
     ) -> Result<(), ArmError> {
-        if !limits.is_valid() {
-            return Err(self.refuse(
-                RejectCode::InvalidArgument,
-                format!("rule `finite`: limits {limits:?} must be finite and positive"),
-            ));
-        }
+        self.check_limits(limits)?;
         let from = self.arm.sample()?.joints;
         if let Err(v) = self.supervisor.envelope().check_linear_move(&from, target) {
             return Err(self.refuse(v.code(), v.to_string()));

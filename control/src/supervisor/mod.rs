@@ -56,15 +56,21 @@ impl Supervisor {
     /// (`safety.hand_eye.nominal`): the camera's body is where the bracket holds it, whatever a
     /// calibration says of its optical frame (which [`Supervisor::check_hand_eye`] keeps near it).
     /// The supervisor of a run's configuration: its `[safety]` section, required, since every motion
-    /// of `harvester sim` and `harvester run` passes it.
-    pub fn for_run(cfg: &crate::config::Config, model: &ArmModel) -> Result<Self, ConfigError> {
-        let safety = cfg.safety.as_ref().ok_or_else(|| ConfigError::Invalid {
+    /// of `harvester sim` and `harvester run` passes it; `reduced_speed` holds the run to ISO
+    /// 10218-1's reduced speed whatever the section says.
+    pub fn for_run(
+        cfg: &crate::config::Config,
+        model: &ArmModel,
+        reduced_speed: bool,
+    ) -> Result<Self, ConfigError> {
+        let mut safety = cfg.safety.clone().ok_or_else(|| ConfigError::Invalid {
             file: cfg.source.clone(),
             field: "safety".into(),
             value: "missing".into(),
             why: "every motion passes the safety supervisor: give its [safety] limits".into(),
         })?;
-        Self::new(safety, &cfg.source, model.clone(), cfg.camera.mount)
+        safety.reduced_speed |= reduced_speed;
+        Self::new(&safety, &cfg.source, model.clone(), cfg.camera.mount)
     }
 
     pub fn new(

@@ -220,21 +220,23 @@ mod tests {
         assert!(!Arc::ptr_eq(&l2, &r2));
     }
 
+    /// Turns J1 by 0.3 rad from home and lets the move end.
+    fn pan(arm: &mut VirtualArm, clock: &SimClock) {
+        let mut q = arm.model().home;
+        q[0] += 0.3;
+        let limits = drivers::arm::MotionLimits {
+            velocity: 1.0,
+            acceleration: 2.0,
+        };
+        arm.move_joints(&q, limits).unwrap();
+        clock.advance(5.0);
+    }
+
     #[test]
     fn a_shot_is_where_the_arm_was_at_the_trigger() {
         let (h, mut arm, clock) = head();
         let before = h.shot(Side::Left, Instant::now()).camera_in_base;
-        let mut q = arm.model().home;
-        q[0] += 0.3;
-        arm.move_joints(
-            &q,
-            drivers::arm::MotionLimits {
-                velocity: 1.0,
-                acceleration: 2.0,
-            },
-        )
-        .unwrap();
-        clock.advance(5.0);
+        pan(&mut arm, &clock);
         let later = Instant::now() + PAIR_WINDOW * 2;
         let after = h.shot(Side::Left, later).camera_in_base;
         let flange = arm.state().unwrap().flange;
@@ -247,17 +249,7 @@ mod tests {
     fn a_camera_fixed_in_the_cell_stays_where_it_is_when_the_arm_moves() {
         let fixed = Isometry3::translation(0.08, 0.0, 0.46);
         let (h, mut arm, clock) = head_at(Mount::EyeToHand(fixed));
-        let mut q = arm.model().home;
-        q[0] += 0.3;
-        arm.move_joints(
-            &q,
-            drivers::arm::MotionLimits {
-                velocity: 1.0,
-                acceleration: 2.0,
-            },
-        )
-        .unwrap();
-        clock.advance(5.0);
+        pan(&mut arm, &clock);
         assert_eq!(h.shot(Side::Left, Instant::now()).camera_in_base, fixed);
     }
 }
