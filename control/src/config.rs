@@ -222,6 +222,37 @@ pub struct SequenceConfig {
     pub control_period_s: f64,
     pub timeouts_s: PhaseNumbers,
     pub retries: RetryBudget,
+    /// `[sequence.remeasure]`: the second look from the standoff ([`crate::remeasure`]).
+    #[serde(default)]
+    pub remeasure: RemeasureConfig,
+}
+
+/// `[sequence.remeasure]`, millimetres and degrees.
+#[derive(Clone, Copy, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RemeasureConfig {
+    /// On by default for a camera on the flange; a fixed camera cannot look again from elsewhere.
+    pub enabled: Option<bool>,
+    /// A target whose two estimates differ by more than this is skipped.
+    pub skip_beyond_mm: f64,
+    /// Each estimate's uncertainty that perception's covariance does not hold: the arm's
+    /// repeatability between the two poses and the hand-eye calibration's residual (1 sigma, per axis).
+    pub pose_sigma_mm: f64,
+    /// How far the second look orbits the target about the vertical from the pre-approach pose:
+    /// the change of view that lets a hand-eye translation error show (0: the pre-approach itself).
+    pub view_turn_deg: f64,
+}
+
+impl Default for RemeasureConfig {
+    /// The embedded default.toml's values.
+    fn default() -> Self {
+        Self {
+            enabled: None,
+            skip_beyond_mm: 5.0,
+            pose_sigma_mm: 0.5,
+            view_turn_deg: 20.0,
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
@@ -393,6 +424,36 @@ impl Config {
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(self.invalid(field, v, "must be positive"));
+            }
+        }
+        let r = &s.remeasure;
+        if r.enabled == Some(true) && self.camera.mount == MountKind::EyeToHand {
+            return Err(self.invalid(
+                "sequence.remeasure.enabled",
+                true,
+                "a camera fixed in the cell (camera.mount = \"eye-to-hand\") cannot look again from the standoff",
+            ));
+        }
+        for (field, v, range) in [
+            (
+                "sequence.remeasure.skip_beyond_mm",
+                r.skip_beyond_mm,
+                0.1..=100.0,
+            ),
+            (
+                "sequence.remeasure.pose_sigma_mm",
+                r.pose_sigma_mm,
+                0.01..=20.0,
+            ),
+            (
+                "sequence.remeasure.view_turn_deg",
+                r.view_turn_deg,
+                0.0..=45.0,
+            ),
+        ] {
+            if !(v.is_finite() && range.contains(&v)) {
+                let why = format!("must be {} to {}", range.start(), range.end());
+                return Err(self.invalid(field, v, &why));
             }
         }
         let d = &self.detect;

@@ -14,7 +14,9 @@ use crate::config::{
 };
 use crate::finder::Finder;
 use crate::planner::HandEye;
-use crate::report::{ArmLinkReport, Breakdown, RunReport, RunRow, SupervisorReport};
+use crate::report::{
+    ArmLinkReport, Breakdown, RemeasureRow, RemeasureSummary, RunReport, RunRow, SupervisorReport,
+};
 use crate::runner::{self, Hardware, Interrupts, RunError, RunOptions, Split, TargetFinder};
 use crate::sequencer::Outcome;
 use crate::supervisor::SupervisedArm;
@@ -340,6 +342,7 @@ fn report(
             cycle_s: a.cycle_s,
             motion_s: a.split.motion_s,
             tool_s: a.split.tool_s,
+            remeasure: a.remeasured.as_ref().map(RemeasureRow::from),
         })
         .collect();
     let count = |f: fn(&Outcome) -> bool| run.attempts.iter().filter(|a| f(&a.outcome)).count();
@@ -366,6 +369,7 @@ fn report(
         ended: run.ended.clone(),
         arm_link,
         supervisor,
+        remeasure: RemeasureSummary::of(per_target.iter().filter_map(|r| r.remeasure.as_ref())),
         notes: run.notes.clone(),
         per_target,
     }

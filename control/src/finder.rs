@@ -5,11 +5,13 @@
 //! Only boxes of the crop being harvested are kept: the shipped model knows all four crops, and a
 //! row shows one.
 
-use crate::runner::TargetFinder;
+use crate::runner::{Expected, TargetFinder};
 use drivers::crop::Crop;
+use perception::Rectification;
+use perception::detect::coco::iou;
 use perception::detect::{Detector, DetectorConfig};
 use perception::localize::RectifiedPair;
-use perception::locate::region::RegionFit;
+use perception::locate::region::{MIN_IOU, RegionFit};
 use perception::locate::{BoxPx, Detection, Detections, Localizer};
 use perception::{RegionStereo, SceneLocalizer, Target3d};
 use std::path::Path;
@@ -59,8 +61,15 @@ impl TargetFinder for Finder {
         }
     }
 
-    /// The targets of `crop` in `pair`, left camera frame; an inference failure is an error.
-    fn find(&mut self, pair: &RectifiedPair<'_>, crop: Crop) -> Result<Vec<Target3d>, String> {
+    /// The targets of `crop` in `pair`, left camera frame; an inference failure is an error. Colour
+    /// regions find every target themselves; behind the detector, an expected target that no box
+    /// covers well gets its projected box as one more detection.
+    fn find(
+        &mut self,
+        pair: &RectifiedPair<'_>,
+        crop: Crop,
+        expected: Option<&Expected>,
+    ) -> Result<Vec<Target3d>, String> {
         match self {
             Finder::Colour(r) => Ok(r.localize(pair, crop)),
             Finder::Detector {
@@ -69,7 +78,7 @@ impl TargetFinder for Finder {
                 region,
             } => {
                 let (found, _) = detector.detect(pair.left).map_err(|e| e.to_string())?;
-                let left: Vec<Detection> = found
+                let mut left: Vec<Detection> = found
                     .into_iter()
                     .filter(|d| d.class == *class)
                     .map(|d| Detection {
@@ -84,6 +93,18 @@ impl TargetFinder for Finder {
                         mask: None,
                     })
                     .collect();
+                if let Some(b) = expected.and_then(|e| expected_box(pair.rectification, e))
+                    && !left
+                        .iter()
+                        .any(|d| iou(&corners(&d.bbox), &corners(&b)) >= MIN_IOU)
+                {
+                    left.push(Detection {
+                        bbox: b,
+                        class: crop,
+                        score: 0.0,
+                        mask: None,
+                    });
+                }
                 let dets = Detections {
                     left: &left,
                     right: None,
@@ -99,6 +120,26 @@ impl TargetFinder for Finder {
     }
 }
 
+/// The box of an expected target in the rectified left image: its sphere's outline, clipped to
+/// the image; `None` if it is behind the camera or outside the image.
+fn expected_box(rect: &Rectification, e: &Expected) -> Option<BoxPx> {
+    let c = e.centre.point();
+    let (u, v) = rect.project_left(&c)?;
+    let r = rect.f * e.radius / c.coords.norm();
+    let (w, h) = (f64::from(rect.width), f64::from(rect.height));
+    let b = BoxPx {
+        x1: (u - r).max(0.0),
+        y1: (v - r).max(0.0),
+        x2: (u + r).min(w),
+        y2: (v + r).min(h),
+    };
+    (b.x2 > b.x1 && b.y2 > b.y1).then_some(b)
+}
+
+fn corners(b: &BoxPx) -> [f64; 4] {
+    [b.x1, b.y1, b.x2, b.y2]
+}
+
 fn class_of(detector: &Detector, path: &Path, crop: Crop) -> Result<usize, String> {
     detector
         .names()
@@ -112,4 +153,51 @@ fn class_of(detector: &Detector, path: &Path, crop: Crop) -> Result<usize, Strin
                 crop.name()
             )
         })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use drivers::camera::StereoCalibration;
+    use handeye::Point;
+
+    #[test]
+    fn an_expected_target_is_boxed_by_its_outline_and_clipped_to_the_image() {
+        let rect = Rectification::new(&StereoCalibration::zed2_hd());
+        let (u, v) = rect
+            .project_left(&nalgebra::Point3::new(0.0, 0.0, 0.3))
+            .unwrap();
+        let ahead = Expected {
+            centre: Point::new(0.0, 0.0, 0.3),
+            radius: 0.03,
+        };
+        let b = expected_box(&rect, &ahead).unwrap();
+        let r = rect.f * 0.1;
+        assert!(
+            (b.x1 - (u - r)).abs() < 1e-9 && (b.x2 - (u + r)).abs() < 1e-9,
+            "{b:?}"
+        );
+        assert!(
+            (b.y1 - (v - r)).abs() < 1e-9 && (b.y2 - (v + r)).abs() < 1e-9,
+            "{b:?}"
+        );
+        // Half out of the image at the top: clipped at row 0.
+        let high = Expected {
+            centre: Point::new(0.0, -v * 0.3 / rect.f, 0.3),
+            ..ahead
+        };
+        let b = expected_box(&rect, &high).unwrap();
+        let (_, v_high) = rect.project_left(&high.centre.point()).unwrap();
+        let r_high = rect.f * 0.03 / high.centre.coords().norm();
+        assert!(v_high - r_high < 0.0, "the outline crosses row 0");
+        assert!(
+            b.y1 == 0.0 && (b.y2 - (v_high + r_high)).abs() < 1e-9,
+            "{b:?}"
+        );
+        let behind = Expected {
+            centre: Point::new(0.0, 0.0, -0.3),
+            ..ahead
+        };
+        assert_eq!(expected_box(&rect, &behind), None);
+    }
 }

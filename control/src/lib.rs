@@ -1,5 +1,5 @@
 //! The harvester controller. The core: [`config`], the [`runner`] (one loop, generic over the
-//! drivers' traits) with the pure [`sequencer`], the [`planner`], the safety [`supervisor`] every
+//! drivers' traits) with the pure [`sequencer`], the [`planner`] with the second look from the standoff ([`remeasure`]), the safety [`supervisor`] every
 //! motion passes, the [`finder`] and the [`report`]s; its two front ends over real links, the
 //! simulated harvest ([`sim`]) and the field runtime ([`field`]); the benches; and apart from it all
 //! the `harvester` command line ([`cli`], one file a subcommand, parsing and formatting only).
@@ -14,6 +14,7 @@ pub mod config;
 pub mod field;
 pub mod finder;
 pub mod planner;
+pub mod remeasure;
 pub mod report;
 pub mod runner;
 pub mod sequencer;

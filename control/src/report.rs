@@ -1,7 +1,88 @@
 //! The harvest report: one row a true target, scored against the simulator's ground truth.
 
+use crate::remeasure::Remeasured;
 use serde::Serialize;
 use std::fmt::Write;
+
+/// A target's second look from the standoff ([`crate::remeasure`]), millimetres.
+#[derive(Clone, Debug, Serialize)]
+pub struct RemeasureRow {
+    /// The scan's estimate, base frame; the estimate the arm went for is the row's measurement.
+    pub scan_base_mm: Option<[f64; 3]>,
+    /// The fused estimate less the scan's.
+    pub correction_mm: Option<[f64; 3]>,
+    /// The distance between the scan's and the standoff's estimates, and the same in sigma.
+    pub difference_mm: Option<f64>,
+    pub difference_sigma: Option<f64>,
+    /// The two looks disagree beyond 3 sigma.
+    pub discrepancy: bool,
+    /// Why the target was not looked at again, or not seen again.
+    pub unavailable: Option<String>,
+}
+
+impl From<&Remeasured> for RemeasureRow {
+    fn from(r: &Remeasured) -> Self {
+        let discrepancy = r.is_discrepant();
+        match r {
+            Remeasured::Fused {
+                scan,
+                correction,
+                difference,
+                sigma,
+            } => Self {
+                scan_base_mm: Some((scan.coords() * 1e3).into()),
+                correction_mm: Some((correction * 1e3).into()),
+                difference_mm: Some(difference * 1e3),
+                difference_sigma: Some(*sigma),
+                discrepancy,
+                unavailable: None,
+            },
+            Remeasured::Unavailable(why) => Self {
+                scan_base_mm: None,
+                correction_mm: None,
+                difference_mm: None,
+                difference_sigma: None,
+                discrepancy,
+                unavailable: Some(why.clone()),
+            },
+        }
+    }
+}
+
+/// Of a run's second looks: how many fused, and how many of those disagreed beyond 3 sigma.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct RemeasureSummary {
+    pub fused: usize,
+    pub discrepancies: usize,
+    pub unavailable: usize,
+}
+
+impl RemeasureSummary {
+    pub fn of<'a>(rows: impl IntoIterator<Item = &'a RemeasureRow>) -> Self {
+        let mut s = Self::default();
+        for r in rows {
+            match r.unavailable {
+                Some(_) => s.unavailable += 1,
+                None => s.fused += 1,
+            }
+            s.discrepancies += usize::from(r.discrepancy);
+        }
+        s
+    }
+}
+
+/// The table's cell for a second look: the difference in mm, `!` beyond 3 sigma.
+fn remeasure_cell(r: &Option<RemeasureRow>) -> String {
+    match r {
+        Some(RemeasureRow {
+            difference_mm: Some(d),
+            discrepancy,
+            ..
+        }) => format!("{d:.2}{}", if *discrepancy { "!" } else { "" }),
+        Some(_) => "none".to_string(),
+        None => "-".to_string(),
+    }
+}
 
 #[derive(Clone, Debug, Serialize)]
 pub struct TargetRow {
@@ -15,6 +96,9 @@ pub struct TargetRow {
     pub cycle_s: Option<f64>,
     pub truth_radius_mm: f64,
     pub measured_radius_mm: Option<f64>,
+    /// The second look, where the run re-measures; with the scan's own error against the truth.
+    pub remeasure: Option<RemeasureRow>,
+    pub scan_error_mm: Option<f64>,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -38,6 +122,7 @@ pub struct Report {
     /// How the run ended: `done` or `safe stop: <reason>`.
     pub ended: String,
     pub arm_link: ArmLinkReport,
+    pub remeasure: RemeasureSummary,
     pub per_target: Vec<TargetRow>,
 }
 
@@ -67,19 +152,20 @@ impl Report {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "{:>3}  {:>23}  {:>23}  {:>8}  {:>7}  outcome",
-            "id", "truth base XYZ (mm)", "measured base XYZ (mm)", "err (mm)", "cycle s"
+            "{:>3}  {:>23}  {:>23}  {:>8}  {:>7}  {:>7}  outcome",
+            "id", "truth base XYZ (mm)", "measured base XYZ (mm)", "err (mm)", "re-meas", "cycle s"
         );
         for r in &self.per_target {
             let err = r.error_mm.map_or("-".to_string(), |e| format!("{e:.2}"));
             let cyc = r.cycle_s.map_or("-".to_string(), |c| format!("{c:.2}"));
             let _ = writeln!(
                 s,
-                "{:>3}  {}  {}  {:>8}  {:>7}  {}",
+                "{:>3}  {}  {}  {:>8}  {:>7}  {:>7}  {}",
                 r.id,
                 mm3(&Some(r.truth_base_mm)),
                 mm3(&r.measured_base_mm),
                 err,
+                remeasure_cell(&r.remeasure),
                 cyc,
                 r.outcome
             );
@@ -117,6 +203,8 @@ pub struct RunRow {
     /// Of the cycle: the arm's moves and the tool's actions.
     pub motion_s: f64,
     pub tool_s: f64,
+    /// The second look, where the run re-measures.
+    pub remeasure: Option<RemeasureRow>,
 }
 
 /// The report of `harvester run`, in the layout of [`Report`] less what needs ground truth.
@@ -142,6 +230,7 @@ pub struct RunReport {
     pub ended: String,
     pub arm_link: ArmLinkReport,
     pub supervisor: SupervisorReport,
+    pub remeasure: RemeasureSummary,
     /// Stops and how they were confirmed.
     pub notes: Vec<String>,
     pub per_target: Vec<RunRow>,
@@ -174,16 +263,17 @@ impl RunReport {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "{:>3}  {:>23}  {:>7}  {:>7}  {:>7}  outcome",
-            "#", "measured base XYZ (mm)", "cycle s", "move s", "tool s"
+            "{:>3}  {:>23}  {:>7}  {:>7}  {:>7}  {:>7}  outcome",
+            "#", "measured base XYZ (mm)", "re-meas", "cycle s", "move s", "tool s"
         );
         for (i, r) in self.per_target.iter().enumerate() {
             let cyc = r.cycle_s.map_or("-".to_string(), |c| format!("{c:.2}"));
             let _ = writeln!(
                 s,
-                "{:>3}  {}  {:>7}  {:>7.2}  {:>7.2}  {}",
+                "{:>3}  {}  {:>7}  {:>7}  {:>7.2}  {:>7.2}  {}",
                 i,
                 mm3(&Some(r.measured_base_mm)),
+                remeasure_cell(&r.remeasure),
                 cyc,
                 r.motion_s,
                 r.tool_s,

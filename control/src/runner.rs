@@ -11,7 +11,8 @@
 //! simulation what the runner sees never depends on when a stream message happened to arrive.
 
 use crate::config::{Config, CropConfig};
-use crate::planner::{PlannedTarget, Planner, SkippedTarget};
+use crate::planner::{HandEye, PlannedTarget, Planner, SkippedTarget};
+use crate::remeasure::{Policy, Remeasured};
 use crate::sequencer::{Command, Context, Event, Outcome, Phase, State, step};
 use crate::supervisor::liveness::{Liveness, Verdict};
 use drivers::arm::{Arm, ArmError, ArmModel, ArmState, Joints, MotionStatus};
@@ -19,7 +20,7 @@ use drivers::camera::StereoCamera;
 use drivers::clock::{Clock, SimClock, SystemClock};
 use drivers::crop::Crop;
 use drivers::effector::{EndEffector, ToolStatus};
-use handeye::{Base, Point};
+use handeye::{Base, Camera, Point};
 use nalgebra::{Isometry3, Vector3};
 use perception::Rectification;
 use perception::Target3d;
@@ -64,9 +65,23 @@ impl Pacing for SystemClock {
     }
 }
 
+/// A target a capture expects to see: a second look searches where the first put it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Expected {
+    pub centre: Point<Camera>,
+    pub radius: f64,
+}
+
 /// Finds the crop's targets in a rectified pair, in the left camera's frame.
 pub trait TargetFinder {
-    fn find(&mut self, pair: &RectifiedPair<'_>, crop: Crop) -> Result<Vec<Target3d>, String>;
+    /// Every target of `crop` in the pair; where one is `expected`, it is searched for there too
+    /// (a detector that misses it, or boxes it badly, does not hide it from a second look).
+    fn find(
+        &mut self,
+        pair: &RectifiedPair<'_>,
+        crop: Crop,
+        expected: Option<&Expected>,
+    ) -> Result<Vec<Target3d>, String>;
     /// What the report names as the localiser.
     fn name(&self) -> String;
 }
@@ -80,6 +95,8 @@ pub struct Attempt {
     pub cycle_s: Option<f64>,
     /// Of the cycle: seconds the arm moved (or was waited on), and the tool acted.
     pub split: Split,
+    /// What the second look from the standoff found, where the run re-measures.
+    pub remeasured: Option<Remeasured>,
 }
 
 /// Where time went, seconds on the runner's clock.
@@ -101,7 +118,7 @@ impl Split {
         match phase {
             p if p.is_motion() => self.motion_s += dt,
             Phase::Act | Phase::Release => self.tool_s += dt,
-            Phase::Capture => self.capture_s += dt,
+            Phase::Capture | Phase::Remeasure => self.capture_s += dt,
             _ => {}
         }
     }
@@ -188,10 +205,19 @@ pub fn context(
     cfg: &Config,
     crop: &CropConfig,
     model: &ArmModel,
-    hand_eye: crate::planner::HandEye,
+    hand_eye: HandEye,
     supervisor: Option<std::sync::Arc<crate::supervisor::Supervisor>>,
 ) -> Result<Context, RunError> {
     let seq = &cfg.sequence;
+    let r = &seq.remeasure;
+    let remeasure = match (&hand_eye, r.enabled) {
+        (HandEye::EyeInHand(_), None | Some(true)) => Some(Policy {
+            skip_beyond: r.skip_beyond_mm * 1e-3,
+            pose_sigma: r.pose_sigma_mm * 1e-3,
+            view_turn: r.view_turn_deg.to_radians(),
+        }),
+        _ => None,
+    };
     let planner = Planner {
         model: model.clone(),
         hand_eye,
@@ -199,6 +225,7 @@ pub fn context(
         approach: Vector3::from(seq.approach_direction).normalize(),
         order: crop.order,
         supervisor,
+        remeasure,
     };
     let scan_pose = tcp_pose(&planner, seq.scan_tcp_mm);
     let solve = |pose: &Isometry3<f64>, from: &Joints, what, mm| {
@@ -355,9 +382,16 @@ where
                         pending = Some(Event::ToolFailed(e.to_string()));
                     }
                 }
-                Command::Capture => {
-                    let (event, perceived_s) =
-                        capture(arm, camera, rectification, finder, opts.crop, clock);
+                Command::Capture(expected) => {
+                    let (event, perceived_s) = capture(
+                        arm,
+                        camera,
+                        rectification,
+                        finder,
+                        opts.crop,
+                        expected.as_ref(),
+                        clock,
+                    );
                     pending = Some(event);
                     perception_s += perceived_s;
                     if let Some(cost) = opts.capture_cost_s {
@@ -383,6 +417,7 @@ where
                         outcome: Outcome::Skipped(reason),
                         cycle_s: None,
                         split: Split::default(),
+                        remeasured: None,
                     },
                     &mut attempts,
                 ),
@@ -532,6 +567,7 @@ fn capture<A: Arm, S: StereoCamera, F: TargetFinder, C: Clock>(
     rect: &Rectification,
     finder: &mut F,
     crop: Crop,
+    expected: Option<&Expected>,
     clock: &C,
 ) -> (Event, f64) {
     let arm = match arm.sample() {
@@ -554,7 +590,7 @@ fn capture<A: Arm, S: StereoCamera, F: TargetFinder, C: Clock>(
         left: &left,
         right: &right,
     };
-    let event = match finder.find(&pair, crop) {
+    let event = match finder.find(&pair, crop, expected) {
         Ok(targets) => Event::Localised {
             targets,
             flange: arm.flange,
@@ -578,28 +614,33 @@ fn record(
         outcome,
         cycle_s: Some(ended_s - started_s),
         split,
+        remeasured: target.remeasured.clone(),
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::planner::HandEye;
     use drivers::arm::mock::MockArm;
     use drivers::camera::mock::MockStereoCamera;
     use drivers::camera::{StereoCalibration, StereoFrame};
     use drivers::effector::ToolAction;
     use drivers::effector::mock::MockEffector;
-    use handeye::{Camera, Transform};
+    use handeye::Transform;
     use image::RgbImage;
     use nalgebra::Matrix3;
 
-    /// Returns its targets on the first capture and nothing after (they have been picked).
-    struct Scripted(Option<Vec<Target3d>>);
+    /// Returns one list of targets a capture, in turn, and nothing once they run out (all picked).
+    struct Scripted(std::collections::VecDeque<Vec<Target3d>>);
 
     impl TargetFinder for Scripted {
-        fn find(&mut self, _: &RectifiedPair<'_>, _: Crop) -> Result<Vec<Target3d>, String> {
-            Ok(self.0.take().unwrap_or_default())
+        fn find(
+            &mut self,
+            _: &RectifiedPair<'_>,
+            _: Crop,
+            _: Option<&Expected>,
+        ) -> Result<Vec<Target3d>, String> {
+            Ok(self.0.pop_front().unwrap_or_default())
         }
         fn name(&self) -> String {
             "scripted".into()
@@ -615,10 +656,24 @@ mod tests {
         (ctx, model)
     }
 
-    /// Targets at these base-frame points, as the camera sees them from the scan pose.
-    fn seen_from_scan(ctx: &Context, model: &ArmModel, base_mm: &[[f64; 3]]) -> Vec<Target3d> {
+    /// What each capture sees of targets at these base-frame points: all of them from the scan pose,
+    /// then each from its view, in the order the plan takes them.
+    fn looks(ctx: &Context, model: &ArmModel, base_mm: &[[f64; 3]]) -> Vec<Vec<Target3d>> {
         let flange = model.forward_flange(&ctx.scan_joints);
-        let to_camera = ctx.planner.camera_to_base(&flange).inverse();
+        let scan = seen_from(ctx, &flange, base_mm);
+        let (plan, _) = ctx.planner.plan(&scan, &flange, &ctx.scan_joints);
+        let mut out = vec![scan];
+        for t in plan {
+            let view = t.view.expect("every target has a view");
+            let at_view = view.pose * model.tool.inverse();
+            out.push(seen_from(ctx, &at_view, &[base_mm[t.measurement]]));
+        }
+        out
+    }
+
+    /// Targets at these base-frame points, as the camera sees them with the flange at `flange`.
+    fn seen_from(ctx: &Context, flange: &Isometry3<f64>, base_mm: &[[f64; 3]]) -> Vec<Target3d> {
+        let to_camera = ctx.planner.camera_to_base(flange).inverse();
         base_mm
             .iter()
             .map(|&[x, y, z]| {
@@ -663,7 +718,7 @@ mod tests {
         arm: &mut MockArm,
         tool: &mut MockEffector,
         cam: &mut MockStereoCamera,
-        targets: Vec<Target3d>,
+        looks: Vec<Vec<Target3d>>,
         ctx: &Context,
     ) -> RunOutcome {
         let clock = SimClock::new();
@@ -683,15 +738,7 @@ mod tests {
             camera: cam,
             rectification: &rect,
         };
-        run(
-            ctx,
-            hw,
-            &mut Scripted(Some(targets)),
-            &clock,
-            &opts,
-            &mut (),
-        )
-        .unwrap()
+        run(ctx, hw, &mut Scripted(looks.into()), &clock, &opts, &mut ()).unwrap()
     }
 
     fn outcomes(run: &RunOutcome) -> Vec<Outcome> {
@@ -703,15 +750,19 @@ mod tests {
         let (ctx, model) = setup();
         let mut arm = MockArm::new(model.clone());
         let mut tool = MockEffector::new();
-        let mut cam = camera(1);
-        let targets = seen_from_scan(&ctx, &model, &ROW);
-        let run = harvest(&mut arm, &mut tool, &mut cam, targets, &ctx);
+        let mut cam = camera(4);
+        let looks = looks(&ctx, &model, &ROW);
+        let run = harvest(&mut arm, &mut tool, &mut cam, looks, &ctx);
         assert_eq!(run.ended, "done");
         assert_eq!(outcomes(&run), vec![Outcome::Picked; 3]);
         let grasp_release = [ToolAction::Grasp, ToolAction::Release];
         assert_eq!(tool.actions, grasp_release.repeat(3));
-        // Home, scan; per target pre-approach, approach, retreat, place; park.
-        assert_eq!(arm.moves.len(), 2 + 4 * 3 + 1);
+        // Home, scan; per target view, pre-approach, approach, retreat, place; park.
+        assert_eq!(arm.moves.len(), 2 + 5 * 3 + 1);
+        assert!(run.attempts.iter().all(|a| matches!(
+            a.remeasured,
+            Some(Remeasured::Fused { difference, .. }) if difference < 1e-9
+        )));
         assert_eq!(arm.moves.last(), Some(&ctx.scan_joints));
         // Each measurement is recorded where the camera put it, in the base frame.
         let mut measured: Vec<[f64; 3]> = run
@@ -725,9 +776,9 @@ mod tests {
         for (m, e) in measured.iter().zip(&expected) {
             assert!((0..3).all(|k| (m[k] - e[k]).abs() < 1e-6), "{m:?} vs {e:?}");
         }
-        // The mocks arrive and act at once, taking a control period at most now and then; the
-        // capture costs its budget.
-        assert!((run.split.capture_s + run.split.perception_s - 0.5).abs() < 1e-9);
+        // The mocks arrive and act at once, taking a control period at most now and then; each of
+        // the four captures (the scan, a second look at each target) costs its budget.
+        assert!((run.split.capture_s + run.split.perception_s - 4.0 * 0.5).abs() < 1e-9);
         assert!(
             run.split.motion_s + run.split.tool_s < 0.05,
             "{:?}",
@@ -742,9 +793,9 @@ mod tests {
         let mut tool = MockEffector::new();
         tool.script(Some("empty jaws"));
         tool.script(Some("empty jaws"));
-        let mut cam = camera(1);
-        let targets = seen_from_scan(&ctx, &model, &ROW[..1]);
-        let run = harvest(&mut arm, &mut tool, &mut cam, targets, &ctx);
+        let mut cam = camera(2);
+        let looks = looks(&ctx, &model, &ROW[..1]);
+        let run = harvest(&mut arm, &mut tool, &mut cam, looks, &ctx);
         assert_eq!(outcomes(&run), vec![Outcome::Missed("empty jaws".into())]);
         assert_eq!(tool.actions, vec![ToolAction::Grasp, ToolAction::Grasp]);
     }
@@ -753,12 +804,12 @@ mod tests {
     fn an_estop_ends_the_run_in_a_safe_stop_and_nothing_moves_after_it() {
         let (ctx, model) = setup();
         let mut arm = MockArm::new(model.clone());
-        // Home, scan, then the first pre-approach is where the button is pressed.
+        // Home, scan, then the first view is where the button is pressed.
         arm.estop_at_move(3);
         let mut tool = MockEffector::new();
-        let mut cam = camera(1);
-        let targets = seen_from_scan(&ctx, &model, &ROW);
-        let run = harvest(&mut arm, &mut tool, &mut cam, targets, &ctx);
+        let mut cam = camera(4);
+        let looks = looks(&ctx, &model, &ROW);
+        let run = harvest(&mut arm, &mut tool, &mut cam, looks, &ctx);
         assert_eq!(run.ended, "safe stop: e-stop");
         assert_eq!(arm.moves.len(), 3, "no move is accepted after the e-stop");
         assert!(tool.actions.is_empty());
@@ -783,9 +834,9 @@ mod tests {
         let mut arm = MockArm::new(model.clone());
         arm.freeze();
         let mut tool = MockEffector::new();
-        let mut cam = camera(1);
-        let targets = seen_from_scan(&ctx, &model, &ROW);
-        let run = harvest(&mut arm, &mut tool, &mut cam, targets, &ctx);
+        let mut cam = camera(4);
+        let looks = looks(&ctx, &model, &ROW);
+        let run = harvest(&mut arm, &mut tool, &mut cam, looks, &ctx);
         assert!(
             run.ended.starts_with("safe stop: ") && run.ended.contains("stamp"),
             "{}",

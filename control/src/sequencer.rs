@@ -5,7 +5,11 @@
 //! [`Command`]s. Every waiting phase has a deadline and a retry budget, so a silent arm or tool is noticed.
 //!
 //! scan -> capture (detect, localise) -> plan (convert to base, check reach, order) -> for each target:
-//! pre-approach -> approach -> grasp or cut -> retreat -> place -> release -> next; then park.
+//! [view -> re-measure ->] pre-approach -> approach -> grasp or cut -> retreat -> place -> release ->
+//! next; then park. Where the run re-measures ([`crate::remeasure`]), the arm first goes to the
+//! target's view (beside its pre-approach point, orbited about the target) and captures again; the fused
+//! estimate replaces the scan's, or the target is skipped when the two disagree beyond the limit.
+//! A view the arm refuses, or a target not seen again, leaves the scan's estimate to go for.
 //! A rejected approach skips the target with its reason; a failed action is retried, then the target
 //! counts as missed; a fault, an e-stop, or a failure while retreating or carrying goes to a safe stop.
 //! An operator's stop request (SIGINT, SIGTERM) lets the current motion end, retreats along the
@@ -14,6 +18,7 @@
 
 use crate::config::{ActionKind, RetryBudget};
 use crate::planner::{PlannedTarget, Planner, SkippedTarget};
+use crate::runner::Expected;
 use drivers::arm::{Joints, MotionLimits, RejectCode};
 use drivers::effector::ToolAction;
 use nalgebra::Isometry3;
@@ -25,6 +30,10 @@ pub enum Phase {
     Start,
     MoveToScan,
     Capture,
+    /// To the target's view, to look at it again.
+    View,
+    /// The capture from the view.
+    Remeasure,
     PreApproach,
     Approach,
     Act,
@@ -42,6 +51,7 @@ impl Phase {
         matches!(
             self,
             Phase::MoveToScan
+                | Phase::View
                 | Phase::PreApproach
                 | Phase::Approach
                 | Phase::Retreat
@@ -90,7 +100,8 @@ pub enum Command {
     MoveLinear(Isometry3<f64>, MotionLimits),
     Stop,
     ProtectiveStop,
-    Capture,
+    /// Take a pair and localise; a second look says where it expects its target.
+    Capture(Option<Expected>),
     Tool(ToolAction),
     /// A target's story is over.
     Record {
@@ -179,7 +190,17 @@ impl Context {
             (Phase::MoveToScan | Phase::Park, _) => {
                 (Command::MoveJoints(self.scan_joints, self.joint_motion), mv)
             }
-            (Phase::Capture, _) => (Command::Capture, self.capture_timeout_s),
+            (Phase::Capture, _) => (Command::Capture(None), self.capture_timeout_s),
+            (Phase::Remeasure, Some(t)) => {
+                let expected = t.view.map(|v| Expected {
+                    centre: v.expected,
+                    radius: t.radius,
+                });
+                (Command::Capture(expected), self.capture_timeout_s)
+            }
+            (Phase::View, Some(PlannedTarget { view: Some(v), .. })) => {
+                (Command::MoveJoints(v.q, self.joint_motion), mv)
+            }
             (Phase::PreApproach, Some(t)) => (Command::MoveJoints(t.q_pre, self.joint_motion), mv),
             (Phase::Approach, Some(t)) => {
                 (Command::MoveLinear(t.target_pose, self.approach_motion), mv)
@@ -197,7 +218,7 @@ impl Context {
 
     fn budget(&self, phase: &Phase) -> u32 {
         match phase {
-            Phase::Capture => self.retries.capture,
+            Phase::Capture | Phase::Remeasure => self.retries.capture,
             Phase::Act | Phase::Release => self.retries.tool,
             _ => self.retries.motion,
         }
@@ -209,7 +230,15 @@ impl Context {
 /// the target becomes the retreat.
 fn enter(ctx: &Context, mut s: State, phase: Phase, now: f64, cmds: &mut Vec<Command>) -> State {
     let phase = match (s.stop_requested.clone(), phase) {
-        (Some(why), Phase::Capture | Phase::PreApproach | Phase::Approach | Phase::Place) => {
+        (
+            Some(why),
+            Phase::Capture
+            | Phase::View
+            | Phase::Remeasure
+            | Phase::PreApproach
+            | Phase::Approach
+            | Phase::Place,
+        ) => {
             return stop_and_park(ctx, s, &why, now, cmds);
         }
         (Some(why), Phase::Act) => {
@@ -255,9 +284,14 @@ fn finish_target(
 }
 
 fn next_target(ctx: &Context, mut s: State, now: f64, cmds: &mut Vec<Command>) -> State {
-    if s.current < s.plan.len() {
+    if let Some(t) = s.plan.get(s.current) {
+        let first = if t.view.is_some() {
+            Phase::View
+        } else {
+            Phase::PreApproach
+        };
         s.target_started_s = now;
-        enter(ctx, s, Phase::PreApproach, now, cmds)
+        enter(ctx, s, first, now, cmds)
     } else {
         enter(ctx, s, Phase::Park, now, cmds)
     }
@@ -322,7 +356,7 @@ pub fn step(ctx: &Context, s: State, event: Option<Event>, now: f64) -> (State, 
                 s
             }
             // Nothing is moving: park at once.
-            Phase::Capture => stop_and_park(ctx, s, &why, now, &mut cmds),
+            Phase::Capture | Phase::Remeasure => stop_and_park(ctx, s, &why, now, &mut cmds),
             // The current motion or action ends first; `enter` begins nothing new after it.
             _ => s,
         };
@@ -360,6 +394,37 @@ pub fn step(ctx: &Context, s: State, event: Option<Event>, now: f64) -> (State, 
             }
         }
         (Phase::Capture, Event::CaptureFailed(why)) => {
+            retry_or(ctx, s, now, &mut cmds, move |_, s, now, cmds| {
+                safe_stop(s, format!("camera: {why}"), now, cmds)
+            })
+        }
+        (Phase::View, Event::ArmSettled) => enter(ctx, s, Phase::Remeasure, now, &mut cmds),
+        (Phase::View, Event::ArmRejected(code, why)) => {
+            // Nothing moved: go for the scan's estimate.
+            let mut s = s;
+            set_remeasured(&mut s, format!("view rejected: {code}: {why}"));
+            enter(ctx, s, Phase::PreApproach, now, &mut cmds)
+        }
+        (
+            Phase::Remeasure,
+            Event::Localised {
+                targets,
+                flange,
+                joints,
+            },
+        ) => {
+            let mut s = s;
+            let Some(t) = s.plan.get(s.current) else {
+                return (s, cmds);
+            };
+            let (t, skip) = ctx.planner.remeasure(t, &targets, &flange, &joints);
+            s.plan[s.current] = t;
+            match skip {
+                Some(why) => finish_target(ctx, s, Outcome::Skipped(why), now, &mut cmds),
+                None => enter(ctx, s, Phase::PreApproach, now, &mut cmds),
+            }
+        }
+        (Phase::Remeasure, Event::CaptureFailed(why)) => {
             retry_or(ctx, s, now, &mut cmds, move |_, s, now, cmds| {
                 safe_stop(s, format!("camera: {why}"), now, cmds)
             })
@@ -424,6 +489,13 @@ pub fn step(ctx: &Context, s: State, event: Option<Event>, now: f64) -> (State, 
     (s, cmds)
 }
 
+/// Marks the current target as not looked at again, for `why`.
+fn set_remeasured(s: &mut State, why: String) {
+    if let Some(t) = s.plan.get_mut(s.current) {
+        t.remeasured = Some(crate::remeasure::Remeasured::Unavailable(why));
+    }
+}
+
 type Fallback = dyn FnOnce(&Context, State, f64, &mut Vec<Command>) -> State;
 
 /// Re-issues the phase's command if its budget allows, otherwise falls back.
@@ -451,10 +523,12 @@ fn retry_or(
 fn on_timeout(ctx: &Context, s: State, now: f64, cmds: &mut Vec<Command>) -> State {
     let phase = s.phase.clone();
     let fallback: Box<Fallback> = match phase {
-        Phase::PreApproach | Phase::Approach => Box::new(move |ctx, mut s, now, cmds| {
-            s.outcome = Some(Outcome::Skipped(format!("timeout in {phase:?}")));
-            enter(ctx, s, Phase::Retreat, now, cmds)
-        }),
+        Phase::View | Phase::PreApproach | Phase::Approach => {
+            Box::new(move |ctx, mut s, now, cmds| {
+                s.outcome = Some(Outcome::Skipped(format!("timeout in {phase:?}")));
+                enter(ctx, s, Phase::Retreat, now, cmds)
+            })
+        }
         Phase::Act => Box::new(|ctx, mut s, now, cmds| {
             s.outcome = Some(Outcome::Missed("tool timeout".into()));
             enter(ctx, s, Phase::Retreat, now, cmds)
@@ -485,6 +559,7 @@ mod tests {
             approach: Vector3::x(),
             order: Order::TopDown,
             supervisor: None,
+            remeasure: None,
         };
         let scan = planner.tool_pose_at(&Vector3::new(0.3, 0.0, 0.56));
         let scan_joints = model.inverse(&scan, &model.home).unwrap();
@@ -813,7 +888,7 @@ mod tests {
         assert!(matches!(s.phase, Phase::SafeStop(ref w) if w.contains("camera")));
         assert_eq!(
             cmds.iter()
-                .filter(|c| matches!(c, Command::Capture))
+                .filter(|c| matches!(c, Command::Capture(_)))
                 .count(),
             2
         );
@@ -831,5 +906,161 @@ mod tests {
         ];
         let (s, _) = run(&c, ev);
         assert_eq!(s.phase, Phase::Done);
+    }
+
+    /// A context that re-measures: the camera 100 mm below and behind the flange, looking along the tool.
+    fn remeasuring() -> Context {
+        let mut c = ctx(true);
+        let mount = Isometry3::translation(0.0, 0.1, -0.1);
+        c.planner.hand_eye = HandEye::EyeInHand(Transform::from_isometry(mount));
+        c.planner.remeasure = Some(crate::remeasure::Policy {
+            skip_beyond: 0.005,
+            pose_sigma: 0.0005,
+            view_turn: 20f64.to_radians(),
+        });
+        c
+    }
+
+    /// What the camera measures of base-frame points with the flange at `flange`.
+    fn seen(c: &Context, flange: Isometry3<f64>, joints: Joints, base: &[[f64; 3]]) -> Event {
+        let to_camera = c.planner.camera_to_base(&flange).inverse();
+        let targets = base
+            .iter()
+            .map(|&[x, y, z]| {
+                let p = to_camera.apply(&handeye::Point::new(x, y, z));
+                test_measurement(p.coords().into())
+            })
+            .collect();
+        Event::Localised {
+            targets,
+            flange,
+            joints,
+        }
+    }
+
+    /// Steps from the start to the current target's re-measure capture, seeing `base` from the scan.
+    fn to_remeasure(c: &Context, base: &[[f64; 3]]) -> (State, Vec<Command>) {
+        let flange = c.planner.model.forward_flange(&c.scan_joints);
+        let mut cmds = vec![];
+        let mut s = State::new();
+        for e in [
+            None,
+            Some(Event::ArmSettled),
+            Some(seen(c, flange, c.scan_joints, base)),
+            Some(Event::ArmSettled),
+        ] {
+            let (n, more) = step(c, s, e, 1.0);
+            s = n;
+            cmds.extend(more);
+        }
+        assert_eq!(s.phase, Phase::Remeasure);
+        (s, cmds)
+    }
+
+    /// The re-measure capture's event: `base` seen from the current target's view.
+    fn seen_from_view(c: &Context, s: &State, base: &[[f64; 3]]) -> Event {
+        let view = s.plan[s.current].view.expect("a view");
+        seen(c, view.pose * c.planner.model.tool.inverse(), view.q, base)
+    }
+
+    #[test]
+    fn a_remeasured_target_is_looked_at_again_from_its_view_and_approached_at_the_fused_point() {
+        let c = remeasuring();
+        let target = [0.55, 0.0, 0.4];
+        let (s, cmds) = to_remeasure(&c, &[target]);
+        let view = s.plan[0].view.unwrap();
+        assert!(matches!(cmds.last(), Some(Command::Capture(Some(_)))));
+        assert!(
+            cmds.iter()
+                .any(|m| matches!(m, Command::MoveJoints(q, _) if *q == view.q)),
+            "the arm goes to the view first"
+        );
+        // From the view the target shows 1 mm further along x.
+        let moved = [0.551, 0.0, 0.4];
+        let e = seen_from_view(&c, &s, &[moved]);
+        let (s, cmds) = step(&c, s, Some(e), 2.0);
+        assert_eq!(s.phase, Phase::PreApproach);
+        let t = &s.plan[0];
+        // Equal covariances: the fused point is the mean, and the pre-approach is planned to it.
+        let fused = Vector3::new(0.5505, 0.0, 0.4);
+        assert!(
+            (t.measured.coords() - fused).norm() < 1e-9,
+            "{:?}",
+            t.measured
+        );
+        assert!(matches!(cmds[..], [Command::MoveJoints(q, _)] if q == t.q_pre));
+        let Some(crate::remeasure::Remeasured::Fused {
+            correction,
+            difference,
+            ..
+        }) = &t.remeasured
+        else {
+            panic!("{:?}", t.remeasured)
+        };
+        assert!((correction - Vector3::new(0.0005, 0.0, 0.0)).norm() < 1e-9);
+        assert!((difference - 0.001).abs() < 1e-9);
+        // Then the straight approach to the fused point.
+        let (_, cmds) = step(&c, s, Some(Event::ArmSettled), 3.0);
+        assert!(
+            matches!(cmds[..], [Command::MoveLinear(p, _)] if (p.translation.vector - fused).norm() < 1e-9)
+        );
+    }
+
+    #[test]
+    fn estimates_that_differ_beyond_the_limit_skip_the_target_before_any_approach() {
+        let c = remeasuring();
+        let (s, _) = to_remeasure(&c, &[[0.55, 0.0, 0.4], [0.55, 0.15, 0.3]]);
+        let e = seen_from_view(&c, &s, &[[0.55, 0.0, 0.408]]);
+        let (s, cmds) = step(&c, s, Some(e), 2.0);
+        assert!(
+            matches!(&outcomes(&cmds)[..], [Outcome::Skipped(w)] if w.starts_with("re-measure: the scan and the standoff differ by 8.0 mm")),
+            "{cmds:?}"
+        );
+        assert!(!cmds.iter().any(|m| matches!(m, Command::MoveLinear(..))));
+        assert_eq!(
+            (s.current, &s.phase),
+            (1, &Phase::View),
+            "on to the next target"
+        );
+    }
+
+    #[test]
+    fn a_target_not_seen_again_or_a_refused_view_keeps_the_scan_estimate() {
+        let c = remeasuring();
+        let target = [0.55, 0.0, 0.4];
+        let (s, _) = to_remeasure(&c, &[target]);
+        let planned = s.plan[0].clone();
+        // Only a neighbour 60 mm away is seen: not this target.
+        let e = seen_from_view(&c, &s, &[[0.55, 0.06, 0.4]]);
+        let (s, cmds) = step(&c, s, Some(e), 2.0);
+        assert_eq!(s.phase, Phase::PreApproach);
+        assert!(matches!(cmds[..], [Command::MoveJoints(q, _)] if q == planned.q_pre));
+        assert_eq!(s.plan[0].measured, planned.measured);
+        assert_eq!(
+            s.plan[0].remeasured,
+            Some(crate::remeasure::Remeasured::Unavailable(
+                "not seen from the standoff".into()
+            ))
+        );
+
+        let (s, _) = to_remeasure(&c, &[target]);
+        let mut s = s;
+        s.phase = Phase::View;
+        let refused = Event::ArmRejected(RejectCode::OutsideWorkspace, "keep-out".into());
+        let (s, cmds) = step(&c, s, Some(refused), 2.0);
+        assert_eq!(s.phase, Phase::PreApproach);
+        assert!(matches!(cmds[..], [Command::MoveJoints(q, _)] if q == planned.q_pre));
+        assert!(
+            matches!(&s.plan[0].remeasured, Some(crate::remeasure::Remeasured::Unavailable(w)) if w.starts_with("view rejected"))
+        );
+    }
+
+    #[test]
+    fn a_stop_request_while_looking_again_parks_at_once() {
+        let c = remeasuring();
+        let (s, _) = to_remeasure(&c, &[[0.55, 0.0, 0.4]]);
+        let (s, cmds) = step(&c, s, Some(Event::StopRequested("SIGINT".into())), 2.0);
+        assert_eq!(s.phase, Phase::Park);
+        assert!(matches!(&outcomes(&cmds)[..], [Outcome::Skipped(w)] if w == "stopped: SIGINT"));
     }
 }

@@ -17,7 +17,8 @@
 use crate::config::{Config, LightSetting, MountKind};
 use crate::finder::Finder;
 use crate::planner::HandEye;
-use crate::report::{ArmLinkReport, Report, TargetRow};
+use crate::remeasure::Remeasured;
+use crate::report::{ArmLinkReport, RemeasureRow, RemeasureSummary, Report, TargetRow};
 use crate::runner::{self, Attempt, Hardware, Observer, RunError, RunOptions, TargetFinder};
 use crate::sequencer::Outcome;
 use crate::supervisor::{SupervisedArm, Supervisor};
@@ -247,6 +248,13 @@ fn score(
                 cycle_s: at.and_then(|a| a.cycle_s),
                 truth_radius_mm: r * 1e3,
                 measured_radius_mm: at.and_then(|a| a.radius).map(|r| r * 1e3),
+                remeasure: at
+                    .and_then(|a| a.remeasured.as_ref())
+                    .map(RemeasureRow::from),
+                scan_error_mm: at.and_then(|a| match &a.remeasured {
+                    Some(Remeasured::Fused { scan, .. }) => Some(scan.distance(p) * 1e3),
+                    _ => None,
+                }),
             }
         })
         .collect();
@@ -285,6 +293,7 @@ fn score(
             timeouts: link.timeouts,
             crc_rejected: link.crc_rejected,
         },
+        remeasure: RemeasureSummary::of(per_target.iter().filter_map(|r| r.remeasure.as_ref())),
         per_target,
     }
 }

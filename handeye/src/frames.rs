@@ -1,7 +1,7 @@
 //! Points and rigid transforms tagged with their frames at the type level (zero-sized markers, no
 //! run-time cost).
 
-use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point3, UnitQuaternion, Vector3};
 use std::fmt;
 use std::marker::PhantomData;
 use std::ops::Mul;
@@ -126,6 +126,13 @@ impl<From: Frame, To: Frame> Transform<From, To> {
         self.iso.rotation * v
     }
 
+    /// The covariance of a point's position given in `From`, expressed in `To`: `R C Rᵀ` (a rigid
+    /// transform rotates the uncertainty and its translation leaves it unchanged).
+    pub fn apply_covariance(&self, c: &Matrix3<f64>) -> Matrix3<f64> {
+        let r = self.iso.rotation.to_rotation_matrix();
+        r.matrix() * c * r.matrix().transpose()
+    }
+
     pub fn inverse(&self) -> Transform<To, From> {
         Transform::from_isometry(self.iso.inverse())
     }
@@ -177,5 +184,24 @@ mod tests {
         let back = ab.inverse().apply(&ab.apply(&p));
         assert!(back.distance(&p) < 1e-12);
         assert!(format!("{p:?}").starts_with("camera("));
+    }
+
+    #[test]
+    fn a_covariance_turns_with_the_frame_and_ignores_the_translation() {
+        // A camera looking along base +x (camera z = base x, camera x = base -y, camera y = base -z),
+        // 2 m away: depth uncertainty along camera z becomes uncertainty along base x.
+        let r = nalgebra::Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
+            -Vector3::y(),
+            -Vector3::z(),
+            Vector3::x(),
+        ]));
+        let t = Transform::<Camera, Base>::from_isometry(Isometry3::from_parts(
+            nalgebra::Translation3::new(2.0, 0.0, 0.0),
+            UnitQuaternion::from_rotation_matrix(&r),
+        ));
+        let c = Matrix3::from_diagonal(&Vector3::new(1.0, 4.0, 9.0));
+        let b = t.apply_covariance(&c);
+        let want = Matrix3::from_diagonal(&Vector3::new(9.0, 1.0, 4.0));
+        assert!((b - want).abs().max() < 1e-12, "{b}");
     }
 }

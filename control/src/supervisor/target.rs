@@ -85,6 +85,7 @@ mod tests {
             approach: Vector3::x(),
             order: Order::TopDown,
             supervisor: None,
+            remeasure: None,
         };
         let scan = model
             .inverse(&tool_pose([0.3, 0.0, 0.56]), &model.home)
