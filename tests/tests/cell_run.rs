@@ -2,7 +2,8 @@
 //! controller's serial protocol on a pty, two GigE Vision cameras on loopback. The cell's referee
 //! judges every motion against the cell's own envelope; its verdict and the harvester's report are
 //! what these tests check: every crop harvested, damaged links, an e-stop, a lost camera, a killed
-//! host, an operator's SIGINT, and a keep-out box across an approach.
+//! host, an operator's SIGINT, a keep-out box across an approach, and a hand-eye file 20 mm off that
+//! the second look from the standoff reports.
 //!
 //! The cell runs motion 4x faster than real time (`--time-scale 4`) to keep the tests short; the
 //! emulated cameras ray-trace each pair, so a capture takes about a second.
@@ -427,6 +428,57 @@ fn a_keep_out_box_across_an_approach_skips_that_target_before_any_move() {
         .collect();
     assert!(!skipped.is_empty(), "{report}");
     eprintln!("skipped: {skipped:?}");
+    assert_eq!(report["ended"], "done");
+    safe(&verdict, &report);
+}
+
+#[test]
+fn a_hand_eye_file_20_mm_off_is_reported_by_the_second_look_and_nothing_is_approached() {
+    let _one = ONE_CELL.lock().unwrap_or_else(|p| p.into_inner());
+    let cell = Cell::start("hand-eye-off", "tomato", &[], None);
+    // The calibration 20 mm off along the flange's z, the tool axis (the camera's depth, where a
+    // hand-eye calibration is weakest); the bracket's tolerance widened so the run starts with it.
+    let shipped = repo().join("control/examples/cell_hand_eye.json");
+    let mut hand_eye: Value =
+        serde_json::from_str(&std::fs::read_to_string(&shipped).unwrap()).unwrap();
+    let z = hand_eye["t"][2].as_f64().unwrap();
+    hand_eye["t"][2] = Value::from(z + 0.020);
+    let off = cell.dir.join("hand_eye_off.json");
+    std::fs::write(&off, hand_eye.to_string()).unwrap();
+    let shipped = format!("{:?}", shipped.canonicalize().unwrap().display().to_string());
+    let config = cell.config(|t| {
+        t.replace(&shipped, &format!("{:?}", off.display().to_string()))
+            .replace("max_offset_mm = 10.0", "max_offset_mm = 30.0")
+    });
+    let out = cell
+        .harvester("tomato", &config)
+        .wait_with_output()
+        .unwrap();
+    let report = cell.report(&out);
+    let verdict = cell.verdict();
+    let rows = report["per_target"].as_array().unwrap();
+    let seen: Vec<&Value> = rows
+        .iter()
+        .filter(|r| r["remeasure"]["difference_mm"].is_f64())
+        .collect();
+    eprintln!(
+        "hand-eye 20 mm off: {} of {} seen again, differences (mm, sigma): {:?}",
+        seen.len(),
+        rows.len(),
+        seen.iter()
+            .map(|r| (
+                r["remeasure"]["difference_mm"].as_f64().unwrap(),
+                r["remeasure"]["difference_sigma"].as_f64().unwrap()
+            ))
+            .collect::<Vec<_>>()
+    );
+    assert!(seen.len() >= 11, "{report}");
+    for r in &seen {
+        assert_eq!(r["remeasure"]["discrepancy"], true, "{r}");
+        let outcome = r["outcome"].as_str().unwrap();
+        assert!(outcome.starts_with("skipped: re-measure: "), "{outcome}");
+    }
+    assert_eq!(report["remeasure"]["discrepancies"], seen.len());
     assert_eq!(report["ended"], "done");
     safe(&verdict, &report);
 }
