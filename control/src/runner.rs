@@ -15,7 +15,7 @@ use crate::planner::{HandEye, PlannedTarget, Planner, SkippedTarget};
 use crate::remeasure::{Policy, Remeasured};
 use crate::sequencer::{Command, Context, Event, Outcome, Phase, State, step};
 use crate::supervisor::liveness::{Liveness, Verdict};
-use drivers::arm::{Arm, ArmError, ArmModel, ArmState, Joints, MotionStatus};
+use drivers::arm::{Arm, ArmError, ArmModel, ArmState, Joints, MotionStatus, RejectCode};
 use drivers::camera::StereoCamera;
 use drivers::clock::{Clock, SimClock, SystemClock};
 use drivers::crop::Crop;
@@ -507,8 +507,15 @@ impl MoveGoal {
     }
 }
 
+/// A refused move skips what it was for, unless the controller refused it because it is stopped (an
+/// e-stop, a fault, its own protective stop): then nothing else can move either, and the run ends
+/// in a safe stop at once rather than offering every remaining target to a stopped arm.
 fn arm_error_event(e: ArmError) -> Event {
     match e {
+        ArmError::Rejected {
+            code: code @ (RejectCode::EStopLatched | RejectCode::Fault | RejectCode::ProtectiveStop),
+            detail,
+        } => Event::ArmFault(format!("the controller is stopped: {code}: {detail}")),
         ArmError::Rejected { code, detail } => Event::ArmRejected(code, detail),
         other => Event::ArmFault(other.to_string()),
     }
@@ -863,5 +870,24 @@ mod tests {
         );
         assert!(run.attempts.is_empty());
         assert_eq!(arm.moves.len(), 2, "home and scan only");
+    }
+
+    #[test]
+    fn a_move_refused_by_a_stopped_controller_ends_the_run_and_others_skip_the_target() {
+        let stopped = ArmError::Rejected {
+            code: RejectCode::ProtectiveStop,
+            detail: "watchdog".into(),
+        };
+        assert!(
+            matches!(arm_error_event(stopped), Event::ArmFault(w) if w.contains("protective stop"))
+        );
+        let outside = ArmError::Rejected {
+            code: RejectCode::OutsideWorkspace,
+            detail: "x".into(),
+        };
+        assert!(matches!(
+            arm_error_event(outside),
+            Event::ArmRejected(RejectCode::OutsideWorkspace, _)
+        ));
     }
 }

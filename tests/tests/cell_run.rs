@@ -445,7 +445,10 @@ fn a_hand_eye_file_20_mm_off_is_reported_by_the_second_look_and_nothing_is_appro
     hand_eye["t"][2] = Value::from(z + 0.020);
     let off = cell.dir.join("hand_eye_off.json");
     std::fs::write(&off, hand_eye.to_string()).unwrap();
-    let shipped = format!("{:?}", shipped.canonicalize().unwrap().display().to_string());
+    let shipped = format!(
+        "{:?}",
+        shipped.canonicalize().unwrap().display().to_string()
+    );
     let config = cell.config(|t| {
         t.replace(&shipped, &format!("{:?}", off.display().to_string()))
             .replace("max_offset_mm = 10.0", "max_offset_mm = 30.0")
