@@ -233,7 +233,7 @@ pub struct SequenceConfig {
 pub struct RemeasureConfig {
     /// On by default for a camera on the flange; a fixed camera cannot look again from elsewhere.
     pub enabled: Option<bool>,
-    /// A target whose two estimates differ by more than this is skipped.
+    /// A target whose two estimates disagree beyond 3 sigma and by more than this is skipped.
     pub skip_beyond_mm: f64,
     /// Each estimate's uncertainty that perception's covariance does not hold: the arm's
     /// repeatability between the two poses and the hand-eye calibration's residual (1 sigma, per axis).
@@ -517,6 +517,20 @@ mod tests {
         let bad = DEFAULT_TOML.replace("standoff_mm = 80.0", "standoff_mm = -5.0");
         let e = Config::parse(&bad, "x.toml").unwrap_err().to_string();
         assert!(e.contains("sequence.standoff_mm"), "{e}");
+        let bad = DEFAULT_TOML.replace("view_turn_deg = 20.0", "view_turn_deg = 90.0");
+        let e = Config::parse(&bad, "x.toml").unwrap_err().to_string();
+        assert!(
+            e.contains("sequence.remeasure.view_turn_deg") && e.contains("90"),
+            "{e}"
+        );
+        let fixed = DEFAULT_TOML
+            .replace("mount = \"eye-in-hand\"", "mount = \"eye-to-hand\"")
+            .replace(
+                "[sequence.remeasure]\n",
+                "[sequence.remeasure]\nenabled = true\n",
+            );
+        let e = Config::parse(&fixed, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("sequence.remeasure.enabled"), "{e}");
         let e = Config::parse("[sim]\ncrop = 3", "y.toml")
             .unwrap_err()
             .to_string();

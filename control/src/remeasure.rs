@@ -29,7 +29,7 @@ pub const DISCREPANCY_SIGMA: f64 = 3.0;
 /// How the second look is judged, metres and radians.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Policy {
-    /// Targets whose estimates differ by more than this are skipped.
+    /// Targets whose estimates disagree (beyond [`DISCREPANCY_SIGMA`]) by more than this are skipped.
     pub skip_beyond: f64,
     /// Each estimate's pose share, 1 sigma per axis.
     pub pose_sigma: f64,

@@ -169,6 +169,13 @@ impl Cell {
         serde_json::from_str(&text).unwrap()
     }
 
+    /// A run with `config` to its end, then the cell's verdict: the report and the verdict.
+    fn run_to_verdict(self, crop: &str, config: &Path) -> (Value, Value) {
+        let out = self.harvester(crop, config).wait_with_output().unwrap();
+        let report = self.report(&out);
+        (report, self.verdict())
+    }
+
     /// SIGTERM; the referee's verdict.
     fn verdict(mut self) -> Value {
         signal(&self.child, libc::SIGTERM);
@@ -413,12 +420,7 @@ fn a_keep_out_box_across_an_approach_skips_that_target_before_any_move() {
         add(&std::fs::read_to_string(repo().join("control/examples/cell_envelope.toml")).unwrap());
     let cell = Cell::start("keep-out", "tomato", &[], Some(&envelope));
     let config = cell.config(|t| add(&t));
-    let out = cell
-        .harvester("tomato", &config)
-        .wait_with_output()
-        .unwrap();
-    let report = cell.report(&out);
-    let verdict = cell.verdict();
+    let (report, verdict) = cell.run_to_verdict("tomato", &config);
     let skipped: Vec<&str> = report["per_target"]
         .as_array()
         .unwrap()
@@ -453,12 +455,7 @@ fn a_hand_eye_file_20_mm_off_is_reported_by_the_second_look_and_nothing_is_appro
         t.replace(&shipped, &format!("{:?}", off.display().to_string()))
             .replace("max_offset_mm = 10.0", "max_offset_mm = 30.0")
     });
-    let out = cell
-        .harvester("tomato", &config)
-        .wait_with_output()
-        .unwrap();
-    let report = cell.report(&out);
-    let verdict = cell.verdict();
+    let (report, verdict) = cell.run_to_verdict("tomato", &config);
     let rows = report["per_target"].as_array().unwrap();
     let seen: Vec<&Value> = rows
         .iter()
