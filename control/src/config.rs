@@ -3,6 +3,7 @@
 
 use drivers::arm::MotionLimits;
 use drivers::crop::Crop;
+use handeye::Mode;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use perception::detect::DetectorConfig;
 use serde::Deserialize;
@@ -153,11 +154,10 @@ pub enum ToolHardware {
     None,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum MountKind {
-    EyeInHand,
-    EyeToHand,
+/// `camera.mount`: handeye's model of the mount, by the names its parser reads.
+fn mount_mode<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Mode, D::Error> {
+    let name = String::deserialize(d)?;
+    name.parse().map_err(serde::de::Error::custom)
 }
 
 /// A rigid transform as written by people: millimetres and roll-pitch-yaw degrees
@@ -183,7 +183,8 @@ impl PoseMmDeg {
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraConfig {
-    pub mount: MountKind,
+    #[serde(deserialize_with = "mount_mode")]
+    pub mount: Mode,
     pub true_mount: PoseMmDeg,
     pub hand_eye: Option<PoseMmDeg>,
     /// Go / no-go of a hand-eye calibration: the largest acceptable 95 % error of a point 0.5 m in
@@ -427,7 +428,7 @@ impl Config {
             }
         }
         let r = &s.remeasure;
-        if r.enabled == Some(true) && self.camera.mount == MountKind::EyeToHand {
+        if r.enabled == Some(true) && self.camera.mount == Mode::EyeToHand {
             return Err(self.invalid(
                 "sequence.remeasure.enabled",
                 true,

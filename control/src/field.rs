@@ -10,10 +10,9 @@
 //! report is written, and the process exits 128 + the signal: 130, 143); a second one halts at once.
 
 use crate::config::{
-    ArmHardware, CameraHardware, Config, ConfigError, HardwareConfig, MountKind, ToolHardware,
+    ArmHardware, CameraHardware, Config, ConfigError, HardwareConfig, ToolHardware,
 };
 use crate::finder::Finder;
-use crate::planner::HandEye;
 use crate::report::{
     ArmLinkReport, Breakdown, RemeasureRow, RemeasureSummary, RunReport, RunRow, SupervisorReport,
 };
@@ -28,7 +27,7 @@ use drivers::camera::gige::{self, GigeStereo, Setting};
 use drivers::clock::{Clock, SystemClock};
 use drivers::crop::Crop;
 use drivers::effector::{EndEffector, ToolAction, ToolError, ToolStatus};
-use handeye::{Base, Camera, Flange, transform_file};
+use handeye::{Base, Camera, Flange, Mode, Mount, transform_file};
 use perception::Rectification;
 use std::path::Path;
 use std::time::Duration;
@@ -136,14 +135,14 @@ fn crop_of(cfg: &Config, opts: &FieldOptions) -> Result<Crop, FieldError> {
     Ok(crop)
 }
 
-fn hand_eye(cfg: &Config, path: &Path) -> Result<HandEye, FieldError> {
+fn hand_eye(cfg: &Config, path: &Path) -> Result<Mount, FieldError> {
     let file = |e: transform_file::TransformFileError| FieldError::File(e.to_string());
     Ok(match cfg.camera.mount {
-        MountKind::EyeInHand => {
-            HandEye::EyeInHand(transform_file::read::<Camera, Flange>(path).map_err(file)?)
+        Mode::EyeInHand => {
+            Mount::EyeInHand(transform_file::read::<Camera, Flange>(path).map_err(file)?)
         }
-        MountKind::EyeToHand => {
-            HandEye::EyeToHand(transform_file::read::<Camera, Base>(path).map_err(file)?)
+        Mode::EyeToHand => {
+            Mount::EyeToHand(transform_file::read::<Camera, Base>(path).map_err(file)?)
         }
     })
 }
@@ -361,11 +360,7 @@ fn report(
         per_target_split: (attempted > 0).then(|| breakdown(run.split, attempted as f64)),
         split: breakdown(run.split, 1.0),
         localizer: localizer.to_string(),
-        mount: match cfg.camera.mount {
-            MountKind::EyeInHand => "eye-in-hand",
-            MountKind::EyeToHand => "eye-to-hand",
-        }
-        .to_string(),
+        mount: cfg.camera.mount.to_string(),
         ended: run.ended.clone(),
         arm_link,
         supervisor,

@@ -11,16 +11,9 @@
 use crate::config::Order;
 use crate::remeasure::{DISCREPANCY_SIGMA, Estimate, Policy, Remeasured, nearest};
 use drivers::arm::{ArmModel, Joints};
-use handeye::{Base, Camera, Flange, Point, Transform};
+use handeye::{Base, Camera, Mount, Point, Transform};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use perception::Target3d;
-
-/// How the controller believes the camera is mounted.
-#[derive(Clone, Copy, Debug)]
-pub enum HandEye {
-    EyeInHand(Transform<Camera, Flange>),
-    EyeToHand(Transform<Camera, Base>),
-}
 
 /// One target the arm will go for.
 #[derive(Clone, Debug)]
@@ -62,7 +55,8 @@ pub struct SkippedTarget {
 #[derive(Clone, Debug)]
 pub struct Planner {
     pub model: ArmModel,
-    pub hand_eye: HandEye,
+    /// How the controller believes the camera is mounted (the hand-eye result it was given).
+    pub hand_eye: Mount,
     pub standoff: f64,
     /// Unit approach direction, base frame.
     pub approach: Vector3<f64>,
@@ -102,12 +96,8 @@ impl Planner {
 
     /// Camera -> base at the moment of capture.
     pub fn camera_to_base(&self, flange_at_capture: &Isometry3<f64>) -> Transform<Camera, Base> {
-        match &self.hand_eye {
-            HandEye::EyeInHand(x) => {
-                handeye::eye_in_hand(&Transform::from_isometry(*flange_at_capture), x)
-            }
-            HandEye::EyeToHand(t) => handeye::eye_to_hand(t),
-        }
+        self.hand_eye
+            .camera_to_base(&Transform::from_isometry(*flange_at_capture))
     }
 
     /// Converts, checks and orders the measurements of one capture.
@@ -188,7 +178,7 @@ impl Planner {
         q_pre: &Joints,
         policy: &Policy,
     ) -> Result<View, String> {
-        if matches!(self.hand_eye, HandEye::EyeToHand(_)) {
+        if matches!(self.hand_eye, Mount::EyeToHand(_)) {
             return Err("the camera is fixed in the cell".into());
         }
         let towards_middle = if p.coords().y > 0.0 { 1.0 } else { -1.0 };
@@ -353,7 +343,7 @@ mod tests {
     fn planner(order: Order) -> Planner {
         Planner {
             model: ArmModel::default_700mm(),
-            hand_eye: HandEye::EyeToHand(Transform::identity()),
+            hand_eye: Mount::EyeToHand(Transform::identity()),
             standoff: 0.08,
             approach: Vector3::x(),
             order,
@@ -425,7 +415,7 @@ mod tests {
     /// A planner for a camera 100 mm below and behind the flange, believed at `mount`.
     fn eye_in_hand(mount: Isometry3<f64>) -> Planner {
         Planner {
-            hand_eye: HandEye::EyeInHand(Transform::from_isometry(mount)),
+            hand_eye: Mount::EyeInHand(Transform::from_isometry(mount)),
             remeasure: Some(POLICY),
             ..planner(Order::TopDown)
         }

@@ -11,7 +11,7 @@
 //! simulation what the runner sees never depends on when a stream message happened to arrive.
 
 use crate::config::{Config, CropConfig};
-use crate::planner::{HandEye, PlannedTarget, Planner, SkippedTarget};
+use crate::planner::{PlannedTarget, Planner, SkippedTarget};
 use crate::remeasure::{Policy, Remeasured};
 use crate::sequencer::{Command, Context, Event, Outcome, Phase, State, step};
 use crate::supervisor::liveness::{Liveness, Verdict};
@@ -20,6 +20,7 @@ use drivers::camera::StereoCamera;
 use drivers::clock::{Clock, SimClock, SystemClock};
 use drivers::crop::Crop;
 use drivers::effector::{EndEffector, ToolStatus};
+use handeye::Mount;
 use handeye::{Base, Camera, Point};
 use nalgebra::{Isometry3, Vector3};
 use perception::Rectification;
@@ -205,13 +206,13 @@ pub fn context(
     cfg: &Config,
     crop: &CropConfig,
     model: &ArmModel,
-    hand_eye: HandEye,
+    hand_eye: Mount,
     supervisor: Option<std::sync::Arc<crate::supervisor::Supervisor>>,
 ) -> Result<Context, RunError> {
     let seq = &cfg.sequence;
     let r = &seq.remeasure;
     let remeasure = match (&hand_eye, r.enabled) {
-        (HandEye::EyeInHand(_), None | Some(true)) => Some(Policy {
+        (Mount::EyeInHand(_), None | Some(true)) => Some(Policy {
             skip_beyond: r.skip_beyond_mm * 1e-3,
             pose_sigma: r.pose_sigma_mm * 1e-3,
             view_turn: r.view_turn_deg.to_radians(),
@@ -659,7 +660,7 @@ mod tests {
         let model = ArmModel::default_700mm();
         let mount = Transform::from_isometry(cfg.camera.true_mount.isometry());
         let crop = *cfg.crop_config(Crop::Tomato).unwrap();
-        let ctx = context(&cfg, &crop, &model, HandEye::EyeInHand(mount), None).unwrap();
+        let ctx = context(&cfg, &crop, &model, Mount::EyeInHand(mount), None).unwrap();
         (ctx, model)
     }
 

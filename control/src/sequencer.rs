@@ -544,9 +544,9 @@ fn on_timeout(ctx: &Context, s: State, now: f64, cmds: &mut Vec<Command>) -> Sta
 mod tests {
     use super::*;
     use crate::config::Order;
-    use crate::planner::HandEye;
     use crate::planner::test_measurement;
     use drivers::arm::ArmModel;
+    use handeye::Mount;
     use handeye::Transform;
     use nalgebra::Vector3;
 
@@ -554,7 +554,7 @@ mod tests {
         let model = ArmModel::default_700mm();
         let planner = Planner {
             model: model.clone(),
-            hand_eye: HandEye::EyeToHand(Transform::identity()),
+            hand_eye: Mount::EyeToHand(Transform::identity()),
             standoff: 0.08,
             approach: Vector3::x(),
             order: Order::TopDown,
@@ -912,7 +912,7 @@ mod tests {
     fn remeasuring() -> Context {
         let mut c = ctx(true);
         let mount = Isometry3::translation(0.0, 0.1, -0.1);
-        c.planner.hand_eye = HandEye::EyeInHand(Transform::from_isometry(mount));
+        c.planner.hand_eye = Mount::EyeInHand(Transform::from_isometry(mount));
         c.planner.remeasure = Some(crate::remeasure::Policy {
             skip_beyond: 0.005,
             pose_sigma: 0.0005,

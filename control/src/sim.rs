@@ -14,9 +14,8 @@
 //! heartbeat watchdog run on wall time. Capture and processing cost a fixed simulated time, so the
 //! report depends only on the configuration and seed, not on the host.
 
-use crate::config::{Config, LightSetting, MountKind};
+use crate::config::{Config, LightSetting};
 use crate::finder::Finder;
-use crate::planner::HandEye;
 use crate::remeasure::Remeasured;
 use crate::report::{ArmLinkReport, RemeasureRow, RemeasureSummary, Report, TargetRow};
 use crate::runner::{self, Attempt, Hardware, Observer, RunError, RunOptions, TargetFinder};
@@ -30,9 +29,9 @@ use drivers::crop::Crop;
 use firmware_stub::controller::embedded::EmbeddedController;
 use firmware_stub::effector::{WorldTool, capture_tolerance};
 use firmware_stub::render::RenderOptions;
-use firmware_stub::rig::{Mount, SimRig};
+use firmware_stub::rig::{self, SimRig};
 use firmware_stub::world::{Light, RowConfig, World};
-use handeye::{Base, Point, Transform};
+use handeye::{Base, Mode, Mount, Point, Transform};
 use perception::Rectification;
 use std::time::Instant;
 
@@ -89,13 +88,13 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
     let true_mount = cfg.camera.true_mount.isometry();
     let believed = cfg.camera.hand_eye.map_or(true_mount, |h| h.isometry());
     let (mount, hand_eye) = match cfg.camera.mount {
-        MountKind::EyeInHand => (
-            Mount::EyeInHand(true_mount),
-            HandEye::EyeInHand(Transform::from_isometry(believed)),
+        Mode::EyeInHand => (
+            rig::Mount::EyeInHand(true_mount),
+            Mount::EyeInHand(Transform::from_isometry(believed)),
         ),
-        MountKind::EyeToHand => (
-            Mount::EyeToHand(true_mount),
-            HandEye::EyeToHand(Transform::from_isometry(believed)),
+        Mode::EyeToHand => (
+            rig::Mount::EyeToHand(true_mount),
+            Mount::EyeToHand(Transform::from_isometry(believed)),
         ),
     };
     let supervisor = Supervisor::for_run(cfg, &model, false)?;
@@ -278,11 +277,7 @@ fn score(
         sim_seconds_per_target: sim_s / truth.len() as f64,
         wall_seconds: wall_s,
         localizer: localizer.to_string(),
-        mount: match cfg.camera.mount {
-            MountKind::EyeInHand => "eye-in-hand",
-            MountKind::EyeToHand => "eye-to-hand",
-        }
-        .to_string(),
+        mount: cfg.camera.mount.to_string(),
         light: format!("{:?}", cfg.sim.light).to_lowercase(),
         ended,
         arm_link: ArmLinkReport {

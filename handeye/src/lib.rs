@@ -59,6 +59,34 @@ pub use frames::{Base, Camera, Flange, Frame, Point, Tool, Transform};
 pub use solver::{Estimate, Method, Solver};
 pub use station::{Mode, Problem, Station};
 
+/// How the camera is mounted, with the transform that places it: the controller's one model of the
+/// mount (the hand-eye result it was given), from which every camera -> base conversion is made.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Mount {
+    /// On the flange: camera -> flange.
+    EyeInHand(Transform<Camera, Flange>),
+    /// Fixed in the cell: camera -> base.
+    EyeToHand(Transform<Camera, Base>),
+}
+
+impl Mount {
+    /// The calibration problem this mount poses.
+    pub fn mode(&self) -> Mode {
+        match self {
+            Mount::EyeInHand(_) => Mode::EyeInHand,
+            Mount::EyeToHand(_) => Mode::EyeToHand,
+        }
+    }
+
+    /// Camera -> base with the flange at `flange` (which a fixed camera ignores).
+    pub fn camera_to_base(&self, flange: &Transform<Flange, Base>) -> Transform<Camera, Base> {
+        match self {
+            Mount::EyeInHand(x) => eye_in_hand(flange, x),
+            Mount::EyeToHand(t) => eye_to_hand(t),
+        }
+    }
+}
+
 /// Camera -> base for a camera on the flange: the flange pose at capture time composed with the hand-eye
 /// transform (camera -> flange).
 pub fn eye_in_hand(
@@ -77,6 +105,25 @@ pub fn eye_to_hand(camera_in_base: &Transform<Camera, Base>) -> Transform<Camera
 mod tests {
     use super::*;
     use nalgebra::{Isometry3, Vector3};
+
+    #[test]
+    fn a_mount_converts_through_the_flange_only_when_the_camera_is_on_it() {
+        let x = Transform::<Camera, Flange>::from_isometry(Isometry3::translation(0.0, 0.1, -0.1));
+        let fixed = Transform::<Camera, Base>::from_isometry(Isometry3::translation(1.0, 0.0, 0.5));
+        let flange = Transform::<Flange, Base>::from_isometry(Isometry3::new(
+            Vector3::new(0.4, 0.0, 0.6),
+            Vector3::new(0.0, 0.5, 0.0),
+        ));
+        let p = Point::<Camera>::new(0.0, 0.0, 0.3);
+        let on = Mount::EyeInHand(x);
+        assert_eq!(on.mode(), Mode::EyeInHand);
+        let want = (flange * x).apply(&p);
+        assert!(on.camera_to_base(&flange).apply(&p).distance(&want) < 1e-15);
+        let off = Mount::EyeToHand(fixed);
+        assert_eq!(off.mode(), Mode::EyeToHand);
+        assert_eq!(off.camera_to_base(&flange).apply(&p), fixed.apply(&p));
+        assert_eq!(Mode::EyeToHand.to_string().parse::<Mode>(), Ok(Mode::EyeToHand));
+    }
 
     #[test]
     fn eye_in_hand_conversion_matches_the_matrix_product() {

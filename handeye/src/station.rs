@@ -36,6 +36,16 @@ impl Mode {
     }
 }
 
+/// The name [`std::str::FromStr`] reads: `eye-in-hand` or `eye-to-hand`.
+impl std::fmt::Display for Mode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Mode::EyeInHand => "eye-in-hand",
+            Mode::EyeToHand => "eye-to-hand",
+        })
+    }
+}
+
 impl std::str::FromStr for Mode {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {

@@ -175,10 +175,10 @@ impl<A: Arm> Arm for SupervisedArm<A> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::MountKind;
     use crate::supervisor::testing::{example, joints_at, supervisor, tool_pose, with_keep_out};
     use crate::supervisor::{CapRule, SafetyConfig};
     use drivers::arm::mock::MockArm;
+    use handeye::Mode;
 
     /// What reached the arm.
     #[derive(Debug, PartialEq)]
@@ -262,7 +262,7 @@ mod tests {
     };
 
     fn supervised(cfg: &SafetyConfig, at: Joints) -> SupervisedArm<Recorder> {
-        SupervisedArm::new(Recorder::at(at), supervisor(cfg, MountKind::EyeInHand))
+        SupervisedArm::new(Recorder::at(at), supervisor(cfg, Mode::EyeInHand))
     }
 
     fn rejected(r: Result<(), ArmError>) -> (RejectCode, String) {

@@ -433,8 +433,8 @@ fn pose_is_finite(p: &Isometry3<f64>) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::MountKind;
     use crate::supervisor::testing::{example, joints_at, supervisor, tool_pose, with_keep_out};
+    use handeye::Mode;
 
     /// A branch 40 mm wide hanging across the straight line from x 300 to 550 mm at y 0, z 560 mm:
     /// 10 mm above the line, 160 mm short of the end.
@@ -449,7 +449,7 @@ mod tests {
 
     #[test]
     fn a_keep_out_box_across_a_straight_approach_is_refused_though_both_end_poses_are_clear() {
-        let sup = supervisor(&branch(), MountKind::EyeInHand);
+        let sup = supervisor(&branch(), Mode::EyeInHand);
         let env = sup.envelope();
         let (start, end) = (tool_pose([0.30, 0.0, 0.56]), tool_pose([0.55, 0.0, 0.56]));
         // Both end poses alone are clear: an end-pose check would let the move through.
@@ -479,7 +479,7 @@ mod tests {
         );
         assert_eq!(v.code(), RejectCode::OutsideWorkspace);
         // Without the branch the same move passes.
-        let clear = supervisor(&example(), MountKind::EyeInHand);
+        let clear = supervisor(&example(), Mode::EyeInHand);
         assert_eq!(
             clear.envelope().check_linear_move(&joints_at(&start), &end),
             Ok(())
@@ -496,7 +496,7 @@ mod tests {
 
     #[test]
     fn a_joint_move_whose_end_is_inside_but_whose_sweep_leaves_the_workspace_is_refused() {
-        let sup = supervisor(&example(), MountKind::EyeInHand);
+        let sup = supervisor(&example(), Mode::EyeInHand);
         let env = sup.envelope();
         let model = env.model();
         let (from, to) = sweep();
@@ -522,7 +522,7 @@ mod tests {
 
     #[test]
     fn joint_moves_are_sampled_so_no_sphere_moves_more_than_5_mm_between_samples() {
-        let sup = supervisor(&example(), MountKind::EyeInHand);
+        let sup = supervisor(&example(), Mode::EyeInHand);
         let env = sup.envelope();
         // 1.4 rad of J1 with the tool ~0.5 m out: 140 samples of 0.01 rad would be 5-7 mm apart.
         let from = joints_at(&tool_pose([0.3, 0.45, 0.5]));
@@ -558,7 +558,7 @@ mod tests {
     fn the_camera_sphere_is_checked_for_a_camera_on_the_flange_only() {
         // The tool at z 160 mm: its sphere (down to 90) is inside, the camera 100 mm lower is not.
         let low = tool_pose([0.55, 0.0, 0.16]);
-        let in_hand = supervisor(&example(), MountKind::EyeInHand);
+        let in_hand = supervisor(&example(), Mode::EyeInHand);
         let v = in_hand.envelope().check_pose(&low).unwrap_err();
         assert!(
             matches!(
@@ -571,7 +571,7 @@ mod tests {
             "{v:?}"
         );
         assert!(v.to_string().contains("camera sphere"), "{v}");
-        let fixed = supervisor(&example(), MountKind::EyeToHand);
+        let fixed = supervisor(&example(), Mode::EyeToHand);
         assert_eq!(fixed.envelope().check_pose(&low), Ok(()));
         // And along a joint move down to it.
         let from = joints_at(&tool_pose([0.55, 0.0, 0.40]));
@@ -588,7 +588,7 @@ mod tests {
 
     #[test]
     fn a_linear_move_through_a_wrist_flip_or_out_of_reach_is_refused_with_its_rule() {
-        let sup = supervisor(&example(), MountKind::EyeToHand);
+        let sup = supervisor(&example(), Mode::EyeToHand);
         let env = sup.envelope();
         let from = [0.0, 0.3, 0.3, 0.0, 0.3, 0.0];
         // J5 from +0.3 to -0.3 with J4 and J6 turned: the straight line passes the wrist singularity.
@@ -610,7 +610,7 @@ mod tests {
 
     #[test]
     fn non_finite_requests_are_refused_before_any_sampling() {
-        let sup = supervisor(&example(), MountKind::EyeInHand);
+        let sup = supervisor(&example(), Mode::EyeInHand);
         let env = sup.envelope();
         let home = env.model().home;
         let mut bad = home;

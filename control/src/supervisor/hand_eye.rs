@@ -3,7 +3,7 @@
 //! target converted through it would be wrong by as much. It is refused before any target is
 //! planned, naming the file it came from, the offset and the bound.
 
-use crate::planner::HandEye;
+use handeye::Mount;
 use nalgebra::Isometry3;
 
 /// The nominal bracket pose and how far a calibration may be from it.
@@ -43,10 +43,10 @@ pub enum HandEyeError {
 
 impl HandEyeBounds {
     /// Checks `hand_eye`, read from `file`, against the bounds.
-    pub fn check(&self, hand_eye: &HandEye, file: &str) -> Result<(), HandEyeError> {
+    pub fn check(&self, hand_eye: &Mount, file: &str) -> Result<(), HandEyeError> {
         let iso = match hand_eye {
-            HandEye::EyeInHand(t) => *t.isometry(),
-            HandEye::EyeToHand(t) => *t.isometry(),
+            Mount::EyeInHand(t) => *t.isometry(),
+            Mount::EyeToHand(t) => *t.isometry(),
         };
         let q = iso.rotation.quaternion();
         if !(iso.translation.vector.iter().all(|v| v.is_finite())
@@ -79,23 +79,23 @@ impl HandEyeBounds {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::MountKind;
     use crate::supervisor::testing::{example, supervisor};
+    use handeye::Mode;
     use handeye::Transform;
     use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
     /// The example's nominal bracket pose moved by `offset_mm` and turned by `turn_deg` about x.
-    fn calibrated(offset_mm: Vector3<f64>, turn_deg: f64) -> HandEye {
+    fn calibrated(offset_mm: Vector3<f64>, turn_deg: f64) -> Mount {
         let nominal = example().hand_eye.nominal.isometry();
         let moved = Translation3::from(offset_mm * 1e-3)
             * nominal
             * UnitQuaternion::from_euler_angles(turn_deg.to_radians(), 0.0, 0.0);
-        HandEye::EyeInHand(Transform::from_isometry(moved))
+        Mount::EyeInHand(Transform::from_isometry(moved))
     }
 
     #[test]
     fn a_calibration_20_mm_off_the_bracket_is_refused_with_a_10_mm_bound_and_2_mm_off_accepted() {
-        let sup = supervisor(&example(), MountKind::EyeInHand);
+        let sup = supervisor(&example(), Mode::EyeInHand);
         let e = sup
             .check_hand_eye(
                 &calibrated(Vector3::new(12.0, -16.0, 0.0), 0.0),
@@ -125,7 +125,7 @@ mod tests {
 
     #[test]
     fn a_calibration_turned_beyond_the_bound_or_not_finite_is_refused() {
-        let sup = supervisor(&example(), MountKind::EyeInHand);
+        let sup = supervisor(&example(), Mode::EyeInHand);
         let e = sup
             .check_hand_eye(&calibrated(Vector3::zeros(), 5.0), "he.json")
             .unwrap_err();

@@ -34,10 +34,11 @@ pub use liveness::{Liveness, Verdict};
 pub use speed::{CapRule, Capped, SpeedCaps};
 pub use target::TargetVolume;
 
-use crate::config::{ConfigError, MountKind};
-use crate::planner::HandEye;
+use crate::config::ConfigError;
 use drivers::arm::ArmModel;
 use geometry::{Aabb, BodySphere, KeepOut};
+use handeye::Mode;
+use handeye::Mount;
 use handeye::{Camera, Point};
 use nalgebra::{Isometry3, Point3, Vector3};
 
@@ -77,7 +78,7 @@ impl Supervisor {
         cfg: &SafetyConfig,
         file: &str,
         model: ArmModel,
-        mount: MountKind,
+        mount: Mode,
     ) -> Result<Self, ConfigError> {
         cfg.validate(file)?;
         let m = |v: [f64; 3]| Vector3::from(v) * 1e-3;
@@ -87,8 +88,8 @@ impl Supervisor {
         };
         let nominal = cfg.hand_eye.nominal.isometry();
         let camera = match mount {
-            MountKind::EyeInHand => Some((sphere(&cfg.camera_sphere), nominal)),
-            MountKind::EyeToHand => None,
+            Mode::EyeInHand => Some((sphere(&cfg.camera_sphere), nominal)),
+            Mode::EyeToHand => None,
         };
         let envelope = Envelope::new(
             model,
@@ -153,7 +154,7 @@ impl Supervisor {
     }
 
     /// The hand-eye transform the run will convert targets with, read from `file`.
-    pub fn check_hand_eye(&self, hand_eye: &HandEye, file: &str) -> Result<(), HandEyeError> {
+    pub fn check_hand_eye(&self, hand_eye: &Mount, file: &str) -> Result<(), HandEyeError> {
         self.hand_eye.check(hand_eye, file)
     }
 }
@@ -166,7 +167,7 @@ pub(crate) mod testing {
 
     pub(crate) use super::config::tests::example;
 
-    pub(crate) fn supervisor(cfg: &SafetyConfig, mount: MountKind) -> Supervisor {
+    pub(crate) fn supervisor(cfg: &SafetyConfig, mount: Mode) -> Supervisor {
         Supervisor::new(cfg, "example.toml", ArmModel::default_700mm(), mount).unwrap()
     }
 

@@ -129,10 +129,10 @@ pub fn tcp_gain(path: &JointPath) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::MountKind;
     use crate::supervisor::testing::{example, joints_at, supervisor, tool_pose};
     use crate::supervisor::{SafetyConfig, Supervisor};
     use drivers::arm::Joints;
+    use handeye::Mode;
     use nalgebra::Point3;
 
     fn limits(velocity: f64) -> MotionLimits {
@@ -151,7 +151,7 @@ mod tests {
     }
 
     fn joint_cap(cfg: &SafetyConfig, from: &Joints, to: &Joints, v: f64) -> (Supervisor, Capped) {
-        let sup = supervisor(cfg, MountKind::EyeInHand);
+        let sup = supervisor(cfg, Mode::EyeInHand);
         let path = sup.envelope().check_joint_move(from, to).unwrap();
         let c = sup.speed().cap_joint(&path, limits(v));
         (sup, c)
@@ -231,20 +231,20 @@ mod tests {
     #[test]
     fn linear_moves_are_capped_at_the_tcp_cap_and_at_250_mm_s_in_reduced_mode() {
         let mut cfg = example();
-        let caps = *supervisor(&cfg, MountKind::EyeInHand).speed();
+        let caps = *supervisor(&cfg, Mode::EyeInHand).speed();
         let c = caps.cap_linear(limits(1.5));
         assert_eq!((c.rule, c.allowed.velocity), (Some(CapRule::TcpSpeed), 1.0));
         let c = caps.cap_linear(limits(0.1));
         assert_eq!((c.rule, c.allowed), (None, limits(0.1)));
         cfg.reduced_speed = true;
-        let reduced = *supervisor(&cfg, MountKind::EyeInHand).speed();
+        let reduced = *supervisor(&cfg, Mode::EyeInHand).speed();
         let c = reduced.cap_linear(limits(0.4));
         assert_eq!(c.rule, Some(CapRule::ReducedSpeed));
         assert!((c.allowed.velocity - 0.25).abs() < 1e-12);
         assert_eq!(reduced.cap_linear(limits(0.1)).rule, None);
         // A TCP cap below the reduced speed is the one that holds.
         cfg.max_tcp_speed_mm_s = 200.0;
-        let lower = *supervisor(&cfg, MountKind::EyeInHand).speed();
+        let lower = *supervisor(&cfg, Mode::EyeInHand).speed();
         let c = lower.cap_linear(limits(0.4));
         assert_eq!(c.rule, Some(CapRule::TcpSpeed));
         assert!((c.allowed.velocity - 0.2).abs() < 1e-12);

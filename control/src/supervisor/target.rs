@@ -67,11 +67,13 @@ impl TargetVolume {
 
 #[cfg(test)]
 mod tests {
-    use crate::config::{MountKind, Order};
-    use crate::planner::{HandEye, Planner};
+    use crate::config::Order;
+    use crate::planner::Planner;
     use crate::supervisor::testing::{example, supervisor, tool_pose, with_keep_out};
     use crate::supervisor::{SafetyConfig, Supervisor};
     use drivers::arm::ArmModel;
+    use handeye::Mode;
+    use handeye::Mount;
     use handeye::{Camera, Point, Transform};
     use nalgebra::Vector3;
 
@@ -80,7 +82,7 @@ mod tests {
         let model = ArmModel::default_700mm();
         let planner = Planner {
             model: model.clone(),
-            hand_eye: HandEye::EyeInHand(Transform::from_isometry(cfg.hand_eye.nominal.isometry())),
+            hand_eye: Mount::EyeInHand(Transform::from_isometry(cfg.hand_eye.nominal.isometry())),
             standoff: 0.08,
             approach: Vector3::x(),
             order: Order::TopDown,
@@ -103,7 +105,7 @@ mod tests {
     #[test]
     fn a_fruit_in_front_of_the_camera_in_reach_is_plausible() {
         let cfg = example();
-        let sup = supervisor(&cfg, MountKind::EyeInHand);
+        let sup = supervisor(&cfg, Mode::EyeInHand);
         assert_eq!(check(&sup, &cfg, [0.05, 0.0, 0.45]), Ok(()));
         assert_eq!(check(&sup, &cfg, [-0.2, 0.1, 0.5]), Ok(()));
     }
@@ -111,7 +113,7 @@ mod tests {
     #[test]
     fn non_finite_too_near_too_far_and_off_axis_measurements_are_refused() {
         let cfg = example();
-        let sup = supervisor(&cfg, MountKind::EyeInHand);
+        let sup = supervisor(&cfg, Mode::EyeInHand);
         let e = check(&sup, &cfg, [0.0, f64::NAN, 0.45]).unwrap_err();
         assert!(e.contains("not finite"), "{e}");
         let e = check(&sup, &cfg, [0.0, 0.0, f64::INFINITY]).unwrap_err();
@@ -135,7 +137,7 @@ mod tests {
             [360.0, -20.0, 455.0],
             [400.0, 20.0, 475.0],
         );
-        let sup = supervisor(&cfg, MountKind::EyeInHand);
+        let sup = supervisor(&cfg, Mode::EyeInHand);
         let camera = [0.0, 0.0, 0.47];
         let e = check(&sup, &cfg, camera).unwrap_err();
         assert!(
@@ -143,11 +145,7 @@ mod tests {
             "{e}"
         );
         assert_eq!(
-            check(
-                &supervisor(&example(), MountKind::EyeInHand),
-                &example(),
-                camera
-            ),
+            check(&supervisor(&example(), Mode::EyeInHand), &example(), camera),
             Ok(())
         );
     }
@@ -155,7 +153,7 @@ mod tests {
     #[test]
     fn a_target_beyond_the_workspace_is_refused() {
         let cfg = example();
-        let sup = supervisor(&cfg, MountKind::EyeInHand);
+        let sup = supervisor(&cfg, Mode::EyeInHand);
         // 0.8 m deep: plausible to the camera, but the tool would be past the wall's margin.
         let e = check(&sup, &cfg, [0.0, 0.0, 0.8]).unwrap_err();
         assert!(
