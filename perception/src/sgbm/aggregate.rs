@@ -1,12 +1,14 @@
-//! The path costs of semi-global matching (Hirschmüller 2008, eq. 13), along five paths.
+//! The path costs of semi-global matching (Hirschmüller 2008, eq. 13), along three paths.
 //!
 //! `L_r(p, d) = C(p, d) + min(L_r(p - r, d), L_r(p - r, d ± 1) + P1, min_k L_r(p - r, k) + P2)
 //! - min_k L_r(p - r, k)`: a step of one disparity between neighbours costs P1, a larger one P2, and
 //! subtracting the previous minimum keeps the values bounded (`L_r <= C + P2`), so u16 lanes hold
-//! them. Four paths arrive from the left and from the row above (straight down and both diagonals)
-//! and are computed in one left-to-right pass ([`Paths::forward`]); the fifth arrives from the right
-//! ([`Paths::backward`], a pixel at a time for the winner to be picked at once). Two rows of state
-//! per downward path are kept, as OpenCV's `MODE_SGBM` does with its five directions. Pixels with no
+//! them. Two paths, from the left and straight down from the row above, are computed in one
+//! left-to-right pass ([`Paths::forward`]); the third arrives from the right ([`Paths::backward`], a
+//! pixel at a time for the winner to be picked at once). These are the paths of OpenCV's
+//! `MODE_SGBM_3WAY`. The two diagonals from the row above (OpenCV's `MODE_SGBM`) were tried and
+//! left out: on aloe they cost a third of the time and raised bad-2.0 (3.15 -> 3.87 % at 224
+//! disparities, full size, scored on `x >= 224`) with fewer valid pixels. Pixels with no
 //! predecessor (first row of a sweep, image borders) start from `L_r = C`.
 //!
 //! Every per-pixel vector is `D + 2` entries long: disparity `k` at index `k + 1`, with padding at
@@ -15,23 +17,21 @@
 /// The padding of the `d = -1` and `d = D` entries.
 const PAD: u16 = u16::MAX / 2;
 
+/// Lanes of the running minimum and its index in [`backward_step`]: the widest u16 register
+/// (AVX-512), which the narrower builds split.
+const LANES: usize = 32;
+
 /// The path state of one sweep over rows `width` pixels wide with `d` disparities.
-///
-/// Each downward path keeps the previous row and the current one, `width + 2` vectors each: pixel
-/// `x` at slot `x + 1`, and the slots `0` and `width + 1` hold the "outside the image" state.
 pub struct Paths {
     d: usize,
     p1: u16,
     p2: u16,
-    /// Straight down, from (x, y - 1).
-    t: [Vec<u16>; 2],
-    t_min: [Vec<u16>; 2],
-    /// From (x - 1, y - 1).
-    tl: [Vec<u16>; 2],
-    tl_min: [Vec<u16>; 2],
-    /// From (x + 1, y - 1).
-    tr: [Vec<u16>; 2],
-    tr_min: [Vec<u16>; 2],
+    /// Straight down: the previous row's vectors, `width` of them, updated in place (pixel `x` reads
+    /// only its own vector of the row above).
+    down: Vec<u16>,
+    down_min: Vec<u16>,
+    /// The new vector of the current pixel, before it is copied over the old one.
+    down_next: Vec<u16>,
     /// Along the row (left to right, then right to left): the previous pixel's vector.
     along: Vec<u16>,
     along_next: Vec<u16>,
@@ -47,6 +47,15 @@ fn outside(v: &mut [u16]) {
     v[v.len() - 1] = PAD;
 }
 
+/// The winner of one pixel's summed costs, as [`Paths::backward`] finds it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Minimum {
+    /// The least `S(d)`.
+    pub cost: u16,
+    /// The first disparity with that cost.
+    pub d: usize,
+}
+
 impl Paths {
     pub fn new(width: usize, d: usize, p1: u16, p2: u16) -> Self {
         let dp = d + 2;
@@ -55,18 +64,13 @@ impl Paths {
             v.chunks_exact_mut(dp).for_each(outside);
             v
         };
-        let row = || [fresh(width + 2), fresh(width + 2)];
-        let mins = || [vec![0; width + 2], vec![0; width + 2]];
         Self {
             d,
             p1,
             p2: p2.max(p1.saturating_add(1)),
-            t: row(),
-            t_min: mins(),
-            tl: row(),
-            tl_min: mins(),
-            tr: row(),
-            tr_min: mins(),
+            down: fresh(width),
+            down_min: vec![0; width],
+            down_next: fresh(1),
             along: fresh(1),
             along_next: fresh(1),
             along_min: 0,
@@ -74,69 +78,39 @@ impl Paths {
         }
     }
 
-    /// The left-to-right pass over one row of block costs `c` (`[x * d + k]`): updates the three
-    /// downward paths and sets `S` to the sum of the four forward paths.
+    /// Forgets the rows above: the next [`Paths::forward`] starts the downward path afresh.
+    pub fn restart(&mut self) {
+        self.down.chunks_exact_mut(self.d + 2).for_each(outside);
+        self.down_min.fill(0);
+    }
+
+    /// The left-to-right pass over one row of block costs `c` (`[x * d + k]`): updates the
+    /// downward path and sets `S` to the sum of the two forward paths.
     #[inline(always)]
     pub fn forward(&mut self, c: &[u16]) {
         let (d, dp) = (self.d, self.d + 2);
         let (p1, p2) = (self.p1, self.p2);
         outside(&mut self.along);
         let mut along_min = 0u16;
-        let [t_old, t_new] = &mut self.t;
-        let [tl_old, tl_new] = &mut self.tl;
-        let [tr_old, tr_new] = &mut self.tr;
-        let [tm_old, tm_new] = &mut self.t_min;
-        let [tlm_old, tlm_new] = &mut self.tl_min;
-        let [trm_old, trm_new] = &mut self.tr_min;
-        // Pixel x reads slots x (TL), x + 1 (T), x + 2 (TR) of the old row and writes slot x + 1.
-        let old = tl_old
-            .chunks_exact(dp)
-            .zip(t_old.chunks_exact(dp).skip(1))
-            .zip(tr_old.chunks_exact(dp).skip(2));
-        let old_min = tlm_old.iter().zip(&tm_old[1..]).zip(&trm_old[2..]);
-        let new = tl_new
-            .chunks_exact_mut(dp)
-            .skip(1)
-            .zip(t_new.chunks_exact_mut(dp).skip(1))
-            .zip(tr_new.chunks_exact_mut(dp).skip(1));
-        let new_min = tlm_new[1..]
-            .iter_mut()
-            .zip(&mut tm_new[1..])
-            .zip(&mut trm_new[1..]);
-        for (
-            (((cx, sx), ((tl, t), tr)), ((ntl, nt), ntr)),
-            (((&mtl, &mt), &mtr), ((wtl, wt), wtr)),
-        ) in c
+        for (((cx, sx), down), down_min) in c
             .chunks_exact(d)
             .zip(self.sum.chunks_exact_mut(d))
-            .zip(old)
-            .zip(new)
-            .zip(old_min.zip(new_min))
+            .zip(self.down.chunks_exact_mut(dp))
+            .zip(&mut self.down_min)
         {
-            let new = forward_step(
+            let [ma, mb] = forward_step(
                 cx,
-                [&self.along, tl, t, tr],
-                [along_min, mtl, mt, mtr],
+                [&self.along, down],
+                [along_min, *down_min],
                 p1,
                 p2,
-                [&mut self.along_next, ntl, nt, ntr],
+                [&mut self.along_next, &mut self.down_next],
                 sx,
             );
+            down[1..d + 1].copy_from_slice(&self.down_next[1..d + 1]);
             std::mem::swap(&mut self.along, &mut self.along_next);
-            along_min = new[0];
-            *wtl = new[1];
-            *wt = new[2];
-            *wtr = new[3];
-        }
-        for pair in [
-            &mut self.t,
-            &mut self.tl,
-            &mut self.tr,
-            &mut self.t_min,
-            &mut self.tl_min,
-            &mut self.tr_min,
-        ] {
-            pair.swap(0, 1);
+            along_min = ma;
+            *down_min = mb;
         }
     }
 
@@ -147,12 +121,13 @@ impl Paths {
     }
 
     /// The right-to-left step at column `x` (from the last column to the first), `c` its block
-    /// costs: adds the fifth path to `S(x, .)` and returns `S(x, .)` with its minimum.
+    /// costs: adds the third path to `S(x, .)` and returns `S(x, .)` with its minimum over the
+    /// first `n` disparities (the ones whose right pixel lies in the image).
     #[inline(always)]
-    pub fn backward(&mut self, x: usize, c: &[u16]) -> (&[u16], u16) {
+    pub fn backward(&mut self, x: usize, c: &[u16], n: usize) -> (&[u16], Minimum) {
         let d = self.d;
         let sx = &mut self.sum[x * d..][..d];
-        let (m, s_min) = backward_step(
+        let (m, best) = backward_step(
             c,
             &self.along,
             self.along_min,
@@ -160,10 +135,11 @@ impl Paths {
             self.p2,
             &mut self.along_next,
             sx,
+            n,
         );
         std::mem::swap(&mut self.along, &mut self.along_next);
         self.along_min = m;
-        (&self.sum[x * d..][..d], s_min)
+        (&self.sum[x * d..][..d], best)
     }
 }
 
@@ -174,60 +150,45 @@ fn lr(c: u16, below: u16, at: u16, above: u16, prev_min: u16, jump: u16, p1: u16
     c.saturating_add(v - prev_min)
 }
 
-/// Four paths at one pixel: `prev[i]` and `prev_min[i]` are path i's predecessor, `out[i]` its new
-/// vector; `s = sum of the four`. Returns the four new minima.
+/// Two paths at one pixel: `prev[i]` and `prev_min[i]` are path i's predecessor, `out[i]` its new
+/// vector; `s = the sum of the two`. Returns the two new minima.
 #[inline(always)]
 fn forward_step(
     c: &[u16],
-    prev: [&[u16]; 4],
-    prev_min: [u16; 4],
+    prev: [&[u16]; 2],
+    prev_min: [u16; 2],
     p1: u16,
     p2: u16,
-    out: [&mut [u16]; 4],
+    out: [&mut [u16]; 2],
     s: &mut [u16],
-) -> [u16; 4] {
+) -> [u16; 2] {
     let n = c.len();
     let s = &mut s[..n];
-    let [a, b, e, f] = prev;
+    let [a, b] = prev;
     let (a_lo, a_at, a_hi) = (&a[..n], &a[1..n + 1], &a[2..n + 2]);
     let (b_lo, b_at, b_hi) = (&b[..n], &b[1..n + 1], &b[2..n + 2]);
-    let (e_lo, e_at, e_hi) = (&e[..n], &e[1..n + 1], &e[2..n + 2]);
-    let (f_lo, f_at, f_hi) = (&f[..n], &f[1..n + 1], &f[2..n + 2]);
-    let [oa, ob, oe, of] = out;
-    let (oa, ob, oe, of) = (
-        &mut oa[1..n + 1],
-        &mut ob[1..n + 1],
-        &mut oe[1..n + 1],
-        &mut of[1..n + 1],
-    );
-    let [ma, mb, me, mf] = prev_min;
-    let (ja, jb, je, jf) = (
-        ma.saturating_add(p2),
-        mb.saturating_add(p2),
-        me.saturating_add(p2),
-        mf.saturating_add(p2),
-    );
-    let (mut na, mut nb, mut ne, mut nf) = (u16::MAX, u16::MAX, u16::MAX, u16::MAX);
+    let [oa, ob] = out;
+    let (oa, ob) = (&mut oa[1..n + 1], &mut ob[1..n + 1]);
+    let [ma, mb] = prev_min;
+    let (ja, jb) = (ma.saturating_add(p2), mb.saturating_add(p2));
+    let (mut na, mut nb) = (u16::MAX, u16::MAX);
     for k in 0..n {
         let ck = c[k];
         let va = lr(ck, a_lo[k], a_at[k], a_hi[k], ma, ja, p1);
         let vb = lr(ck, b_lo[k], b_at[k], b_hi[k], mb, jb, p1);
-        let ve = lr(ck, e_lo[k], e_at[k], e_hi[k], me, je, p1);
-        let vf = lr(ck, f_lo[k], f_at[k], f_hi[k], mf, jf, p1);
         oa[k] = va;
         ob[k] = vb;
-        oe[k] = ve;
-        of[k] = vf;
         na = na.min(va);
         nb = nb.min(vb);
-        ne = ne.min(ve);
-        nf = nf.min(vf);
-        s[k] = va.saturating_add(vb).saturating_add(ve).saturating_add(vf);
+        s[k] = va.saturating_add(vb);
     }
-    [na, nb, ne, nf]
+    [na, nb]
 }
 
-/// One path at one pixel, added to `s`; returns the path's new minimum and the minimum of `s`.
+/// One path at one pixel, added to `s`; returns the path's new minimum and the first minimum of
+/// `s[..m]`, the latter kept per lane (its least value and first index) and reduced once, so
+/// that the scan vectorises. `m <= s.len()` is a multiple of nothing: the tail is scanned apart.
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn backward_step(
     c: &[u16],
@@ -237,22 +198,62 @@ fn backward_step(
     p2: u16,
     out: &mut [u16],
     s: &mut [u16],
-) -> (u16, u16) {
+    m: usize,
+) -> (u16, Minimum) {
     let n = c.len();
     let s = &mut s[..n];
     let (lo, at, hi) = (&prev[..n], &prev[1..n + 1], &prev[2..n + 2]);
     let o = &mut out[1..n + 1];
     let jump = prev_min.saturating_add(p2);
-    let (mut m, mut sm) = (u16::MAX, u16::MAX);
+    let mut path_min = u16::MAX;
     for k in 0..n {
         let v = lr(c[k], lo[k], at[k], hi[k], prev_min, jump, p1);
         o[k] = v;
-        m = m.min(v);
-        let t = s[k].saturating_add(v);
-        s[k] = t;
-        sm = sm.min(t);
+        path_min = path_min.min(v);
+        s[k] = s[k].saturating_add(v);
     }
-    (m, sm)
+    (path_min, first_min(&s[..m]))
+}
+
+/// The least value of `s` and its first index, by lanes: lane `l` keeps the least of
+/// `s[l], s[l + LANES], ...` and the index where it first appeared (a strict `<`), the tail is
+/// scanned apart, and the lanes are reduced to the least value at the least index.
+#[inline(always)]
+fn first_min(s: &[u16]) -> Minimum {
+    let mut val = [u16::MAX; LANES];
+    let mut idx = [0u16; LANES];
+    let chunks = s.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for (i, chunk) in chunks.enumerate() {
+        let base = (i * LANES) as u16;
+        for l in 0..LANES {
+            let better = chunk[l] < val[l];
+            val[l] = if better { chunk[l] } else { val[l] };
+            idx[l] = if better { base + l as u16 } else { idx[l] };
+        }
+    }
+    let mut best = Minimum {
+        cost: u16::MAX,
+        d: usize::MAX,
+    };
+    for l in 0..LANES {
+        if val[l] < best.cost || (val[l] == best.cost && (idx[l] as usize) < best.d) {
+            best = Minimum {
+                cost: val[l],
+                d: idx[l] as usize,
+            };
+        }
+    }
+    let at = s.len() - tail.len();
+    for (k, &v) in tail.iter().enumerate() {
+        if v < best.cost {
+            best = Minimum { cost: v, d: at + k };
+        }
+    }
+    if best.d == usize::MAX {
+        best.d = 0;
+    }
+    best
 }
 
 #[cfg(test)]
@@ -295,7 +296,7 @@ mod tests {
     }
 
     #[test]
-    fn one_row_sums_the_row_paths_and_three_fresh_downward_paths() {
+    fn one_row_sums_the_row_paths_and_a_fresh_downward_path() {
         let (w, d, p1, p2) = (12, 7, 5, 40);
         let c: Vec<u16> = (0..w * d).map(|i| ((i * 7919) % 97) as u16).collect();
         let mut paths = Paths::new(w, d, p1, p2);
@@ -303,15 +304,16 @@ mod tests {
         let mut seen = vec![0u16; w * d];
         paths.start_backward();
         for x in (0..w).rev() {
-            let (s, m) = paths.backward(x, &c[x * d..][..d]);
-            assert_eq!(m, *s.iter().min().unwrap());
+            let (s, m) = paths.backward(x, &c[x * d..][..d], d);
+            assert_eq!(m.cost, *s.iter().min().unwrap());
+            assert_eq!(m.d, s.iter().position(|&v| v == m.cost).unwrap());
             seen[x * d..][..d].copy_from_slice(s);
         }
         let ltr = reference_row(&c, d, p1, p2, false);
         let rtl = reference_row(&c, d, p1, p2, true);
         for i in 0..w * d {
-            // On the first row the three downward paths have no predecessor: each is C.
-            assert_eq!(seen[i], ltr[i] + rtl[i] + 3 * c[i], "at {i}");
+            // On the first row the downward path has no predecessor: it is C.
+            assert_eq!(seen[i], ltr[i] + rtl[i] + c[i], "at {i}");
         }
     }
 
@@ -333,7 +335,27 @@ mod tests {
         let column: Vec<u16> = rows.iter().flat_map(|r| r[d..2 * d].to_vec()).collect();
         let want = reference_row(&column, d, p1, p2, false);
         let dp = d + 2;
-        // Column 1 sits at slot 2 of the last row written, now the "previous" row.
-        assert_eq!(&paths.t[0][2 * dp + 1..][..d], &want[3 * d..]);
+        assert_eq!(&paths.down[dp + 1..][..d], &want[3 * d..]);
+        paths.restart();
+        paths.forward(&rows[0]);
+        assert_eq!(&paths.down[dp + 1..][..d], &rows[0][d..2 * d]);
+    }
+
+    #[test]
+    fn the_first_minimum_is_found_across_lanes_and_the_tail() {
+        let mut s = vec![9u16; 2 * LANES + 5];
+        s[LANES + 3] = 2;
+        s[3] = 2;
+        assert_eq!(first_min(&s), Minimum { cost: 2, d: 3 });
+        s[2 * LANES + 4] = 1;
+        assert_eq!(
+            first_min(&s),
+            Minimum {
+                cost: 1,
+                d: 2 * LANES + 4
+            }
+        );
+        assert_eq!(first_min(&s[..LANES + 4]), Minimum { cost: 2, d: 3 });
+        assert_eq!(first_min(&s[..3]), Minimum { cost: 9, d: 0 });
     }
 }

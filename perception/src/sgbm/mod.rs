@@ -37,6 +37,7 @@ pub mod aggregate;
 pub mod cost;
 pub mod disparity;
 pub mod lrcheck;
+pub mod median;
 pub mod select;
 pub mod speckle;
 pub mod sweep;
@@ -221,8 +222,26 @@ impl Sgbm {
         Ok(())
     }
 
-    /// The disparity map of a rectified pair, left image as reference: `right(x - d) ~ left(x)`.
+    /// The disparity map of a rectified pair, left image as reference: `right(x - d) ~ left(x)`, on
+    /// the widest SIMD path this CPU has or the one [`sweep::SIMD_VAR`] forces.
     pub fn compute(&self, left: &Planes, right: &Planes) -> Result<Disparity, SgbmError> {
+        self.compute_on(sweep::Simd::selected()?, left, right)
+    }
+
+    /// [`Sgbm::compute`] on the SIMD path `simd`: an error where this CPU lacks it.
+    pub fn compute_on(
+        &self,
+        simd: sweep::Simd,
+        left: &Planes,
+        right: &Planes,
+    ) -> Result<Disparity, SgbmError> {
+        if !simd.supported() {
+            return Err(SgbmError::Param {
+                name: "simd",
+                value: simd.name().to_string(),
+                why: "this CPU lacks the instructions",
+            });
+        }
         let (w, h) = (left.width, left.height);
         if (w, h) != (right.width, right.height) {
             return Err(SgbmError::SizeMismatch {
@@ -262,7 +281,8 @@ impl Sgbm {
         }
         strips
             .into_par_iter()
-            .for_each(|(y0, out)| sweep::run(self, &lm, &rm, y0, out));
+            .for_each(|(y0, out)| sweep::run(simd, self, &lm, &rm, y0, out));
+        let mut data = median::filter(&data, w, h);
         if self.speckle_window_size > 0 {
             speckle::filter(
                 &mut data,

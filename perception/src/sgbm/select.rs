@@ -2,6 +2,7 @@
 //! ratio and the sub-pixel parabola, as OpenCV's `StereoSGBM` (Hirschmüller 2008 §3.3 picks the
 //! minimum and interpolates it the same way).
 
+use super::aggregate::Minimum;
 use super::disparity::SCALE;
 
 /// The winner of one pixel.
@@ -15,29 +16,16 @@ pub struct Winner {
     pub cost: u16,
 }
 
-/// The index of the first `min` in `s`, found a vectorised chunk at a time.
-#[inline(always)]
-fn first_min(s: &[u16], min: u16) -> usize {
-    const LANES: usize = 32;
-    let mut base = 0;
-    for chunk in s.chunks(LANES) {
-        if chunk.iter().fold(u16::MAX, |a, &b| a.min(b)) == min {
-            break;
-        }
-        base += LANES;
-    }
-    base + s[base..].iter().position(|&v| v == min).unwrap_or(0)
-}
-
-/// Picks the disparity among `s` (`s[k]` = cost of disparity `k`, minimum `min`). None when some
+/// Picks the disparity among `s` (`s[k]` = cost of disparity `k`, its first minimum `min`, found by
+/// [`super::aggregate::Paths::backward`]). None when some
 /// disparity more than 1 px from the winner costs less than `min * 100 / (100 - uniqueness)`
 /// (OpenCV's `uniquenessRatio`), or when the costs saturate. The sub-pixel offset is the vertex of the parabola through the
 /// winner and its neighbours, rounded as OpenCV does:
 /// `16 d + ((S(d-1) - S(d+1)) * 16 + den) / (2 den)`, `den = max(S(d-1) + S(d+1) - 2 S(d), 1)`.
 #[inline(always)]
-pub fn winner(s: &[u16], min: u16, uniqueness: u8) -> Option<Winner> {
+pub fn winner(s: &[u16], min: Minimum, uniqueness: u8) -> Option<Winner> {
     let n = s.len();
-    let best = first_min(s, min);
+    let (best, min) = (min.d, min.cost);
     // `S * (100 - ratio) < min * 100` is `S < bound` for integers, in u16 lanes.
     let k = 100 - uniqueness as u32;
     let Ok(bound) = u16::try_from((min as u32 * 100).div_ceil(k)) else {
@@ -70,7 +58,9 @@ mod tests {
     use super::*;
 
     fn pick(s: &[u16]) -> Option<Winner> {
-        winner(s, *s.iter().min().unwrap(), 10)
+        let cost = *s.iter().min().unwrap();
+        let d = s.iter().position(|&v| v == cost).unwrap();
+        winner(s, Minimum { cost, d }, 10)
     }
 
     #[test]
@@ -94,15 +84,12 @@ mod tests {
     }
 
     #[test]
-    fn first_min_scans_across_chunks() {
+    fn a_winner_at_either_end_is_not_interpolated() {
         let mut s = vec![9u16; 70];
-        s[53] = 1;
         s[69] = 1;
-        assert_eq!(first_min(&s, 1), 53);
-        assert_eq!(pick(&s), None);
+        assert_eq!(pick(&s).unwrap().fixed, 69 * 16);
         s[69] = 9;
         s[0] = 1;
-        s[53] = 9;
         assert_eq!(pick(&s).unwrap().fixed, 0);
     }
 }

@@ -2,12 +2,13 @@
 //! the left-right check, row by row with one row of state (OpenCV's 3-way mode sweeps its strips the
 //! same way).
 
-use super::Sgbm;
 use super::aggregate::Paths;
 use super::cost::{BlockCost, MatchPlanes};
 use super::disparity::INVALID;
 use super::lrcheck::RightWinners;
 use super::select::winner;
+use super::{Sgbm, SgbmError};
+use std::sync::OnceLock;
 
 /// Rows above a strip that its downward paths run through before the strip's first row, so that a
 /// strip seam hardly differs from the inside of a strip. OpenCV's 3-way mode runs its strips over an
@@ -18,36 +19,114 @@ pub const OVERLAP: usize = 24;
 /// chosen on the aloe pair, where the columns left of 16 were wrong more often than right.
 pub const BORDER_RANGE: usize = 16;
 
-/// Fills `out`, whole rows of the left image starting at row `y0`, with fixed-point disparities.
-pub fn run(p: &Sgbm, left: &MatchPlanes, right: &MatchPlanes, y0: usize, out: &mut [i16]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx512bw") {
-            // SAFETY: the CPU has AVX-512 BW (and so F), as checked just above.
-            unsafe { run_avx512(p, left, right, y0, out) };
-            return;
-        }
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2, as checked just above.
-            unsafe { run_avx2(p, left, right, y0, out) };
-            return;
+/// The instruction sets the sweep is compiled for, each giving the same bits: the loops are integer
+/// (u8/u16 lanes, saturating adds, minima), with no rounding that could differ between them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Simd {
+    /// The x86-64 baseline (SSE2), or whatever the target has: 8 u16 lanes, and no unsigned 16-bit
+    /// minimum on x86-64.
+    Baseline,
+    /// AVX2: 16 u16 or 32 u8 lanes and the unsigned minimum.
+    Avx2,
+    /// AVX-512 F/BW/VL: 32 u16 or 64 u8 lanes.
+    Avx512,
+}
+
+/// The variable that forces a [`Simd`] path (`baseline`, `avx2` or `avx512`), read once per process:
+/// to time or check one path on a CPU that has a wider one.
+pub const SIMD_VAR: &str = "HARVESTER_SGBM_SIMD";
+
+impl Simd {
+    pub const ALL: [Simd; 3] = [Simd::Baseline, Simd::Avx2, Simd::Avx512];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Simd::Baseline => "baseline",
+            Simd::Avx2 => "avx2",
+            Simd::Avx512 => "avx512",
         }
     }
+
+    /// Whether this CPU runs the path.
+    pub fn supported(self) -> bool {
+        match self {
+            Simd::Baseline => true,
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx2 => std::is_x86_feature_detected!("avx2"),
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx512 => {
+                std::is_x86_feature_detected!("avx2")
+                    && std::is_x86_feature_detected!("avx512f")
+                    && std::is_x86_feature_detected!("avx512bw")
+                    && std::is_x86_feature_detected!("avx512vl")
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
+        }
+    }
+
+    /// The widest path this CPU runs.
+    pub fn best() -> Simd {
+        *Simd::ALL
+            .iter()
+            .rev()
+            .find(|s| s.supported())
+            .unwrap_or(&Simd::Baseline)
+    }
+
+    /// The path [`SIMD_VAR`] names, or the best one where it is unset; read once per process. An
+    /// unknown name or a path this CPU lacks is an error naming the variable and its value.
+    pub fn selected() -> Result<Simd, SgbmError> {
+        static CHOICE: OnceLock<Result<Simd, String>> = OnceLock::new();
+        let choice = CHOICE.get_or_init(|| match std::env::var(SIMD_VAR) {
+            Err(_) => Ok(Simd::best()),
+            Ok(v) => Simd::ALL.into_iter().find(|s| s.name() == v).ok_or(v),
+        });
+        match choice {
+            Ok(s) => Ok(*s),
+            Err(v) => Err(SgbmError::Param {
+                name: SIMD_VAR,
+                value: v.clone(),
+                why: "must be baseline, avx2 or avx512",
+            }),
+        }
+    }
+}
+
+/// Fills `out`, whole rows of the left image starting at row `y0`, with fixed-point disparities,
+/// on the path `simd` (which the caller checked this CPU supports).
+pub fn run(
+    simd: Simd,
+    p: &Sgbm,
+    left: &MatchPlanes,
+    right: &MatchPlanes,
+    y0: usize,
+    out: &mut [i16],
+) {
+    assert!(simd.supported(), "{} is not supported here", simd.name());
+    match simd {
+        Simd::Baseline => sweep(p, left, right, y0, out),
+        // SAFETY: the CPU has the path's features, as asserted above.
+        #[cfg(target_arch = "x86_64")]
+        Simd::Avx2 => unsafe { sweep_avx2(p, left, right, y0, out) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        Simd::Avx512 => unsafe { sweep_avx512(p, left, right, y0, out) },
+        #[cfg(not(target_arch = "x86_64"))]
+        _ => unreachable!("only the baseline is supported off x86-64"),
+    }
+}
+
+/// The sweep compiled with AVX-512: 32 u16 or 64 u8 lanes.
+#[multiversion::target("x86_64+avx2+avx512f+avx512bw+avx512vl")]
+fn sweep_avx512(p: &Sgbm, left: &MatchPlanes, right: &MatchPlanes, y0: usize, out: &mut [i16]) {
     sweep(p, left, right, y0, out);
 }
 
-/// The same code compiled with AVX-512 BW: 32 u16 or 64 u8 lanes.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512bw")]
-fn run_avx512(p: &Sgbm, left: &MatchPlanes, right: &MatchPlanes, y0: usize, out: &mut [i16]) {
-    sweep(p, left, right, y0, out);
-}
-
-/// The same code compiled with AVX2: twice the u16 lanes of the x86-64 baseline (SSE2), and the
+/// The sweep compiled with AVX2: twice the u16 lanes of the x86-64 baseline (SSE2), and the
 /// unsigned 16-bit minimum SSE2 lacks.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn run_avx2(p: &Sgbm, left: &MatchPlanes, right: &MatchPlanes, y0: usize, out: &mut [i16]) {
+#[multiversion::target("x86_64+avx2")]
+fn sweep_avx2(p: &Sgbm, left: &MatchPlanes, right: &MatchPlanes, y0: usize, out: &mut [i16]) {
     sweep(p, left, right, y0, out);
 }
 
@@ -72,16 +151,10 @@ fn sweep(p: &Sgbm, left: &MatchPlanes, right: &MatchPlanes, y0: usize, out: &mut
         right_winners.reset();
         paths.start_backward();
         for x in (0..w).rev() {
-            let (s, min) = paths.backward(x, &block.row()[x * d..][..d]);
             // Left of column D only the disparities whose right pixel is in the image count.
             let n = (x + 1).min(d);
-            let (s, min) = if n < d {
-                let s = &s[..n];
-                (s, s.iter().fold(u16::MAX, |a, &b| a.min(b)))
-            } else {
-                (s, min)
-            };
-            row[x] = match winner(s, min, p.uniqueness_ratio) {
+            let (s, min) = paths.backward(x, &block.row()[x * d..][..d], n);
+            row[x] = match winner(&s[..n], min, p.uniqueness_ratio) {
                 // Near the border: a winner at either end of the shortened range may really lie
                 // beyond it, and over fewer than BORDER_RANGE disparities the uniqueness ratio
                 // means little.
