@@ -17,8 +17,8 @@
 /// The padding of the `d = -1` and `d = D` entries.
 const PAD: u16 = u16::MAX / 2;
 
-/// Lanes of the running minimum and its index in [`backward_step`]: the widest u16 register
-/// (AVX-512), which the narrower builds split.
+/// Entries compared at a time in [`first_index`]: the widest u16 register (AVX-512), which the
+/// narrower builds split, and the bits of a u32 mask.
 const LANES: usize = 32;
 
 /// The path state of one sweep over rows `width` pixels wide with `d` disparities.
@@ -186,8 +186,7 @@ fn forward_step(
 }
 
 /// One path at one pixel, added to `s`; returns the path's new minimum and the first minimum of
-/// `s[..m]`, the latter kept per lane (its least value and first index) and reduced once, so
-/// that the scan vectorises. `m <= s.len()` is a multiple of nothing: the tail is scanned apart.
+/// `s[..m]`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn backward_step(
@@ -205,55 +204,47 @@ fn backward_step(
     let (lo, at, hi) = (&prev[..n], &prev[1..n + 1], &prev[2..n + 2]);
     let o = &mut out[1..n + 1];
     let jump = prev_min.saturating_add(p2);
-    let mut path_min = u16::MAX;
+    let (mut path_min, mut s_min) = (u16::MAX, u16::MAX);
     for k in 0..n {
         let v = lr(c[k], lo[k], at[k], hi[k], prev_min, jump, p1);
         o[k] = v;
         path_min = path_min.min(v);
-        s[k] = s[k].saturating_add(v);
+        let t = s[k].saturating_add(v);
+        s[k] = t;
+        s_min = s_min.min(t);
     }
-    (path_min, first_min(&s[..m]))
+    if m < n {
+        s_min = s[..m].iter().fold(u16::MAX, |a, &b| a.min(b));
+    }
+    (
+        path_min,
+        Minimum {
+            cost: s_min,
+            d: first_index(&s[..m], s_min),
+        },
+    )
 }
 
-/// The least value of `s` and its first index, by lanes: lane `l` keeps the least of
-/// `s[l], s[l + LANES], ...` and the index where it first appeared (a strict `<`), the tail is
-/// scanned apart, and the lanes are reduced to the least value at the least index.
+/// The first index of `v` in `s` (0 where absent): `LANES` entries at a time, each chunk's
+/// matches gathered into a bit mask (with a fixed-size chunk the compiler makes it a vector compare
+/// and a move-mask), the first set bit read; the tail one at a time.
 #[inline(always)]
-fn first_min(s: &[u16]) -> Minimum {
-    let mut val = [u16::MAX; LANES];
-    let mut idx = [0u16; LANES];
+fn first_index(s: &[u16], v: u16) -> usize {
     let chunks = s.chunks_exact(LANES);
     let tail = chunks.remainder();
     for (i, chunk) in chunks.enumerate() {
-        let base = (i * LANES) as u16;
-        for l in 0..LANES {
-            let better = chunk[l] < val[l];
-            val[l] = if better { chunk[l] } else { val[l] };
-            idx[l] = if better { base + l as u16 } else { idx[l] };
+        let chunk: &[u16; LANES] = chunk.try_into().expect("a whole chunk");
+        let mut mask = 0u32;
+        for (l, &x) in chunk.iter().enumerate() {
+            mask |= ((x == v) as u32) << l;
+        }
+        if mask != 0 {
+            return i * LANES + mask.trailing_zeros() as usize;
         }
     }
-    let mut best = Minimum {
-        cost: u16::MAX,
-        d: usize::MAX,
-    };
-    for l in 0..LANES {
-        if val[l] < best.cost || (val[l] == best.cost && (idx[l] as usize) < best.d) {
-            best = Minimum {
-                cost: val[l],
-                d: idx[l] as usize,
-            };
-        }
-    }
-    let at = s.len() - tail.len();
-    for (k, &v) in tail.iter().enumerate() {
-        if v < best.cost {
-            best = Minimum { cost: v, d: at + k };
-        }
-    }
-    if best.d == usize::MAX {
-        best.d = 0;
-    }
-    best
+    tail.iter()
+        .position(|&x| x == v)
+        .map_or(0, |k| s.len() - tail.len() + k)
 }
 
 #[cfg(test)]
@@ -342,20 +333,14 @@ mod tests {
     }
 
     #[test]
-    fn the_first_minimum_is_found_across_lanes_and_the_tail() {
+    fn the_first_index_is_found_across_chunks_and_the_tail() {
         let mut s = vec![9u16; 2 * LANES + 5];
         s[LANES + 3] = 2;
+        assert_eq!(first_index(&s, 2), LANES + 3);
         s[3] = 2;
-        assert_eq!(first_min(&s), Minimum { cost: 2, d: 3 });
+        assert_eq!(first_index(&s, 2), 3);
         s[2 * LANES + 4] = 1;
-        assert_eq!(
-            first_min(&s),
-            Minimum {
-                cost: 1,
-                d: 2 * LANES + 4
-            }
-        );
-        assert_eq!(first_min(&s[..LANES + 4]), Minimum { cost: 2, d: 3 });
-        assert_eq!(first_min(&s[..3]), Minimum { cost: 9, d: 0 });
+        assert_eq!(first_index(&s, 1), 2 * LANES + 4);
+        assert_eq!(first_index(&s[..3], 9), 0);
     }
 }

@@ -6,43 +6,33 @@
 
 use rayon::prelude::*;
 
-/// Sorts the pair so that `a <= b`.
-#[inline(always)]
-fn order(a: &mut i16, b: &mut i16) {
-    let (lo, hi) = ((*a).min(*b), (*a).max(*b));
-    (*a, *b) = (lo, hi);
-}
-
 /// The median of nine by Paeth's 19-exchange network (A. W. Paeth, "Median finding on a 3x3 grid",
-/// Graphics Gems, 1990), branch-free so that a row of pixels vectorises.
+/// Graphics Gems, 1990): minima and maxima only, written out so that a row of pixels vectorises (the
+/// compiler drops the halves of exchanges whose result is not used).
 #[inline(always)]
-fn median9(mut p: [i16; 9]) -> i16 {
-    for (a, b) in [
-        (1, 2),
-        (4, 5),
-        (7, 8),
-        (0, 1),
-        (3, 4),
-        (6, 7),
-        (1, 2),
-        (4, 5),
-        (7, 8),
-        (0, 3),
-        (5, 8),
-        (4, 7),
-        (3, 6),
-        (1, 4),
-        (2, 5),
-        (4, 7),
-        (4, 2),
-        (6, 4),
-        (4, 2),
-    ] {
-        let (mut x, mut y) = (p[a], p[b]);
-        order(&mut x, &mut y);
-        (p[a], p[b]) = (x, y);
-    }
-    p[4]
+#[allow(unused_variables)]
+fn median9([p0, p1, p2, p3, p4, p5, p6, p7, p8]: [i16; 9]) -> i16 {
+    let s = |a: i16, b: i16| (a.min(b), a.max(b));
+    let (p1, p2) = s(p1, p2);
+    let (p4, p5) = s(p4, p5);
+    let (p7, p8) = s(p7, p8);
+    let (p0, p1) = s(p0, p1);
+    let (p3, p4) = s(p3, p4);
+    let (p6, p7) = s(p6, p7);
+    let (p1, p2) = s(p1, p2);
+    let (p4, p5) = s(p4, p5);
+    let (p7, p8) = s(p7, p8);
+    let (p0, p3) = s(p0, p3);
+    let (p5, p8) = s(p5, p8);
+    let (p4, p7) = s(p4, p7);
+    let (p3, p6) = s(p3, p6);
+    let (p1, p4) = s(p1, p4);
+    let (p2, p5) = s(p2, p5);
+    let (p4, p7) = s(p4, p7);
+    let (p4, p2) = s(p4, p2);
+    let (p6, p4) = s(p6, p4);
+    let (p4, p2) = s(p4, p2);
+    p4
 }
 
 /// The left, centre and right neighbours of the `n` inner pixels of a row.
