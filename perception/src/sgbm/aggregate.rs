@@ -17,21 +17,20 @@
 /// The padding of the `d = -1` and `d = D` entries.
 const PAD: u16 = u16::MAX / 2;
 
-/// Entries compared at a time in [`first_index`]: the widest u16 register (AVX-512), which the
-/// narrower builds split, and the bits of a u32 mask.
-const LANES: usize = 32;
+/// The lanes of the running minimum in [`first_min`]: a whole AVX2 register of u16 (two for SSE2),
+/// and a divisor of every range OpenCV accepts (multiples of 16), so that no tail is left over.
+const LANES: usize = 16;
 
 /// The path state of one sweep over rows `width` pixels wide with `d` disparities.
 pub struct Paths {
     d: usize,
     p1: u16,
     p2: u16,
-    /// Straight down: the previous row's vectors, `width` of them, updated in place (pixel `x` reads
-    /// only its own vector of the row above).
-    down: Vec<u16>,
+    /// Straight down: the previous row's vectors (`width` of them) and the current row's, written
+    /// straight into the other buffer; the minima are updated in place (pixel `x` reads only its
+    /// own).
+    down: [Vec<u16>; 2],
     down_min: Vec<u16>,
-    /// The new vector of the current pixel, before it is copied over the old one.
-    down_next: Vec<u16>,
     /// Along the row (left to right, then right to left): the previous pixel's vector.
     along: Vec<u16>,
     along_next: Vec<u16>,
@@ -68,20 +67,13 @@ impl Paths {
             d,
             p1,
             p2: p2.max(p1.saturating_add(1)),
-            down: fresh(width),
+            down: [fresh(width), fresh(width)],
             down_min: vec![0; width],
-            down_next: fresh(1),
             along: fresh(1),
             along_next: fresh(1),
             along_min: 0,
             sum: vec![0; width * d],
         }
-    }
-
-    /// Forgets the rows above: the next [`Paths::forward`] starts the downward path afresh.
-    pub fn restart(&mut self) {
-        self.down.chunks_exact_mut(self.d + 2).for_each(outside);
-        self.down_min.fill(0);
     }
 
     /// The left-to-right pass over one row of block costs `c` (`[x * d + k]`): updates the
@@ -92,26 +84,28 @@ impl Paths {
         let (p1, p2) = (self.p1, self.p2);
         outside(&mut self.along);
         let mut along_min = 0u16;
-        for (((cx, sx), down), down_min) in c
+        let [old, new] = &mut self.down;
+        for ((((cx, sx), up), down), down_min) in c
             .chunks_exact(d)
             .zip(self.sum.chunks_exact_mut(d))
-            .zip(self.down.chunks_exact_mut(dp))
+            .zip(old.chunks_exact(dp))
+            .zip(new.chunks_exact_mut(dp))
             .zip(&mut self.down_min)
         {
             let [ma, mb] = forward_step(
                 cx,
-                [&self.along, down],
+                [&self.along, up],
                 [along_min, *down_min],
                 p1,
                 p2,
-                [&mut self.along_next, &mut self.down_next],
+                [&mut self.along_next, down],
                 sx,
             );
-            down[1..d + 1].copy_from_slice(&self.down_next[1..d + 1]);
             std::mem::swap(&mut self.along, &mut self.along_next);
             along_min = ma;
             *down_min = mb;
         }
+        self.down.swap(0, 1);
     }
 
     /// Starts the right-to-left pass over the row [`Paths::forward`] went over.
@@ -204,47 +198,62 @@ fn backward_step(
     let (lo, at, hi) = (&prev[..n], &prev[1..n + 1], &prev[2..n + 2]);
     let o = &mut out[1..n + 1];
     let jump = prev_min.saturating_add(p2);
-    let (mut path_min, mut s_min) = (u16::MAX, u16::MAX);
+    let mut path_min = u16::MAX;
     for k in 0..n {
         let v = lr(c[k], lo[k], at[k], hi[k], prev_min, jump, p1);
         o[k] = v;
         path_min = path_min.min(v);
-        let t = s[k].saturating_add(v);
-        s[k] = t;
-        s_min = s_min.min(t);
+        s[k] = s[k].saturating_add(v);
     }
-    if m < n {
-        s_min = s[..m].iter().fold(u16::MAX, |a, &b| a.min(b));
-    }
-    (
-        path_min,
-        Minimum {
-            cost: s_min,
-            d: first_index(&s[..m], s_min),
-        },
-    )
+    (path_min, first_min(&s[..m]))
 }
 
-/// The first index of `v` in `s` (0 where absent): `LANES` entries at a time, each chunk's
-/// matches gathered into a bit mask (with a fixed-size chunk the compiler makes it a vector compare
-/// and a move-mask), the first set bit read; the tail one at a time.
+/// The least value of `s` and its first index, by lanes: lane `l` keeps the least of `s[l],
+/// s[l + LANES], ...` and the index where it first appeared (a strict `<`: compare, minimum and
+/// blend, no branch), the lanes are reduced to the least value and, among the lanes that hold it,
+/// the least index; the tail is scanned one at a time.
 #[inline(always)]
-fn first_index(s: &[u16], v: u16) -> usize {
+fn first_min(s: &[u16]) -> Minimum {
     let chunks = s.chunks_exact(LANES);
     let tail = chunks.remainder();
-    for (i, chunk) in chunks.enumerate() {
+    let mut val = [u16::MAX; LANES];
+    let mut idx = [0u16; LANES];
+    let mut at: [u16; LANES] = std::array::from_fn(|l| l as u16);
+    for chunk in chunks {
         let chunk: &[u16; LANES] = chunk.try_into().expect("a whole chunk");
-        let mut mask = 0u32;
-        for (l, &x) in chunk.iter().enumerate() {
-            mask |= ((x == v) as u32) << l;
-        }
-        if mask != 0 {
-            return i * LANES + mask.trailing_zeros() as usize;
+        for l in 0..LANES {
+            let better = chunk[l] < val[l];
+            val[l] = val[l].min(chunk[l]);
+            idx[l] = if better { at[l] } else { idx[l] };
+            at[l] += LANES as u16;
         }
     }
-    tail.iter()
-        .position(|&x| x == v)
-        .map_or(0, |k| s.len() - tail.len() + k)
+    // Plain loops: an iterator's closures here would not be inlined into the AVX builds.
+    let mut cost = u16::MAX;
+    for &v in &val {
+        cost = cost.min(v);
+    }
+    let mut d = u16::MAX;
+    for l in 0..LANES {
+        d = d.min(if val[l] == cost { idx[l] } else { u16::MAX });
+    }
+    let mut best = Minimum {
+        cost,
+        d: d as usize,
+    };
+    let from = s.len() - tail.len();
+    for (k, &v) in tail.iter().enumerate() {
+        if v < best.cost {
+            best = Minimum {
+                cost: v,
+                d: from + k,
+            };
+        }
+    }
+    if best.d >= s.len() {
+        best.d = 0;
+    }
+    best
 }
 
 #[cfg(test)]
@@ -326,21 +335,33 @@ mod tests {
         let column: Vec<u16> = rows.iter().flat_map(|r| r[d..2 * d].to_vec()).collect();
         let want = reference_row(&column, d, p1, p2, false);
         let dp = d + 2;
-        assert_eq!(&paths.down[dp + 1..][..d], &want[3 * d..]);
-        paths.restart();
-        paths.forward(&rows[0]);
-        assert_eq!(&paths.down[dp + 1..][..d], &rows[0][d..2 * d]);
+        // The row written last is the "previous" row now.
+        assert_eq!(&paths.down[0][dp + 1..][..d], &want[3 * d..]);
     }
 
     #[test]
-    fn the_first_index_is_found_across_chunks_and_the_tail() {
+    fn the_first_minimum_is_found_across_lanes_and_the_tail() {
         let mut s = vec![9u16; 2 * LANES + 5];
         s[LANES + 3] = 2;
-        assert_eq!(first_index(&s, 2), LANES + 3);
+        assert_eq!(
+            first_min(&s),
+            Minimum {
+                cost: 2,
+                d: LANES + 3
+            }
+        );
+        s[LANES + 2] = 2;
         s[3] = 2;
-        assert_eq!(first_index(&s, 2), 3);
+        assert_eq!(first_min(&s), Minimum { cost: 2, d: 3 });
         s[2 * LANES + 4] = 1;
-        assert_eq!(first_index(&s, 1), 2 * LANES + 4);
-        assert_eq!(first_index(&s[..3], 9), 0);
+        assert_eq!(
+            first_min(&s),
+            Minimum {
+                cost: 1,
+                d: 2 * LANES + 4
+            }
+        );
+        assert_eq!(first_min(&s[..3]), Minimum { cost: 9, d: 0 });
+        assert_eq!(first_min(&[u16::MAX; LANES]).d, 0);
     }
 }
