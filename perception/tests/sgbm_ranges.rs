@@ -126,6 +126,11 @@ fn sgbm_matches_or_beats_opencv_on_aloe_at_every_disparity_range() {
     let cases = opencv_reference(&dir);
     let cases = cases.as_array().unwrap();
     assert_eq!(cases.len(), 4);
+    // Our map depends slightly on the strips, that is on the threads: two, whatever the machine.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
     let mut failures = Vec::new();
     for case in cases {
         let nd = case["num_disparities"].as_u64().unwrap() as usize;
@@ -134,7 +139,9 @@ fn sgbm_matches_or_beats_opencv_on_aloe_at_every_disparity_range() {
         let right = Planes::open(&file(case, "right")).unwrap();
         let gt = Disparity::read_png(&file(case, "gt")).unwrap();
         let theirs = Disparity::read_png(&file(case, "opencv")).unwrap();
-        let ours = Sgbm::new(nd, 5, 3).compute(&left, &right).unwrap();
+        let ours = pool
+            .install(|| Sgbm::new(nd, 5, 3).compute(&left, &right))
+            .unwrap();
         let (o, t) = (score(&ours, &gt, nd), score(&theirs, &gt, nd));
         println!(
             "aloe {size} {}x{} D={nd}, x >= {nd}: bad-2.0 ours {:.4} OpenCV {:.4}; \

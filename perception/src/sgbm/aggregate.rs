@@ -8,7 +8,8 @@
 //! pixel at a time for the winner to be picked at once). These are the paths of OpenCV's
 //! `MODE_SGBM_3WAY`. The two diagonals from the row above (OpenCV's `MODE_SGBM`) were tried and
 //! left out: on aloe they cost a third of the time and raised bad-2.0 (3.15 -> 3.87 % at 224
-//! disparities, full size, scored on `x >= 224`) with fewer valid pixels. Pixels with no
+//! disparities, full size, scored on `x >= 224`, with the median, the parabola and the border's
+//! claims in the left-right check of that step) with fewer valid pixels (0.8797 -> 0.8780). Pixels with no
 //! predecessor (first row of a sweep, image borders) start from `L_r = C`.
 //!
 //! Every per-pixel vector is `D + 2` entries long: disparity `k` at index `k + 1`, with padding at

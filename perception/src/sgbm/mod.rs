@@ -12,23 +12,36 @@
 //!    sum.
 //! 2. [`aggregate`]: the path costs of Hirschmüller 2008 eq. 13,
 //!    `L_r(p,d) = C(p,d) + min(L_r(p-r,d), L_r(p-r,d±1) + P1, min_k L_r(p-r,k) + P2) - min_k L_r(p-r,k)`,
-//!    summed over five paths (left to right, right to left, and from the row above: straight down and
-//!    both diagonals), which one top-down sweep can compute; OpenCV's `MODE_SGBM` uses the same five,
-//!    its faster `MODE_SGBM_3WAY` (the reference in our tests and benchmark) fewer.
-//! 3. [`select`]: winner-takes-all, the uniqueness ratio, and the parabola through the three costs
-//!    around the winner for a sub-pixel disparity (OpenCV's fixed point, 1/16 px).
+//!    summed over three paths (left to right, right to left, and straight down from the row above),
+//!    those of OpenCV's `MODE_SGBM_3WAY` (the reference in our tests and benchmark).
+//! 3. [`select`]: winner-takes-all, the uniqueness ratio, and a sub-pixel step by the equiangular
+//!    line fit through the three costs around the winner (fixed point, 1/16 px).
 //! 4. [`lrcheck`]: the left-right consistency check from the same cost volume, as OpenCV's
 //!    `disp12MaxDiff` (the right image's disparity is the winner of the left pixels that matched it).
-//! 5. [`speckle`]: OpenCV's `filterSpeckles`, which invalidates small connected blobs.
+//! 5. [`median`]: the 3x3 median OpenCV's `compute` applies to every map, then [`speckle`]: OpenCV's
+//!    `filterSpeckles`, which invalidates small connected blobs.
 //!
 //! Where we depart from OpenCV: the left border columns `x < num_disparities`, which OpenCV leaves
 //! invalid, are matched over the disparities whose right pixel lies in the image (`0..=x`); a winner
 //! at either end of that range (whose true match may lie outside it) and the first
-//! [`sweep::BORDER_RANGE`] columns are dropped, and the left-right and uniqueness checks decide on
-//! the rest.
+//! [`sweep::BORDER_RANGE`] columns are dropped, the uniqueness and left-right checks decide on the
+//! rest, and only the columns that search every disparity say which left pixel a right pixel
+//! matched. The sub-pixel step is the line fit, not the parabola. Measured on aloe
+//! (perception/tests/sgbm_ranges.rs, scored on the columns every disparity reaches, OpenCV 4.6 3-way
+//! with the same settings): before, with five paths (the two diagonals too), no median and the
+//! border's claims in the left-right check, ours kept 1.3 points fewer pixels than OpenCV at every
+//! range (0.868 against 0.881 valid at 224 disparities, full size; 0.864 / 0.878 at 256; 0.879 /
+//! 0.893 at 112, half size; 0.876 / 0.890 at 128): the missing median made most of that, the
+//! diagonals and the border's claims the rest. Now: valid 0.8816 / 0.8812, 0.8781 / 0.8776,
+//! 0.8938 / 0.8933, 0.8905 / 0.8899, and bad-2.0 3.39 / 3.49 %, 3.46 / 3.57 %, 3.98 / 4.34 %,
+//! 4.08 / 4.47 %.
 //!
 //! Speed: the costs are u8/u16 lanes laid out disparity-innermost so that the compiler vectorises
-//! every inner loop; the hot sweep is compiled again for AVX2 and AVX-512 and picked at run time.
+//! every inner loop; the whole sweep (costs, paths, selection) is compiled for the x86-64 baseline
+//! and again for AVX2 and AVX-512 ([`sweep::Simd`], with `multiversion::target`), the widest one
+//! the CPU has chosen once at run time; `HARVESTER_SGBM_SIMD=baseline|avx2|avx512`
+//! ([`sweep::SIMD_VAR`]) forces one, to time or check it. The loops are integer with no rounding
+//! that could differ, so every path gives the same bits (perception/tests/sgbm_simd.rs).
 //! Rows are split into horizontal strips, one on one thread and two per thread on more
 //! (`strip_count`); each strip starts its top-down path [`sweep::OVERLAP`] rows above its first
 //! row, as OpenCV's 3-way mode does, so the result depends slightly on the number of threads near

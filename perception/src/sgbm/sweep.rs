@@ -74,21 +74,33 @@ impl Simd {
             .unwrap_or(&Simd::Baseline)
     }
 
-    /// The path [`SIMD_VAR`] names, or the best one where it is unset; read once per process. An
-    /// unknown name or a path this CPU lacks is an error naming the variable and its value.
-    pub fn selected() -> Result<Simd, SgbmError> {
-        static CHOICE: OnceLock<Result<Simd, String>> = OnceLock::new();
-        let choice = CHOICE.get_or_init(|| match std::env::var(SIMD_VAR) {
-            Err(_) => Ok(Simd::best()),
-            Ok(v) => Simd::ALL.into_iter().find(|s| s.name() == v).ok_or(v),
-        });
-        match choice {
-            Ok(s) => Ok(*s),
-            Err(v) => Err(SgbmError::Param {
+    /// The path named `name` (`baseline`, `avx2` or `avx512`).
+    pub fn parse(name: &str) -> Result<Simd, SgbmError> {
+        Simd::ALL
+            .into_iter()
+            .find(|s| s.name() == name)
+            .ok_or_else(|| SgbmError::Param {
                 name: SIMD_VAR,
-                value: v.clone(),
+                value: name.to_string(),
                 why: "must be baseline, avx2 or avx512",
-            }),
+            })
+    }
+
+    /// The path [`SIMD_VAR`] names, or the best one where it is unset; read once per process (the
+    /// variable is for a run, not for switching within one). An unknown name, or a path this CPU
+    /// lacks, is an error naming the variable and its value.
+    pub fn selected() -> Result<Simd, SgbmError> {
+        static CHOICE: OnceLock<Option<String>> = OnceLock::new();
+        match CHOICE.get_or_init(|| std::env::var(SIMD_VAR).ok()) {
+            None => Ok(Simd::best()),
+            Some(name) => match Simd::parse(name)? {
+                simd if simd.supported() => Ok(simd),
+                _ => Err(SgbmError::Param {
+                    name: SIMD_VAR,
+                    value: name.clone(),
+                    why: "this CPU lacks the instructions",
+                }),
+            },
         }
     }
 }
@@ -160,7 +172,12 @@ fn sweep(p: &Sgbm, left: &MatchPlanes, right: &MatchPlanes, y0: usize, out: &mut
                 // means little.
                 Some(win) if n < d && (n < BORDER_RANGE || win.d == 0 || win.d + 1 == n) => INVALID,
                 Some(win) => {
-                    right_winners.offer(x, win.d, win.cost);
+                    // A border pixel's claim on a right pixel would overrule the interior pixels'
+                    // over a range it could not search in full: it keeps its own disparity, but
+                    // only the columns that search every disparity decide the right image's.
+                    if n == d {
+                        right_winners.offer(x, win.d, win.cost);
+                    }
                     win.fixed
                 }
                 None => INVALID,
@@ -169,5 +186,21 @@ fn sweep(p: &Sgbm, left: &MatchPlanes, right: &MatchPlanes, y0: usize, out: &mut
         if let Some(max_diff) = p.disp12_max_diff {
             right_winners.check(row, max_diff);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paths_are_named_and_an_unknown_name_is_an_error() {
+        for simd in Simd::ALL {
+            assert_eq!(Simd::parse(simd.name()).unwrap(), simd);
+        }
+        let e = Simd::parse("sse9").unwrap_err().to_string();
+        assert!(e.contains(SIMD_VAR) && e.contains("sse9"), "{e}");
+        assert!(Simd::Baseline.supported());
+        assert!(Simd::best().supported());
     }
 }
