@@ -77,6 +77,21 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_network_finds_the_median_of_nine() {
+        // Pseudo-random nines (an LCG), many with ties, against a sort.
+        let mut state = 12345u32;
+        for _ in 0..100_000 {
+            let p: [i16; 9] = std::array::from_fn(|_| {
+                state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+                ((state >> 16) % 23) as i16 - 3
+            });
+            let mut sorted = p;
+            sorted.sort();
+            assert_eq!(median9(p), sorted[4], "{p:?}");
+        }
+    }
+
+    #[test]
     fn is_the_median_of_every_window() {
         let (w, h) = (7, 5);
         let data: Vec<i16> = (0..w * h).map(|i| ((i * 7919) % 41) as i16 - 8).collect();
