@@ -4,39 +4,42 @@
 use super::disparity::INVALID;
 
 /// Invalidates every blob of at most `max_size` pixels of the fixed-point map `data` (`w` x `h`).
+/// The flood fill stacks pixels as (x, y), not as an index to divide by the width: a division per
+/// pixel was most of the filter's time.
 pub fn filter(data: &mut [i16], w: usize, h: usize, max_size: usize, max_diff: i16) {
     let mut seen = vec![false; w * h];
-    let mut stack: Vec<usize> = Vec::new();
+    let mut stack: Vec<(u32, u32)> = Vec::new();
     let mut blob: Vec<usize> = Vec::new();
     for start in 0..w * h {
         if data[start] < 0 || seen[start] {
             continue;
         }
         seen[start] = true;
-        stack.push(start);
+        stack.push(((start % w) as u32, (start / w) as u32));
         blob.clear();
-        while let Some(p) = stack.pop() {
+        while let Some((x, y)) = stack.pop() {
+            let (x, y) = (x as usize, y as usize);
+            let p = y * w + x;
             blob.push(p);
             let v = data[p];
-            let (x, y) = (p % w, p / w);
-            let mut visit = |q: usize| {
+            let mut visit = |q: usize, at: (usize, usize)| {
                 if !seen[q] && data[q] >= 0 && (data[q] as i32 - v as i32).abs() <= max_diff as i32
                 {
                     seen[q] = true;
-                    stack.push(q);
+                    stack.push((at.0 as u32, at.1 as u32));
                 }
             };
             if x > 0 {
-                visit(p - 1);
+                visit(p - 1, (x - 1, y));
             }
             if x + 1 < w {
-                visit(p + 1);
+                visit(p + 1, (x + 1, y));
             }
             if y > 0 {
-                visit(p - w);
+                visit(p - w, (x, y - 1));
             }
             if y + 1 < h {
-                visit(p + w);
+                visit(p + w, (x, y + 1));
             }
         }
         if blob.len() <= max_size {
