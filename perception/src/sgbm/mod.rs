@@ -42,10 +42,9 @@
 //! the CPU has chosen once at run time; `HARVESTER_SGBM_SIMD=baseline|avx2|avx512`
 //! ([`sweep::SIMD_VAR`]) forces one, to time or check it. The loops are integer with no rounding
 //! that could differ, so every path gives the same bits (perception/tests/sgbm_simd.rs).
-//! Rows are split into horizontal strips, one on one thread and two per thread on more
-//! (`strip_count`); each strip starts its top-down path [`sweep::OVERLAP`] rows above its first
-//! row, as OpenCV's 3-way mode does, so the result depends slightly on the number of threads near
-//! the strip seams.
+//! Rows are split into horizontal strips, one per thread (`strip_rows`); each strip starts its
+//! top-down path [`sweep::OVERLAP`] rows above its first row, as OpenCV's 3-way mode does, so the
+//! result depends slightly on the number of threads near the strip seams.
 
 pub mod aggregate;
 pub mod cost;
@@ -287,7 +286,7 @@ impl Sgbm {
         let mut strips = Vec::new();
         let mut rest = &mut data[..];
         let mut y0 = 0;
-        for rows in strip_rows(h, strip_count(rayon::current_num_threads())) {
+        for rows in strip_rows(h, rayon::current_num_threads()) {
             let (strip, tail) = rest.split_at_mut(rows * w);
             strips.push((y0, strip));
             rest = tail;
@@ -310,19 +309,16 @@ impl Sgbm {
     }
 }
 
-/// The strips of a map matched on `threads` threads: one on one thread (no rows swept twice), twice
-/// as many as threads otherwise, so that rayon hands the strips out as threads come free and a
-/// thread that the machine's load slows down leaves its second strip to the other (OpenCV's 3-way
-/// mode cuts four stripes for the same reason). At 720 rows and 2 threads this sweeps 3 x
-/// [`sweep::OVERLAP`] rows more than 2 strips would (10 %).
-fn strip_count(threads: usize) -> usize {
-    if threads <= 1 { 1 } else { 2 * threads }
-}
-
-/// Rows of each of up to `strips` strips of `h` rows, the first strip `OVERLAP` rows longer than
-/// the others, which also sweep `OVERLAP` rows above their own: the same work for every strip.
-fn strip_rows(h: usize, strips: usize) -> Vec<usize> {
-    let n = strips.clamp(1, (h / (2 * sweep::OVERLAP)).max(1));
+/// Rows of each of up to `threads` strips of `h` rows, one per thread, the first strip `OVERLAP`
+/// rows longer than the others, which also sweep `OVERLAP` rows above their own: the same work for
+/// every thread, so that neither waits on an idle machine. Two strips per thread, handed out as
+/// threads come free, were tried for a loaded machine: each seam sweeps [`sweep::OVERLAP`] rows
+/// twice (10 % more rows at 720 and 2 threads), and with another process holding a core the extra
+/// rows cost more than the balance won (`scripts/bench_sgbm.py`, load 3.4 on 2 cores: 2 threads
+/// 421-432 ms against 372-379 ms on 1; one strip a thread, in an earlier build at load 3.7: 385 ms
+/// against 393 ms).
+fn strip_rows(h: usize, threads: usize) -> Vec<usize> {
+    let n = threads.clamp(1, (h / (2 * sweep::OVERLAP)).max(1));
     let later = (h - sweep::OVERLAP.min(h)) / n;
     let mut rows = vec![later; n];
     rows[0] = h - later * (n - 1);
@@ -335,8 +331,6 @@ mod tests {
 
     #[test]
     fn strips_share_the_work() {
-        assert_eq!(strip_count(1), 1);
-        assert_eq!(strip_count(2), 4);
         assert_eq!(strip_rows(720, 1), vec![720]);
         assert_eq!(strip_rows(720, 2), vec![372, 348]);
         assert_eq!(strip_rows(720, 4).iter().sum::<usize>(), 720);

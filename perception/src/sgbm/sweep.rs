@@ -1,6 +1,6 @@
-//! One top-down sweep over a horizontal strip of rows: block costs, the five paths, the winners and
-//! the left-right check, row by row with one row of state (OpenCV's 3-way mode sweeps its strips the
-//! same way).
+//! One top-down sweep over a horizontal strip of rows: block costs, the three paths, the winners
+//! and the left-right check, row by row with one row of state (OpenCV's 3-way mode sweeps its strips
+//! the same way), and the SIMD paths it is compiled for.
 
 use super::aggregate::Paths;
 use super::cost::{BlockCost, MatchPlanes};
@@ -37,8 +37,10 @@ pub enum Simd {
 pub const SIMD_VAR: &str = "HARVESTER_SGBM_SIMD";
 
 impl Simd {
+    /// Every path, narrowest first.
     pub const ALL: [Simd; 3] = [Simd::Baseline, Simd::Avx2, Simd::Avx512];
 
+    /// The name [`SIMD_VAR`] takes.
     pub fn name(self) -> &'static str {
         match self {
             Simd::Baseline => "baseline",
