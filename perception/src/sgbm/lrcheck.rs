@@ -37,7 +37,9 @@ impl RightWinners {
     }
 
     /// Invalidates the pixels of `row` (fixed-point disparities) that the right image disagrees with.
-    pub fn check(&self, row: &mut [i16], max_diff: u16) {
+    ///
+    /// Only the pixels `x` in `xs` are checked: the others are left as they are.
+    pub fn check(&self, row: &mut [i16], max_diff: u16, xs: std::ops::Range<usize>) {
         let shift = SCALE.trailing_zeros();
         let agrees = |xr: isize, d: i32| {
             xr < 0
@@ -45,7 +47,7 @@ impl RightWinners {
                 || self.disp[xr as usize] < 0
                 || (self.disp[xr as usize] as i32 - d).abs() <= max_diff as i32
         };
-        for (x, v) in row.iter_mut().enumerate() {
+        for (x, v) in row.iter_mut().enumerate().take(xs.end).skip(xs.start) {
             if *v < 0 {
                 continue;
             }
@@ -75,7 +77,7 @@ mod tests {
         row[10] = 5 * 16;
         row[12] = 7 * 16;
         row[15] = 4 * 16 + 8;
-        rw.check(&mut row, 1);
+        rw.check(&mut row, 1, 0..20);
         assert_eq!(
             row[10], INVALID,
             "right pixel 5 says 7, left pixel 10 says 5"
@@ -84,7 +86,7 @@ mod tests {
         assert_eq!(row[15], 4 * 16 + 8);
         rw.reset();
         let mut row2 = vec![5 * 16; 20];
-        rw.check(&mut row2, 1);
+        rw.check(&mut row2, 1, 0..20);
         assert!(
             row2[5..].iter().all(|&v| v == 5 * 16),
             "no right winners: nothing to contradict"

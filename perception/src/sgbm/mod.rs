@@ -25,8 +25,11 @@
 //! invalid, are matched over the disparities whose right pixel lies in the image (`0..=x`); a winner
 //! at either end of that range (whose true match may lie outside it) and the first
 //! [`sweep::BORDER_RANGE`] columns are dropped, the uniqueness and left-right checks decide on the
-//! rest, and only the columns that search every disparity say which left pixel a right pixel
-//! matched. The sub-pixel step is the line fit, not the parabola. Measured on aloe
+//! rest; the full-range columns are checked against the right image's winners as the full-range
+//! columns alone claim them (a border pixel's claim over a cut range does not overrule theirs),
+//! the border against the winners as every column claims them (whole-image bad-2.0 at 224
+//! disparities, tests/tests/sgbm_aloe.rs: 4.79 % with the border checked as the full-range
+//! columns, 3.03 % so; OpenCV 3.49 %). The sub-pixel step is the line fit, not the parabola. Measured on aloe
 //! (perception/tests/sgbm_ranges.rs, scored on the columns every disparity reaches, OpenCV 4.6 3-way
 //! with the same settings): before, with five paths (the two diagonals too), no median and the
 //! border's claims in the left-right check, ours kept 1.3 points fewer pixels than OpenCV at every

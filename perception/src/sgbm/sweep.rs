@@ -151,7 +151,9 @@ fn sweep(p: &Sgbm, left: &MatchPlanes, right: &MatchPlanes, y0: usize, out: &mut
     let start = y0.saturating_sub(OVERLAP);
     let mut block = BlockCost::new(left, right, h, d, p.block_size);
     let mut paths = Paths::new(w, d, p.p1, p.p2);
-    let mut right_winners = RightWinners::new(w);
+    // The right image's winners as the full-range columns claim them, which decide for those
+    // columns, and as every column claims them, which decide for the border.
+    let (mut right_full, mut right_all) = (RightWinners::new(w), RightWinners::new(w));
     block.start(start);
     for y in start..y0 + rows {
         if y > start {
@@ -162,7 +164,8 @@ fn sweep(p: &Sgbm, left: &MatchPlanes, right: &MatchPlanes, y0: usize, out: &mut
             continue;
         }
         let row = &mut out[(y - y0) * w..][..w];
-        right_winners.reset();
+        right_full.reset();
+        right_all.reset();
         paths.start_backward();
         for x in (0..w).rev() {
             // Left of column D only the disparities whose right pixel is in the image count.
@@ -174,19 +177,20 @@ fn sweep(p: &Sgbm, left: &MatchPlanes, right: &MatchPlanes, y0: usize, out: &mut
                 // means little.
                 Some(win) if n < d && (n < BORDER_RANGE || win.d == 0 || win.d + 1 == n) => INVALID,
                 Some(win) => {
-                    // A border pixel's claim on a right pixel would overrule the interior pixels'
-                    // over a range it could not search in full: it keeps its own disparity, but
-                    // only the columns that search every disparity decide the right image's.
+                    // A border pixel's claim on a right pixel, over a range it could not search in
+                    // full, does not overrule the full-range columns' claims.
                     if n == d {
-                        right_winners.offer(x, win.d, win.cost);
+                        right_full.offer(x, win.d, win.cost);
                     }
+                    right_all.offer(x, win.d, win.cost);
                     win.fixed
                 }
                 None => INVALID,
             };
         }
         if let Some(max_diff) = p.disp12_max_diff {
-            right_winners.check(row, max_diff);
+            right_full.check(row, max_diff, d.min(w)..w);
+            right_all.check(row, max_diff, 0..d.min(w));
         }
     }
 }
