@@ -79,7 +79,11 @@ mod tests {
         row[15] = 4 * 16 + 8;
         let mut outside = row.clone();
         rw.check(&mut outside, 1, 11..20);
-        assert_eq!(outside[10], 5 * 16, "left of the checked columns: untouched");
+        assert_eq!(
+            outside[10],
+            5 * 16,
+            "left of the checked columns: untouched"
+        );
         rw.check(&mut row, 1, 0..20);
         assert_eq!(
             row[10], INVALID,
