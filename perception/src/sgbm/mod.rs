@@ -12,31 +12,48 @@
 //!    sum.
 //! 2. [`aggregate`]: the path costs of Hirschmüller 2008 eq. 13,
 //!    `L_r(p,d) = C(p,d) + min(L_r(p-r,d), L_r(p-r,d±1) + P1, min_k L_r(p-r,k) + P2) - min_k L_r(p-r,k)`,
-//!    summed over five paths (left to right, right to left, and from the row above: straight down and
-//!    both diagonals), which one top-down sweep can compute; OpenCV's `MODE_SGBM` uses the same five,
-//!    its faster `MODE_SGBM_3WAY` (the reference in our tests and benchmark) fewer.
-//! 3. [`select`]: winner-takes-all, the uniqueness ratio, and the parabola through the three costs
-//!    around the winner for a sub-pixel disparity (OpenCV's fixed point, 1/16 px).
+//!    summed over three paths (left to right, right to left, and straight down from the row above),
+//!    those of OpenCV's `MODE_SGBM_3WAY` (the reference in our tests and benchmark).
+//! 3. [`select`]: winner-takes-all, the uniqueness ratio, and a sub-pixel step by the equiangular
+//!    line fit through the three costs around the winner (fixed point, 1/16 px).
 //! 4. [`lrcheck`]: the left-right consistency check from the same cost volume, as OpenCV's
 //!    `disp12MaxDiff` (the right image's disparity is the winner of the left pixels that matched it).
-//! 5. [`speckle`]: OpenCV's `filterSpeckles`, which invalidates small connected blobs.
+//! 5. [`median`]: the 3x3 median OpenCV's `compute` applies to every map, then [`speckle`]: OpenCV's
+//!    `filterSpeckles`, which invalidates small connected blobs.
 //!
 //! Where we depart from OpenCV: the left border columns `x < num_disparities`, which OpenCV leaves
 //! invalid, are matched over the disparities whose right pixel lies in the image (`0..=x`); a winner
 //! at either end of that range (whose true match may lie outside it) and the first
-//! [`sweep::BORDER_RANGE`] columns are dropped, and the left-right and uniqueness checks decide on
-//! the rest.
+//! [`sweep::BORDER_RANGE`] columns are dropped, the uniqueness and left-right checks decide on the
+//! rest; the full-range columns are checked against the right image's winners as the full-range
+//! columns alone claim them (a border pixel's claim over a cut range does not overrule theirs),
+//! the border against the winners as every column claims them (whole-image bad-2.0 at 224
+//! disparities, tests/tests/sgbm_aloe.rs: 4.79 % with the border checked as the full-range
+//! columns, 3.03 % so; OpenCV 3.49 %). The sub-pixel step is the line fit, not the parabola. Measured on aloe
+//! (perception/tests/sgbm_ranges.rs, scored on the columns every disparity reaches, OpenCV 4.6 3-way
+//! with the same settings): before, with five paths (the two diagonals too), no median and the
+//! border's claims in the left-right check, ours kept 1.3 points fewer pixels than OpenCV at every
+//! range (0.868 against 0.881 valid at 224 disparities, full size; 0.864 / 0.878 at 256; 0.879 /
+//! 0.893 at 112, half size; 0.876 / 0.890 at 128): the missing median made most of that, the
+//! diagonals and the border's claims the rest. Now: valid 0.8816 / 0.8812, 0.8781 / 0.8776,
+//! 0.8938 / 0.8933, 0.8905 / 0.8899, and bad-2.0 3.39 / 3.49 %, 3.46 / 3.57 %, 3.98 / 4.34 %,
+//! 4.08 / 4.47 %.
 //!
 //! Speed: the costs are u8/u16 lanes laid out disparity-innermost so that the compiler vectorises
-//! every inner loop; the hot sweep is compiled again for AVX2 and AVX-512 and picked at run time.
-//! Rows are split into one horizontal strip per rayon thread; each strip starts its top-down paths
-//! [`sweep::OVERLAP`] rows above its first row, as OpenCV's 3-way mode does, so the result depends
-//! slightly on the number of threads near the strip seams.
+//! every inner loop; the whole sweep (costs, paths, selection) is compiled for the x86-64 baseline
+//! and again for AVX2 and AVX-512 ([`sweep::Simd`], with `multiversion::target`), the widest one
+//! the CPU has chosen once at run time; `HARVESTER_SGBM_SIMD=baseline|avx2|avx512`
+//! ([`sweep::SIMD_VAR`]) forces one, to time or check it. The loops are integer with no rounding
+//! that could differ, so every path gives the same bits (perception/tests/sgbm_simd.rs).
+//! Rows are split into horizontal strips, one per thread (`strip_rows`); each strip starts its
+//! top-down path [`sweep::OVERLAP`] rows above its first row, as OpenCV's 3-way mode does, so the
+//! result depends slightly on the number of threads near the strip seams.
 
 pub mod aggregate;
 pub mod cost;
 pub mod disparity;
 pub mod lrcheck;
+pub mod median;
 pub mod select;
 pub mod speckle;
 pub mod sweep;
@@ -221,8 +238,26 @@ impl Sgbm {
         Ok(())
     }
 
-    /// The disparity map of a rectified pair, left image as reference: `right(x - d) ~ left(x)`.
+    /// The disparity map of a rectified pair, left image as reference: `right(x - d) ~ left(x)`, on
+    /// the widest SIMD path this CPU has or the one [`sweep::SIMD_VAR`] forces.
     pub fn compute(&self, left: &Planes, right: &Planes) -> Result<Disparity, SgbmError> {
+        self.compute_on(sweep::Simd::selected()?, left, right)
+    }
+
+    /// [`Sgbm::compute`] on the SIMD path `simd`: an error where this CPU lacks it.
+    pub fn compute_on(
+        &self,
+        simd: sweep::Simd,
+        left: &Planes,
+        right: &Planes,
+    ) -> Result<Disparity, SgbmError> {
+        if !simd.supported() {
+            return Err(SgbmError::Param {
+                name: "simd",
+                value: simd.name().to_string(),
+                why: "this CPU lacks the instructions",
+            });
+        }
         let (w, h) = (left.width, left.height);
         if (w, h) != (right.width, right.height) {
             return Err(SgbmError::SizeMismatch {
@@ -262,7 +297,8 @@ impl Sgbm {
         }
         strips
             .into_par_iter()
-            .for_each(|(y0, out)| sweep::run(self, &lm, &rm, y0, out));
+            .for_each(|(y0, out)| sweep::run(simd, self, &lm, &rm, y0, out));
+        let mut data = median::filter(&data, w, h);
         if self.speckle_window_size > 0 {
             speckle::filter(
                 &mut data,
@@ -276,8 +312,14 @@ impl Sgbm {
     }
 }
 
-/// Rows of each of up to `threads` strips of `h` rows, the first strip `OVERLAP` rows longer than
-/// the others, which also sweep `OVERLAP` rows above their own: the same work for every thread.
+/// Rows of each of up to `threads` strips of `h` rows, one per thread, the first strip `OVERLAP`
+/// rows longer than the others, which also sweep `OVERLAP` rows above their own: the same work for
+/// every thread, so that neither waits on an idle machine. Two strips per thread, handed out as
+/// threads come free, were tried for a loaded machine: each seam sweeps [`sweep::OVERLAP`] rows
+/// twice (10 % more rows at 720 and 2 threads), and with another process holding a core the extra
+/// rows cost more than the balance won (`scripts/bench_sgbm.py`, load 3.4 on 2 cores: 2 threads
+/// 421-432 ms against 372-379 ms on 1; one strip a thread, in an earlier build at load 3.7: 385 ms
+/// against 393 ms).
 fn strip_rows(h: usize, threads: usize) -> Vec<usize> {
     let n = threads.clamp(1, (h / (2 * sweep::OVERLAP)).max(1));
     let later = (h - sweep::OVERLAP.min(h)) / n;
