@@ -122,7 +122,10 @@ mod tests {
         let off = Mount::EyeToHand(fixed);
         assert_eq!(off.mode(), Mode::EyeToHand);
         assert_eq!(off.camera_to_base(&flange).apply(&p), fixed.apply(&p));
-        assert_eq!(Mode::EyeToHand.to_string().parse::<Mode>(), Ok(Mode::EyeToHand));
+        assert_eq!(
+            Mode::EyeToHand.to_string().parse::<Mode>(),
+            Ok(Mode::EyeToHand)
+        );
     }
 
     #[test]
