@@ -1,18 +1,26 @@
 //! Our SGBM against OpenCV's StereoSGBM (3-way mode, its recommended settings) on Middlebury's aloe
 //! pair with ground truth (Debian opencv-doc: aloeL.jpg, aloeR.jpg, aloeGT.png, GT in pixels,
-//! 0 = unknown), at full size (1282x1110) and half size, OpenCV run in the same test.
+//! 0 = unknown), at full size (1282x1110) with 224 and 256 disparities and half size with 112 and
+//! 128, OpenCV run in the same test.
 //!
 //! The Python below decodes the JPEGs once, halves them (INTER_AREA, the GT by 2x2 blocks whose four
 //! values are known, halved) and writes every input as PNG, so that both matchers see the same
-//! pixels; it writes OpenCV's disparity as a 16-bit PNG in KITTI's convention, and every figure is
-//! then computed here the same way for both maps: bad-2.0 is the share of pixels where both the map
-//! and the GT have a value and they differ by more than 2 px.
+//! pixels; it writes OpenCV's maps as 16-bit PNGs in KITTI's convention, and every figure is then
+//! computed here the same way for both maps: bad-2.0 is the share of pixels where both the map and
+//! the GT have a value and they differ by more than 2 px, valid the share of pixels with a value.
+//!
+//! Two tests: the whole image at the first range of each size, and every range on the columns every
+//! disparity can reach (`x >= num_disparities`, where OpenCV has a value at all). A wider range gives
+//! every pixel more wrong disparities to pick and more that the uniqueness and left-right checks
+//! weigh it against, which is where a matcher's valid fraction slips first. Ours runs on a pool of
+//! two threads: its map depends slightly on the strips, that is on the threads, whatever the machine.
 
 // Only the Python helpers are used here.
 #[allow(dead_code)]
 mod calib_common;
 
 use perception::sgbm::{Disparity, Planes, Sgbm};
+use serde_json::Value;
 use std::path::{Path, PathBuf};
 
 const SAMPLES: &str = "/usr/share/doc/opencv-doc/examples/data";
@@ -27,9 +35,9 @@ L = cv2.imread(src + "/aloeL.jpg")
 R = cv2.imread(src + "/aloeR.jpg")
 G = cv2.imread(src + "/aloeGT.png", cv2.IMREAD_GRAYSCALE)
 assert L is not None and R is not None and G is not None
-res = {}
-for name, nd in (("full", 224), ("half", 112)):
-    if name == "full":
+res = []
+for size, ranges in (("full", (224, 256)), ("half", (112, 128))):
+    if size == "full":
         l, r, g = L, R, G.astype(np.float64)
     else:
         h, w = L.shape[0] // 2, L.shape[1] // 2
@@ -37,18 +45,21 @@ for name, nd in (("full", 224), ("half", 112)):
         r = cv2.resize(R, (w, h), interpolation=cv2.INTER_AREA)
         b = G[: 2 * h, : 2 * w].astype(np.float64).reshape(h, 2, w, 2)
         g = np.where((b > 0).all(axis=(1, 3)), b.mean(axis=(1, 3)) / 2, 0)
-    sgbm = cv2.StereoSGBM_create(
-        minDisparity=0, numDisparities=nd, blockSize=5, P1=8 * 3 * 25, P2=32 * 3 * 25,
-        disp12MaxDiff=1, uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
-        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-    d = sgbm.compute(l, r).astype(np.int32)
-    kitti = np.where(d >= 0, np.maximum(d * 16, 1), 0).astype(np.uint16)
-    files = {k: f"{out}/{name}_{k}.png" for k in ("left", "right", "gt", "opencv")}
+    files = {k: f"{out}/{size}_{k}.png" for k in ("left", "right", "gt")}
     cv2.imwrite(files["left"], l)
     cv2.imwrite(files["right"], r)
     cv2.imwrite(files["gt"], np.round(g * 256).astype(np.uint16))
-    cv2.imwrite(files["opencv"], kitti)
-    res[name] = dict(files, num_disparities=nd, width=l.shape[1], height=l.shape[0])
+    for nd in ranges:
+        sgbm = cv2.StereoSGBM_create(
+            minDisparity=0, numDisparities=nd, blockSize=5, P1=8 * 3 * 25, P2=32 * 3 * 25,
+            disp12MaxDiff=1, uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
+            mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+        d = sgbm.compute(l, r).astype(np.int32)
+        kitti = np.where(d >= 0, np.maximum(d * 16, 1), 0).astype(np.uint16)
+        opencv = f"{out}/{size}_{nd}_opencv.png"
+        cv2.imwrite(opencv, kitti)
+        res.append(dict(files, size=size, opencv=opencv, num_disparities=nd,
+                        width=l.shape[1], height=l.shape[0]))
 print(json.dumps(res))
 "#;
 
@@ -59,12 +70,15 @@ struct Score {
     median_err: f64,
 }
 
-fn score(map: &Disparity, gt: &Disparity) -> Score {
+/// The figures of `map` on the columns `x >= from`.
+fn score(map: &Disparity, gt: &Disparity, from: usize) -> Score {
     assert_eq!((map.width(), map.height()), (gt.width(), gt.height()));
-    let mut errs = Vec::new();
+    let (mut errs, mut valid) = (Vec::new(), 0usize);
     for y in 0..gt.height() {
-        for x in 0..gt.width() {
-            if let (Some(d), Some(g)) = (map.get(x, y), gt.get(x, y)) {
+        for x in from..gt.width() {
+            let Some(d) = map.get(x, y) else { continue };
+            valid += 1;
+            if let Some(g) = gt.get(x, y) {
                 errs.push((d - g).abs());
             }
         }
@@ -73,47 +87,87 @@ fn score(map: &Disparity, gt: &Disparity) -> Score {
     errs.sort_by(f32::total_cmp);
     Score {
         bad2: bad as f64 / errs.len() as f64,
-        valid: map.valid_fraction(),
+        valid: valid as f64 / ((gt.width() - from) * gt.height()) as f64,
         median_err: errs[errs.len() / 2] as f64,
     }
 }
 
-fn open(files: &serde_json::Value, key: &str) -> PathBuf {
+fn open(files: &Value, key: &str) -> PathBuf {
     PathBuf::from(files[key].as_str().unwrap())
 }
 
-#[test]
-fn sgbm_matches_or_beats_opencv_on_aloe_at_full_and_half_size() {
-    let dir = std::env::temp_dir().join(format!("sgbm-aloe-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+/// One case of the reference: the pair, the GT, OpenCV's map and ours, all at one size and range.
+struct Case {
+    size: String,
+    nd: usize,
+    width: usize,
+    height: usize,
+    gt: Disparity,
+    theirs: Disparity,
+    ours: Disparity,
+}
+
+/// Runs OpenCV's reference and ours on every case, in `dir`.
+fn cases(dir: &Path) -> Vec<Case> {
     assert!(
         Path::new(SAMPLES).join("aloeL.jpg").exists(),
         "install opencv-doc (scripts/deps.d/calib.sh)"
     );
+    std::fs::create_dir_all(dir).unwrap();
     let cv = calib_common::run_python(&["-", dir.to_str().unwrap(), SAMPLES], OPENCV);
-    for size in ["full", "half"] {
-        let files = &cv[size];
-        let nd = files["num_disparities"].as_u64().unwrap() as usize;
-        let left = Planes::open(&open(files, "left")).unwrap();
-        let right = Planes::open(&open(files, "right")).unwrap();
-        assert_eq!(left.channels(), 3);
-        assert_eq!(left.width() as u64, files["width"].as_u64().unwrap());
-        let gt = Disparity::read_png(&open(files, "gt")).unwrap();
-        let theirs = Disparity::read_png(&open(files, "opencv")).unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let out = cv
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|files| {
+            let nd = files["num_disparities"].as_u64().unwrap() as usize;
+            let left = Planes::open(&open(files, "left")).unwrap();
+            let right = Planes::open(&open(files, "right")).unwrap();
+            assert_eq!(left.channels(), 3);
+            assert_eq!(left.width() as u64, files["width"].as_u64().unwrap());
+            let params = Sgbm::new(nd, 5, 3);
+            assert_eq!((params.p1, params.p2), (8 * 3 * 25, 32 * 3 * 25));
+            assert_eq!(params.uniqueness_ratio, 10);
+            assert_eq!((params.speckle_window_size, params.speckle_range), (100, 2));
+            assert_eq!(params.disp12_max_diff, Some(1));
+            Case {
+                size: files["size"].as_str().unwrap().to_string(),
+                nd,
+                width: left.width(),
+                height: left.height(),
+                gt: Disparity::read_png(&open(files, "gt")).unwrap(),
+                theirs: Disparity::read_png(&open(files, "opencv")).unwrap(),
+                ours: pool.install(|| params.compute(&left, &right)).unwrap(),
+            }
+        })
+        .collect();
+    std::fs::remove_dir_all(dir).ok();
+    out
+}
 
-        let params = Sgbm::new(nd, 5, 3);
-        assert_eq!((params.p1, params.p2), (8 * 3 * 25, 32 * 3 * 25));
-        assert_eq!(params.uniqueness_ratio, 10);
-        assert_eq!((params.speckle_window_size, params.speckle_range), (100, 2));
-        assert_eq!(params.disp12_max_diff, Some(1));
-        let ours = params.compute(&left, &right).unwrap();
-
-        let (o, t) = (score(&ours, &gt), score(&theirs, &gt));
+/// Ours against OpenCV's on the columns `x >= from(case)`: where ours is worse, one line each.
+fn compare<'a>(
+    cases: impl Iterator<Item = &'a Case>,
+    from: impl Fn(&Case) -> usize,
+) -> Vec<String> {
+    let mut worse = Vec::new();
+    for c in cases {
+        let (o, t) = (
+            score(&c.ours, &c.gt, from(c)),
+            score(&c.theirs, &c.gt, from(c)),
+        );
         println!(
-            "aloe {size} {}x{} D={nd}: bad-2.0 ours {:.4} OpenCV {:.4}; valid ours {:.4} OpenCV {:.4}; \
-             median |err| ours {:.3} OpenCV {:.3} px",
-            left.width(),
-            left.height(),
+            "aloe {} {}x{} D={}, x >= {}: bad-2.0 ours {:.4} OpenCV {:.4}; valid ours {:.4} OpenCV \
+             {:.4}; median |err| ours {:.3} OpenCV {:.3} px",
+            c.size,
+            c.width,
+            c.height,
+            c.nd,
+            from(c),
             o.bad2,
             t.bad2,
             o.valid,
@@ -127,17 +181,23 @@ fn sgbm_matches_or_beats_opencv_on_aloe_at_full_and_half_size() {
             "GT scale: OpenCV median error {}",
             t.median_err
         );
-        assert!(
-            o.bad2 <= t.bad2,
-            "{size}: bad-2.0 ours {} > OpenCV {}",
-            o.bad2,
-            t.bad2
-        );
-        assert!(
-            o.valid >= t.valid,
-            "{size}: valid ours {} < OpenCV {}",
-            o.valid,
-            t.valid
-        );
+        if o.bad2 > t.bad2 || o.valid < t.valid {
+            worse.push(format!(
+                "{} D={}: bad-2.0 {:.4} (OpenCV {:.4}), valid {:.4} (OpenCV {:.4})",
+                c.size, c.nd, o.bad2, t.bad2, o.valid, t.valid
+            ));
+        }
     }
+    worse
+}
+
+#[test]
+fn sgbm_matches_or_beats_opencv_on_aloe_at_every_size_and_range() {
+    let cases = cases(&std::env::temp_dir().join(format!("sgbm-aloe-{}", std::process::id())));
+    assert_eq!(cases.len(), 4);
+    // The whole image at the first range of each size, then every range on the columns every
+    // disparity can reach.
+    let mut worse = compare(cases.iter().filter(|c| c.nd == 224 || c.nd == 112), |_| 0);
+    worse.extend(compare(cases.iter(), |c| c.nd));
+    assert!(worse.is_empty(), "worse than OpenCV: {worse:#?}");
 }

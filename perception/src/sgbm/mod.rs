@@ -30,7 +30,7 @@
 //! the border against the winners as every column claims them (whole-image bad-2.0 at 224
 //! disparities, tests/tests/sgbm_aloe.rs: 4.79 % with the border checked as the full-range
 //! columns, 3.03 % so; OpenCV 3.49 %). The sub-pixel step is the line fit, not the parabola. Measured on aloe
-//! (perception/tests/sgbm_ranges.rs, scored on the columns every disparity reaches, OpenCV 4.6 3-way
+//! (tests/tests/sgbm_aloe.rs, scored on the columns every disparity reaches, OpenCV 4.6 3-way
 //! with the same settings): before, with five paths (the two diagonals too), no median and the
 //! border's claims in the left-right check, ours kept 1.3 points fewer pixels than OpenCV at every
 //! range (0.868 against 0.881 valid at 224 disparities, full size; 0.864 / 0.878 at 256; 0.879 /
