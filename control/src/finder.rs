@@ -5,7 +5,8 @@
 //! Only boxes of the crop being harvested are kept: the shipped model knows all four crops, and a
 //! row shows one.
 
-use crate::runner::{Expected, TargetFinder};
+use crate::remeasure::Expected;
+use crate::runner::TargetFinder;
 use drivers::crop::Crop;
 use perception::Rectification;
 use perception::detect::coco::iou;

@@ -20,7 +20,7 @@
 //! perception's covariance does not hold). Fusion is the information-weighted mean, the linear
 //! minimum-variance combination of two independent Gaussian estimates.
 
-use handeye::{Base, Point};
+use handeye::{Base, Camera, Point};
 use nalgebra::{Matrix3, Vector3};
 
 /// A difference beyond this many sigma is reported as a discrepancy.
@@ -35,6 +35,14 @@ pub struct Policy {
     pub pose_sigma: f64,
     /// How far the view orbits the target about the vertical from the pre-approach pose.
     pub view_turn: f64,
+}
+
+/// A target a capture expects to see, in its camera's frame: a second look searches where the
+/// first put it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Expected {
+    pub centre: Point<Camera>,
+    pub radius: f64,
 }
 
 /// One estimate of a target's centre, base frame: the point and its covariance (m²).

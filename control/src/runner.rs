@@ -12,7 +12,7 @@
 
 use crate::config::{Config, CropConfig};
 use crate::planner::{PlannedTarget, Planner, SkippedTarget};
-use crate::remeasure::{Policy, Remeasured};
+use crate::remeasure::{Expected, Policy, Remeasured};
 use crate::sequencer::{Command, Context, Event, Outcome, Phase, State, step};
 use crate::supervisor::liveness::{Liveness, Verdict};
 use drivers::arm::{Arm, ArmError, ArmModel, ArmState, Joints, MotionStatus, RejectCode};
@@ -21,7 +21,7 @@ use drivers::clock::{Clock, SimClock, SystemClock};
 use drivers::crop::Crop;
 use drivers::effector::{EndEffector, ToolStatus};
 use handeye::Mount;
-use handeye::{Base, Camera, Point};
+use handeye::{Base, Point};
 use nalgebra::{Isometry3, Vector3};
 use perception::Rectification;
 use perception::Target3d;
@@ -64,13 +64,6 @@ impl Pacing for SystemClock {
             std::thread::sleep(std::time::Duration::from_secs_f64(seconds));
         }
     }
-}
-
-/// A target a capture expects to see: a second look searches where the first put it.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Expected {
-    pub centre: Point<Camera>,
-    pub radius: f64,
 }
 
 /// Finds the crop's targets in a rectified pair, in the left camera's frame.
@@ -634,7 +627,7 @@ mod tests {
     use drivers::camera::{StereoCalibration, StereoFrame};
     use drivers::effector::ToolAction;
     use drivers::effector::mock::MockEffector;
-    use handeye::Transform;
+    use handeye::{Camera, Transform};
     use image::RgbImage;
     use nalgebra::Matrix3;
 

@@ -18,7 +18,7 @@
 
 use crate::config::{ActionKind, RetryBudget};
 use crate::planner::{PlannedTarget, Planner, SkippedTarget};
-use crate::runner::Expected;
+use crate::remeasure::{Expected, Remeasured};
 use drivers::arm::{Joints, MotionLimits, RejectCode};
 use drivers::effector::ToolAction;
 use nalgebra::Isometry3;
@@ -402,7 +402,11 @@ pub fn step(ctx: &Context, s: State, event: Option<Event>, now: f64) -> (State, 
         (Phase::View, Event::ArmRejected(code, why)) => {
             // Nothing moved: go for the scan's estimate.
             let mut s = s;
-            set_remeasured(&mut s, format!("view rejected: {code}: {why}"));
+            if let Some(t) = s.plan.get_mut(s.current) {
+                t.remeasured = Some(Remeasured::Unavailable(format!(
+                    "view rejected: {code}: {why}"
+                )));
+            }
             enter(ctx, s, Phase::PreApproach, now, &mut cmds)
         }
         (
@@ -487,13 +491,6 @@ pub fn step(ctx: &Context, s: State, event: Option<Event>, now: f64) -> (State, 
         (_, _) => s,
     };
     (s, cmds)
-}
-
-/// Marks the current target as not looked at again, for `why`.
-fn set_remeasured(s: &mut State, why: String) {
-    if let Some(t) = s.plan.get_mut(s.current) {
-        t.remeasured = Some(crate::remeasure::Remeasured::Unavailable(why));
-    }
 }
 
 type Fallback = dyn FnOnce(&Context, State, f64, &mut Vec<Command>) -> State;

@@ -435,7 +435,8 @@ fn a_keep_out_box_across_an_approach_skips_that_target_before_any_move() {
 }
 
 #[test]
-fn a_hand_eye_file_20_mm_off_is_reported_by_the_second_look_and_nothing_is_approached() {
+fn a_hand_eye_file_20_mm_off_is_reported_by_the_second_look_and_every_target_seen_again_is_skipped()
+{
     let _one = ONE_CELL.lock().unwrap_or_else(|p| p.into_inner());
     let cell = Cell::start("hand-eye-off", "tomato", &[], None);
     // The calibration 20 mm off along the flange's z, the tool axis (the camera's depth, where a
