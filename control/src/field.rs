@@ -8,7 +8,15 @@
 //!
 //! SIGINT and SIGTERM ask the run to end (the current motion ends, the arm retreats and parks, the
 //! report is written, and the process exits 128 + the signal: 130, 143); a second one halts at once.
+//!
+//! The run's concurrency is tokio's: the loop runs on this thread under the runtime (its waits are
+//! the runtime's timers), each capture is a job on the runtime's blocking pool
+//! ([`crate::capture::Background`]), and the signals arrive in a task of the runtime. The blocking
+//! drivers keep their own threads (the arm link's reader, the GigE sessions' receivers and
+//! heartbeats). The arm link sends no heartbeat of its own ([`Heartbeat::Caller`]): the loop beats it,
+//! so a loop that stops trips the controller's 200 ms watchdog.
 
+use crate::capture::Background;
 use crate::config::{
     ArmHardware, CameraHardware, Config, ConfigError, HardwareConfig, ToolHardware,
 };
@@ -20,7 +28,7 @@ use crate::runner::{self, Hardware, Interrupts, RunError, RunOptions, Split, Tar
 use crate::sequencer::Outcome;
 use crate::supervisor::SupervisedArm;
 use drivers::arm::ArmModel;
-use drivers::arm::link::LinkConfig;
+use drivers::arm::link::{HEARTBEAT_PERIOD, Heartbeat, LinkConfig};
 use drivers::arm::serial::SerialArm;
 use drivers::camera::files;
 use drivers::camera::gige::{self, GigeStereo, Setting};
@@ -50,21 +58,21 @@ pub enum FieldError {
 /// Operator requests from SIGINT and SIGTERM, once the run has begun.
 static INTERRUPTS: Interrupts = Interrupts::new();
 
-extern "C" fn on_signal(signal: nix::libc::c_int) {
-    INTERRUPTS.raise(signal);
-}
-
-fn catch_stop_signals() -> Result<(), FieldError> {
-    use nix::sys::signal::{SaFlags, SigAction, SigHandler, SigSet, Signal, sigaction};
-    let action = SigAction::new(
-        SigHandler::Handler(on_signal),
-        SaFlags::SA_RESTART,
-        SigSet::empty(),
-    );
-    for signal in [Signal::SIGINT, Signal::SIGTERM] {
-        // SAFETY: the handler only stores to atomics, which is async-signal-safe.
-        unsafe { sigaction(signal, &action) }
-            .map_err(|e| FieldError::File(format!("cannot catch {signal}: {e}")))?;
+/// Counts each SIGINT and SIGTERM into [`INTERRUPTS`], from tasks of the runtime.
+fn catch_stop_signals(runtime: &tokio::runtime::Runtime) -> Result<(), FieldError> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let _entered = runtime.enter();
+    for (kind, number) in [
+        (SignalKind::interrupt(), nix::libc::SIGINT),
+        (SignalKind::terminate(), nix::libc::SIGTERM),
+    ] {
+        let mut stream = signal(kind)
+            .map_err(|e| FieldError::File(format!("cannot catch signal {number}: {e}")))?;
+        runtime.spawn(async move {
+            while stream.recv().await.is_some() {
+                INTERRUPTS.raise(number);
+            }
+        });
     }
     Ok(())
 }
@@ -211,7 +219,8 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
         hand_eye,
         Some(std::sync::Arc::new(supervisor.clone())),
     )?;
-    let mut finder = Finder::new(&cfg.detect, crop).map_err(FieldError::File)?;
+    let finder = Finder::new(&cfg.detect, crop).map_err(FieldError::File)?;
+    let localizer = finder.name();
 
     let port_name = port.display().to_string();
     if !port.exists() {
@@ -222,10 +231,11 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
             "no such device".into(),
         ));
     }
-    let mut camera = open_camera(cfg, hw)?;
+    let camera = open_camera(cfg, hw)?;
     let rectification = Rectification::new(drivers::camera::StereoCamera::calibration(&camera));
     let link = LinkConfig {
         baud: *baud,
+        heartbeat: Heartbeat::Caller(HEARTBEAT_PERIOD),
         ..LinkConfig::default()
     };
     let serial = SerialArm::connect(&port_name, model, link)
@@ -234,9 +244,14 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
     let mut arm = SupervisedArm::new(serial, supervisor);
     let clock = SystemClock::default();
     let period = cfg.sequence.control_period_s;
-    runner::bring_up(&mut arm, &clock, period)?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .map_err(|e| FieldError::File(format!("async runtime: {e}")))?;
+    runtime.block_on(runner::bring_up(&mut arm, &clock, period))?;
 
-    catch_stop_signals()?;
+    catch_stop_signals(&runtime)?;
     let run_opts = RunOptions {
         crop,
         period_s: period,
@@ -246,25 +261,32 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
         state_period_s: 1.0 / f64::from(arm.inner().state_hz().max(1)),
     };
     let started = clock.now();
-    let rect = &rectification;
+    let mut capture = Background::new(
+        runtime.handle().clone(),
+        camera,
+        finder,
+        std::sync::Arc::new(rectification),
+    );
     let outcome = match hw.tool {
-        ToolHardware::Serial => runner::run(
+        ToolHardware::Serial => runtime.block_on(runner::run(
             &ctx,
-            hardware(&mut arm, &mut serial_tool, &mut camera, rect),
-            &mut finder,
+            hardware(&mut arm, &mut serial_tool, &mut capture),
             &clock,
             &run_opts,
             &mut (),
-        )?,
-        ToolHardware::None => runner::run(
+        )),
+        ToolHardware::None => runtime.block_on(runner::run(
             &ctx,
-            hardware(&mut arm, &mut NoTool(None), &mut camera, rect),
-            &mut finder,
+            hardware(&mut arm, &mut NoTool(None), &mut capture),
             &clock,
             &run_opts,
             &mut (),
-        )?,
+        )),
     };
+    // A capture job stuck in its driver (the run ended on it) is not waited for.
+    drop(capture);
+    runtime.shutdown_background();
+    let outcome = outcome?;
     let link = arm.inner().stats();
     let refusals = arm.stats();
     let seconds = clock.now() - started;
@@ -273,7 +295,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
         cfg,
         &outcome,
         seconds,
-        &finder.name(),
+        &localizer,
         ArmLinkReport {
             transport: format!("serial protocol on {port_name}"),
             commands: link.commands,
@@ -295,18 +317,14 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
     })
 }
 
+type FieldCapture = Background<GigeStereo, Finder>;
+
 fn hardware<'a, T>(
     arm: &'a mut SupervisedArm<SerialArm>,
     tool: &'a mut T,
-    camera: &'a mut GigeStereo,
-    rectification: &'a Rectification,
-) -> Hardware<'a, SupervisedArm<SerialArm>, T, GigeStereo> {
-    Hardware {
-        arm,
-        tool,
-        camera,
-        rectification,
-    }
+    capture: &'a mut FieldCapture,
+) -> Hardware<'a, SupervisedArm<SerialArm>, T, FieldCapture> {
+    Hardware { arm, tool, capture }
 }
 
 fn breakdown(s: Split, over: f64) -> Breakdown {

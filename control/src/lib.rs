@@ -9,6 +9,7 @@
 
 pub mod bench_detect;
 pub mod bench_localize;
+pub mod capture;
 pub mod cli;
 pub mod config;
 pub mod field;

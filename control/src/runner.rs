@@ -1,35 +1,45 @@
 //! The harvest loop, generic over the hardware: one runner for `harvester sim` and `harvester run`.
 //!
 //! The runner owns nothing but the loop. It is handed an [`Arm`], an [`EndEffector`], a
-//! [`StereoCamera`], a [`TargetFinder`] and a [`Pacing`] clock; it turns their outputs into
-//! [`Event`]s for the pure sequencer ([`step`]), executes the [`Command`]s it returns, and lets time
-//! pass by the control period while it waits. What differs between the simulator and the field is
-//! only what is handed in: the simulator's clock is simulated and a capture costs a fixed simulated
-//! time (so a run depends only on its configuration and seed), the field's clock is the host's.
+//! [`Capture`] (the camera and a [`TargetFinder`] behind it) and a [`Pacing`] clock; it turns their
+//! outputs into [`Event`]s for the pure sequencer ([`step`]), executes the [`Command`]s it returns,
+//! and lets time pass by the control period while it waits. What differs between the simulator and
+//! the field is only what is handed in: the simulator's clock is simulated, a capture runs on the spot
+//! and costs a fixed simulated time (so a run depends only on its configuration and seed); the
+//! field's clock is the host's, its waits are tokio's timers, and its captures run as jobs off the
+//! loop ([`crate::capture::Background`]).
+//!
+//! The loop is an async function so that its waits are the runtime's timers; everything it calls is
+//! short (a state sample, a command and its ack), and everything long runs elsewhere. It beats the
+//! controller's watchdog ([`Arm::heartbeat`]) once an iteration: if the loop stops, so does the arm.
 //!
 //! The arm is read by [`Arm::sample`] (a sample taken at the moment of asking), so that in lock-step
 //! simulation what the runner sees never depends on when a stream message happened to arrive.
 
+use crate::capture::{Capture, News, Request};
 use crate::config::{Config, CropConfig};
 use crate::planner::{PlannedTarget, Planner, SkippedTarget};
 use crate::remeasure::{Expected, Policy, Remeasured};
 use crate::sequencer::{Command, Context, Event, Outcome, Phase, State, step};
 use crate::supervisor::liveness::{Liveness, Verdict};
 use drivers::arm::{Arm, ArmError, ArmModel, ArmState, Joints, MotionStatus, RejectCode};
-use drivers::camera::StereoCamera;
 use drivers::clock::{Clock, SimClock, SystemClock};
 use drivers::crop::Crop;
 use drivers::effector::{EndEffector, ToolStatus};
 use handeye::Mount;
 use handeye::{Base, Point};
 use nalgebra::{Isometry3, Vector3};
-use perception::Rectification;
 use perception::Target3d;
 use perception::localize::RectifiedPair;
+use std::future::Future;
 use std::sync::atomic::{AtomicI32, AtomicU32, Ordering};
 
 /// Seconds homing may take after bring-up.
 const HOMING_LIMIT_S: f64 = 30.0;
+/// A capture job whose frame has not come this long after the capture's own timeout has a camera
+/// driver stuck past its timeout: the liveness watch stops the arm. The driver's own timeout answers
+/// first when it works.
+const FRAME_GRACE_S: f64 = 1.0;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
@@ -48,21 +58,22 @@ pub enum RunError {
 
 /// The runner's time: read it, and let it pass.
 pub trait Pacing: Clock {
-    /// Lets `seconds` pass (a simulation advances its clock; the field sleeps).
-    fn wait(&self, seconds: f64);
+    /// Lets `seconds` pass (a simulation advances its clock at once; the field sleeps on tokio's
+    /// timer, so the runtime's other tasks run meanwhile).
+    fn wait(&self, seconds: f64) -> impl Future<Output = ()>;
 }
 
 impl Pacing for SimClock {
-    fn wait(&self, seconds: f64) {
+    fn wait(&self, seconds: f64) -> impl Future<Output = ()> {
         self.advance(seconds);
+        std::future::ready(())
     }
 }
 
 impl Pacing for SystemClock {
-    fn wait(&self, seconds: f64) {
-        if seconds.is_finite() && seconds > 0.0 {
-            std::thread::sleep(std::time::Duration::from_secs_f64(seconds));
-        }
+    fn wait(&self, seconds: f64) -> impl Future<Output = ()> {
+        let seconds = if seconds.is_finite() { seconds } else { 0.0 };
+        tokio::time::sleep(std::time::Duration::from_secs_f64(seconds.max(0.0)))
     }
 }
 
@@ -263,8 +274,13 @@ fn tcp_pose(planner: &Planner, mm: [f64; 3]) -> Isometry3<f64> {
     planner.tool_pose_at(&(Vector3::from(mm) * 1e-3))
 }
 
-/// Enables the drives and homes the arm, letting time pass by `period_s` until it reports homed.
-pub fn bring_up<A: Arm, C: Pacing>(arm: &mut A, clock: &C, period_s: f64) -> Result<(), RunError> {
+/// Enables the drives and homes the arm, letting time pass by `period_s` (and beating the watchdog)
+/// until it reports homed.
+pub async fn bring_up<A: Arm, C: Pacing>(
+    arm: &mut A,
+    clock: &C,
+    period_s: f64,
+) -> Result<(), RunError> {
     let err = |e: ArmError| RunError::Arm(e.to_string());
     arm.enable().map_err(err)?;
     arm.home().map_err(err)?;
@@ -275,24 +291,23 @@ pub fn bring_up<A: Arm, C: Pacing>(arm: &mut A, clock: &C, period_s: f64) -> Res
                 "not homed after {HOMING_LIMIT_S} seconds"
             )));
         }
-        clock.wait(period_s);
+        arm.heartbeat().map_err(err)?;
+        clock.wait(period_s).await;
     }
     Ok(())
 }
 
 /// The hardware one run drives.
-pub struct Hardware<'a, A, T, S> {
+pub struct Hardware<'a, A, T, P> {
     pub arm: &'a mut A,
     pub tool: &'a mut T,
-    pub camera: &'a mut S,
-    pub rectification: &'a Rectification,
+    pub capture: &'a mut P,
 }
 
 /// Runs the picking sequence from the scan pose to park (or a safe stop) on brought-up hardware.
-pub fn run<A, T, S, F, C>(
+pub async fn run<A, T, P, C>(
     ctx: &Context,
-    hw: Hardware<'_, A, T, S>,
-    finder: &mut F,
+    hw: Hardware<'_, A, T, P>,
     clock: &C,
     opts: &RunOptions,
     observer: &mut dyn Observer,
@@ -300,16 +315,10 @@ pub fn run<A, T, S, F, C>(
 where
     A: Arm,
     T: EndEffector,
-    S: StereoCamera,
-    F: TargetFinder,
+    P: Capture,
     C: Pacing,
 {
-    let Hardware {
-        arm,
-        tool,
-        camera,
-        rectification,
-    } = hw;
+    let Hardware { arm, tool, capture } = hw;
     let mut state = State::new();
     let mut pending: Option<Event> = None;
     let mut awaiting_move: Option<MoveGoal> = None;
@@ -324,7 +333,11 @@ where
     let mut before = clock.now();
     let mut interrupts_seen = 0;
     let mut notes = Vec::new();
-    let mut liveness = Liveness::new(opts.state_period_s, f64::INFINITY, clock.now());
+    let mut liveness = Liveness::new(
+        opts.state_period_s,
+        ctx.capture_timeout_s + FRAME_GRACE_S,
+        clock.now(),
+    );
 
     while !state.is_finished() {
         let now = clock.now();
@@ -335,6 +348,9 @@ where
         story.book(&state.phase, now - before);
         before = now;
         let was_capturing = state.phase == Phase::Capture;
+        if let Err(e) = arm.heartbeat() {
+            pending.get_or_insert(Event::ArmFault(format!("heartbeat: {e}")));
+        }
         let event = interrupted(opts.interrupts, &mut interrupts_seen)
             .or_else(|| pending.take())
             .or_else(|| {
@@ -377,19 +393,24 @@ where
                     }
                 }
                 Command::Capture(expected) => {
-                    let (event, perceived_s) = capture(
-                        arm,
-                        camera,
-                        rectification,
-                        finder,
-                        opts.crop,
-                        expected.as_ref(),
-                        clock,
-                    );
-                    pending = Some(event);
-                    perception_s += perceived_s;
+                    // Where the camera is as the pair is taken (the arm rests for a capture).
+                    match arm.sample() {
+                        Ok(s) => {
+                            liveness.frame_requested(clock.now());
+                            capture.start(Request {
+                                crop: opts.crop,
+                                expected,
+                                flange: s.flange,
+                                joints: s.joints,
+                            });
+                        }
+                        Err(e) => {
+                            pending =
+                                Some(Event::CaptureFailed(format!("arm state at capture: {e}")))
+                        }
+                    }
                     if let Some(cost) = opts.capture_cost_s {
-                        clock.wait(cost);
+                        clock.wait(cost).await;
                     }
                 }
                 Command::Record {
@@ -418,8 +439,24 @@ where
                 Command::Finished => {}
             }
         }
+        while pending.is_none()
+            && let Some(news) = capture.poll()
+        {
+            match news {
+                News::Frame => liveness.frame_received(),
+                News::Done {
+                    event,
+                    perception_s: took,
+                } => {
+                    // Over, with or without its frame: none is awaited any more.
+                    liveness.frame_received();
+                    perception_s += took;
+                    pending = Some(event);
+                }
+            }
+        }
         if !had_event && pending.is_none() {
-            clock.wait(opts.period_s);
+            clock.wait(opts.period_s).await;
         }
     }
     let ended = match (&state.phase, &state.stop_requested) {
@@ -561,47 +598,6 @@ fn poll<A: Arm, T: EndEffector>(
     }
 }
 
-/// Takes a pair and localises the crop's targets in it; the event, and the seconds perception took.
-fn capture<A: Arm, S: StereoCamera, F: TargetFinder, C: Clock>(
-    arm: &mut A,
-    camera: &mut S,
-    rect: &Rectification,
-    finder: &mut F,
-    crop: Crop,
-    expected: Option<&Expected>,
-    clock: &C,
-) -> (Event, f64) {
-    let arm = match arm.sample() {
-        Ok(s) => s,
-        Err(e) => {
-            return (
-                Event::CaptureFailed(format!("arm state at capture: {e}")),
-                0.0,
-            );
-        }
-    };
-    let frame = match camera.next_pair() {
-        Ok(f) => f,
-        Err(e) => return (Event::CaptureFailed(e.to_string()), 0.0),
-    };
-    let t0 = clock.now();
-    let (left, right) = rect.rectify_pair(&frame.left, &frame.right);
-    let pair = RectifiedPair {
-        rectification: rect,
-        left: &left,
-        right: &right,
-    };
-    let event = match finder.find(&pair, crop, expected) {
-        Ok(targets) => Event::Localised {
-            targets,
-            flange: arm.flange,
-            joints: arm.joints,
-        },
-        Err(e) => Event::CaptureFailed(format!("detection: {e}")),
-    };
-    (event, clock.now() - t0)
-}
-
 fn record(
     target: &PlannedTarget,
     outcome: Outcome,
@@ -622,14 +618,18 @@ fn record(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::capture::{Background, Inline};
     use drivers::arm::mock::MockArm;
     use drivers::camera::mock::MockStereoCamera;
-    use drivers::camera::{StereoCalibration, StereoFrame};
+    use drivers::camera::{CameraError, StereoCalibration, StereoCamera, StereoFrame};
     use drivers::effector::ToolAction;
     use drivers::effector::mock::MockEffector;
     use handeye::{Camera, Transform};
     use image::RgbImage;
     use nalgebra::Matrix3;
+    use perception::Rectification;
+    use std::sync::Arc;
+    use std::time::{Duration, Instant};
 
     /// Returns one list of targets a capture, in turn, and nothing once they run out (all picked).
     struct Scripted(std::collections::VecDeque<Vec<Target3d>>);
@@ -715,6 +715,24 @@ mod tests {
         [500.0, 0.0, 380.0],
     ];
 
+    /// The runner's options in these tests: a 5 ms period on a simulated clock.
+    fn options(capture_cost_s: Option<f64>) -> RunOptions {
+        RunOptions {
+            crop: Crop::Tomato,
+            period_s: 0.005,
+            capture_cost_s,
+            limit_s: 600.0,
+            interrupts: None,
+            state_period_s: 0.008,
+        }
+    }
+
+    fn runtime() -> tokio::runtime::Runtime {
+        tokio::runtime::Builder::new_current_thread()
+            .build()
+            .unwrap()
+    }
+
     fn harvest(
         arm: &mut MockArm,
         tool: &mut MockEffector,
@@ -723,23 +741,18 @@ mod tests {
         ctx: &Context,
     ) -> RunOutcome {
         let clock = SimClock::new();
-        bring_up(arm, &clock, 0.005).unwrap();
+        let rt = runtime();
+        rt.block_on(bring_up(arm, &clock, 0.005)).unwrap();
         let rect = Rectification::new(cam.calibration());
-        let opts = RunOptions {
-            crop: Crop::Tomato,
-            period_s: 0.005,
-            capture_cost_s: Some(0.5),
-            limit_s: 600.0,
-            interrupts: None,
-            state_period_s: 0.008,
-        };
+        let mut finder = Scripted(looks.into());
+        let mut capture = Inline::new(cam, &mut finder, &rect, &clock);
         let hw = Hardware {
             arm,
             tool,
-            camera: cam,
-            rectification: &rect,
+            capture: &mut capture,
         };
-        run(ctx, hw, &mut Scripted(looks.into()), &clock, &opts, &mut ()).unwrap()
+        rt.block_on(run(ctx, hw, &clock, &options(Some(0.5)), &mut ()))
+            .unwrap()
     }
 
     fn outcomes(run: &RunOutcome) -> Vec<Outcome> {
@@ -785,6 +798,139 @@ mod tests {
             "{:?}",
             run.split
         );
+        // Simulated time passes by the loop's waits (a heartbeat each) and the captures' budgets.
+        let waits = (run.ended_at_s - 4.0 * 0.5) / 0.005;
+        assert!(
+            arm.heartbeats as f64 >= waits.floor(),
+            "{} heartbeats over {waits} waits",
+            arm.heartbeats
+        );
+    }
+
+    /// A finder that holds its answer until the loop has let `hold_s` of simulated time pass (the
+    /// loop goes on while perception runs), giving up after a few wall seconds if it never does.
+    struct Slow {
+        looks: Scripted,
+        clock: SimClock,
+        hold_s: f64,
+    }
+
+    impl TargetFinder for Slow {
+        fn find(
+            &mut self,
+            pair: &RectifiedPair<'_>,
+            crop: Crop,
+            expected: Option<&Expected>,
+        ) -> Result<Vec<Target3d>, String> {
+            let (from, wall) = (self.clock.now(), Instant::now());
+            while self.clock.now() < from + self.hold_s {
+                if wall.elapsed() > Duration::from_secs(5) {
+                    return Err("the loop stood still while perception ran".into());
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            self.looks.find(pair, crop, expected)
+        }
+        fn name(&self) -> String {
+            "slow".into()
+        }
+    }
+
+    /// Simulated time that also lets a millisecond of wall time pass a wait, so that a loop waiting
+    /// on a job of the blocking pool runs at most five times faster than the job's wall clock.
+    struct Paced(SimClock);
+
+    impl Clock for Paced {
+        fn now(&self) -> f64 {
+            self.0.now()
+        }
+    }
+
+    impl Pacing for Paced {
+        async fn wait(&self, seconds: f64) {
+            self.0.advance(seconds);
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+    }
+
+    fn background_harvest<S: StereoCamera + Send + 'static, F: TargetFinder + Send + 'static>(
+        arm: &mut MockArm,
+        cam: S,
+        finder: F,
+        clock: &SimClock,
+        ctx: &Context,
+    ) -> RunOutcome {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_time()
+            .build()
+            .unwrap();
+        let clock = &Paced(clock.clone());
+        rt.block_on(bring_up(arm, clock, 0.005)).unwrap();
+        let rect = Arc::new(Rectification::new(cam.calibration()));
+        let mut capture = Background::new(rt.handle().clone(), cam, finder, rect);
+        let hw = Hardware {
+            arm,
+            tool: &mut MockEffector::new(),
+            capture: &mut capture,
+        };
+        let run = rt.block_on(run(ctx, hw, clock, &options(None), &mut ()));
+        drop(capture);
+        rt.shutdown_background();
+        run.unwrap()
+    }
+
+    #[test]
+    fn the_loop_beats_and_polls_while_a_capture_runs_in_the_background() {
+        let (ctx, model) = setup();
+        let mut arm = MockArm::new(model.clone());
+        let clock = SimClock::new();
+        let finder = Slow {
+            looks: Scripted(looks(&ctx, &model, &ROW).into()),
+            clock: clock.clone(),
+            hold_s: 0.2,
+        };
+        let run = background_harvest(&mut arm, camera(4), finder, &clock, &ctx);
+        assert_eq!(run.ended, "done");
+        assert_eq!(outcomes(&run), vec![Outcome::Picked; 3]);
+        // Each capture held for 0.2 s of loop time, 40 periods, each with its heartbeat (the job
+        // times perception on the wall clock, which the capture's books then share with it).
+        let captures = run.split.capture_s + run.split.perception_s;
+        assert!(captures >= 4.0 * 0.2, "{:?}", run.split);
+        assert!(arm.heartbeats >= 4 * 40, "{} heartbeats", arm.heartbeats);
+    }
+
+    /// A camera whose driver hangs past its own timeout: it returns only when the test lets it go
+    /// (or after half a minute, so that a runner that waits for it fails rather than hangs).
+    struct Hung(StereoCalibration, std::sync::mpsc::Receiver<()>);
+
+    impl StereoCamera for Hung {
+        fn calibration(&self) -> &StereoCalibration {
+            &self.0
+        }
+        fn next_pair(&mut self) -> Result<StereoFrame, CameraError> {
+            let _ = self.1.recv_timeout(Duration::from_secs(30));
+            Err(CameraError::Timeout(30.0))
+        }
+    }
+
+    #[test]
+    fn a_camera_hung_past_its_timeout_ends_in_a_protective_stop_without_waiting_for_it() {
+        let (ctx, model) = setup();
+        let mut arm = MockArm::new(model.clone());
+        let clock = SimClock::new();
+        let finder = Scripted(Default::default());
+        let (release, hold) = std::sync::mpsc::channel();
+        let hung = Hung(StereoCalibration::zed2_hd(), hold);
+        let run = background_harvest(&mut arm, hung, finder, &clock, &ctx);
+        // Still held: the run ended without the driver's answer.
+        let still_hung = release.send(()).is_ok();
+        assert!(
+            run.ended.starts_with("safe stop: camera silent"),
+            "{}",
+            run.ended
+        );
+        assert!(still_hung, "the run waited for the hung driver");
+        assert!(arm.state().unwrap().protective_stop);
     }
 
     #[test]

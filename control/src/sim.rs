@@ -14,6 +14,7 @@
 //! heartbeat watchdog run on wall time. Capture and processing cost a fixed simulated time, so the
 //! report depends only on the configuration and seed, not on the host.
 
+use crate::capture::Inline;
 use crate::config::{Config, LightSetting};
 use crate::finder::Finder;
 use crate::remeasure::Remeasured;
@@ -145,7 +146,11 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
     let mut tool = arm.tool_handle();
     let mut arm = SupervisedArm::new(arm, supervisor);
     let clock = rig.clock.clone();
-    runner::bring_up(&mut arm, &clock, seq.control_period_s)?;
+    // The loop's waits complete at once on the simulated clock: a runtime on this thread runs it.
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .build()
+        .map_err(|e| SimError::Arm(format!("async runtime: {e}")))?;
+    runtime.block_on(runner::bring_up(&mut arm, &clock, seq.control_period_s))?;
 
     let opts = RunOptions {
         crop,
@@ -159,19 +164,18 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         tool: rig.tool.clone(),
         taken: Vec::new(),
     };
-    let outcome = runner::run(
+    let mut capture = Inline::new(&mut rig.camera, &mut finder, &rectification, &clock);
+    let outcome = runtime.block_on(runner::run(
         &ctx,
         Hardware {
             arm: &mut arm,
             tool: &mut tool,
-            camera: &mut rig.camera,
-            rectification: &rectification,
+            capture: &mut capture,
         },
-        &mut finder,
         &clock,
         &opts,
         &mut taken,
-    )?;
+    ))?;
     let link = arm.inner().stats();
     drop(tool);
     drop(arm);

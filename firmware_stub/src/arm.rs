@@ -370,6 +370,12 @@ impl Arm for VirtualArm {
         core.estop = false;
         Ok(())
     }
+
+    /// The drives themselves have no watchdog: the firmware in front of them keeps it
+    /// (`controller::firmware`), fed by every frame the host sends.
+    fn heartbeat(&mut self) -> Result<(), ArmError> {
+        Ok(())
+    }
 }
 
 #[cfg(test)]

@@ -9,7 +9,7 @@
 
 mod stub;
 
-use drivers::arm::link::{Link, LinkConfig};
+use drivers::arm::link::{HEARTBEAT_PERIOD, Heartbeat, Link, LinkConfig};
 use drivers::arm::protocol::{CtrlMsg, HostMsg, ToolCommand, WireState};
 use drivers::arm::serial::SerialArm;
 use drivers::arm::{Arm, ArmError, ArmModel, MotionLimits, MotionStatus, RejectCode};
@@ -216,7 +216,7 @@ fn out_of_limit_and_out_of_workspace_targets_are_nacked_and_nothing_moves() {
 fn the_watchdog_trips_on_silence_and_latches_until_reset() {
     let stub = Stub::start(&[]);
     let silent = LinkConfig {
-        heartbeat: None,
+        heartbeat: Heartbeat::Silent,
         ..LinkConfig::default()
     };
     let mut arm = stub.connect(silent);
@@ -233,6 +233,32 @@ fn the_watchdog_trips_on_silence_and_latches_until_reset() {
     );
     arm.reset().unwrap();
     assert!(!arm.query().unwrap().protective_stop);
+}
+
+#[test]
+fn a_caller_driven_heartbeat_keeps_the_arm_up_only_while_its_caller_is_alive() {
+    let stub = Stub::start(&[]);
+    let mut arm = stub.connect(LinkConfig {
+        heartbeat: Heartbeat::Caller(HEARTBEAT_PERIOD),
+        ..LinkConfig::default()
+    });
+    arm.enable().unwrap();
+    arm.home().unwrap();
+    // A caller waiting inside the link is beating: five watchdog periods pass without a trip.
+    let waited = arm.wait_for(|s| s.protective_stop, Duration::from_secs(1));
+    assert!(
+        matches!(waited, Err(ArmError::Timeout(_))),
+        "tripped while the caller waited in the link: {waited:?}"
+    );
+    // A loop beating every period keeps it up too.
+    for _ in 0..10 {
+        arm.heartbeat().unwrap();
+        std::thread::sleep(HEARTBEAT_PERIOD);
+    }
+    assert!(!arm.query().unwrap().protective_stop);
+    // The caller stops anywhere but in the link: nothing beats, and the watchdog halts the arm.
+    std::thread::sleep(Duration::from_millis(600));
+    assert!(arm.query().unwrap().protective_stop, "no watchdog trip");
 }
 
 #[test]

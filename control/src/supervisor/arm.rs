@@ -159,6 +159,10 @@ impl<A: Arm> Arm for SupervisedArm<A> {
         self.arm.protective_stop()
     }
 
+    fn heartbeat(&mut self) -> Result<(), ArmError> {
+        self.arm.heartbeat()
+    }
+
     fn reset(&mut self) -> Result<(), ArmError> {
         if self.arm.sample()?.estop {
             return Err(self.refuse(
@@ -253,6 +257,9 @@ mod tests {
         fn reset(&mut self) -> Result<(), ArmError> {
             self.sent.push(Sent::Reset);
             self.mock.reset()
+        }
+        fn heartbeat(&mut self) -> Result<(), ArmError> {
+            self.mock.heartbeat()
         }
     }
 

@@ -1,5 +1,10 @@
 //! The host end of the arm's serial link: one port, a reader thread, heartbeats, acks with retries.
 //!
+//! Heartbeats ([`Heartbeat`]) come from a thread of the link for a host that has no control loop of its
+//! own, or from the caller for one that has: a controller's watchdog exists to stop the arm when the
+//! host's control loop stops, and a heartbeat thread that goes on beating beside a stuck loop hides
+//! exactly that.
+//!
 //! The link knows frames and messages, not arms: it sends a command, waits for the answer carrying the
 //! same sequence number, retransmits the same bytes (same sequence number, so the controller applies it
 //! at most once) when the answer does not come in time, and keeps the latest state-stream sample. A port
@@ -25,8 +30,8 @@ pub struct LinkConfig {
     pub ack_timeout: Duration,
     /// Attempts per command (the first send and its retransmissions).
     pub attempts: u32,
-    /// Heartbeat period; `None` sends none (a test of the controller's watchdog).
-    pub heartbeat: Option<Duration>,
+    /// Who sends the heartbeats, and how often.
+    pub heartbeat: Heartbeat,
     /// A state sample older than this is not reported as the arm's state.
     pub stale_after: Duration,
 }
@@ -37,11 +42,28 @@ impl Default for LinkConfig {
             baud: 921_600,
             ack_timeout: Duration::from_millis(100),
             attempts: 6,
-            // A quarter of the controller's 200 ms watchdog: three heartbeats may be lost.
-            heartbeat: Some(Duration::from_millis(50)),
+            heartbeat: Heartbeat::Background(HEARTBEAT_PERIOD),
             stale_after: Duration::from_millis(250),
         }
     }
+}
+
+/// A quarter of the controller's 200 ms watchdog: three heartbeats in a row may be lost.
+pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(50);
+
+/// Who tells the controller that the host is alive.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Heartbeat {
+    /// A thread of the link, every period, whatever the caller does: for a host with no control
+    /// loop of its own (`harvester arm`, a simulation whose loop runs on simulated time).
+    Background(Duration),
+    /// The caller, by [`Link::heartbeat`] from its control loop; and the link on its behalf, every
+    /// period, while the caller waits inside it for an answer or a state (waits bounded by the ack
+    /// timeout and attempts). A caller stuck anywhere else sends nothing, and the controller's
+    /// watchdog stops the arm: the host's liveness is the loop's, not a thread's.
+    Caller(Duration),
+    /// None at all (a test of the controller's watchdog).
+    Silent,
 }
 
 /// Counters since the link was created (kept across reconnections).
@@ -109,6 +131,8 @@ pub struct Link {
     threads: Vec<JoinHandle<()>>,
     next_seq: u16,
     state_hz: u16,
+    /// When the last frame went out: every frame tells the watchdog the host is alive.
+    last_sent: Instant,
 }
 
 impl Link {
@@ -123,8 +147,9 @@ impl Link {
             threads: Vec::new(),
             next_seq: 0,
             state_hz: 0,
+            last_sent: Instant::now(),
         };
-        if let Some(period) = link.config.heartbeat {
+        if let Heartbeat::Background(period) = link.config.heartbeat {
             let (port, stop) = (link.port.clone(), link.stop.clone());
             link.threads
                 .push(std::thread::spawn(move || heartbeat(port, stop, period)));
@@ -253,36 +278,65 @@ impl Link {
     }
 
     /// The answer to the awaited command, `None` on this attempt's timeout.
-    fn wait_answer(&self, generation: u64) -> Result<Option<CtrlMsg>, ArmError> {
+    fn wait_answer(&mut self, generation: u64) -> Result<Option<CtrlMsg>, ArmError> {
         let deadline = Instant::now() + self.config.ack_timeout;
-        let mut inner = self.shared.lock();
         loop {
-            if inner.generation != generation || !inner.up {
-                return Err(ArmError::Disconnected(inner.down_reason.clone()));
+            {
+                let mut inner = self.shared.lock();
+                if inner.generation != generation || !inner.up {
+                    return Err(ArmError::Disconnected(inner.down_reason.clone()));
+                }
+                if let Some(answer) = inner.response.take() {
+                    return Ok(Some(answer));
+                }
+                if Instant::now() >= deadline {
+                    return Ok(None);
+                }
+                self.wait_changed(inner, deadline);
             }
-            if let Some(answer) = inner.response.take() {
-                return Ok(Some(answer));
-            }
-            let now = Instant::now();
-            if now >= deadline {
-                return Ok(None);
-            }
-            inner = self
-                .shared
-                .changed
-                .wait_timeout(inner, deadline - now)
-                .unwrap_or_else(|p| p.into_inner())
-                .0;
+            self.beat_if_due();
         }
     }
 
-    fn write(&self, bytes: &[u8]) -> Result<(), String> {
-        match lock_port(&self.port).as_mut() {
+    /// Waits until the reader has news, `until`, or the caller's next heartbeat is due.
+    fn wait_changed(&self, inner: MutexGuard<'_, Inner>, until: Instant) {
+        let until = match self.config.heartbeat {
+            Heartbeat::Caller(period) => until.min(self.last_sent + period),
+            _ => until,
+        };
+        let wait = until.saturating_duration_since(Instant::now());
+        drop(self.shared.changed.wait_timeout(inner, wait));
+    }
+
+    /// The caller's heartbeat, sent on its behalf while it waits inside the link.
+    fn beat_if_due(&mut self) {
+        if let Heartbeat::Caller(period) = self.config.heartbeat
+            && self.last_sent.elapsed() >= period
+        {
+            // A failed write is the reader's to notice, as for the background heartbeat.
+            let _ = self.write(&heartbeat_frame());
+        }
+    }
+
+    /// Tells the controller the host is alive: the protocol's heartbeat, which has no answer. A
+    /// control loop calls this once a period ([`Heartbeat::Caller`]).
+    pub fn heartbeat(&mut self) -> Result<(), ArmError> {
+        self.ensure_up()?;
+        self.write(&heartbeat_frame())
+            .map_err(ArmError::Disconnected)
+    }
+
+    fn write(&mut self, bytes: &[u8]) -> Result<(), String> {
+        let written = match lock_port(&self.port).as_mut() {
             Some(port) => port
                 .write_all(bytes)
                 .map_err(|e| format!("{}: write: {e}", self.path)),
             None => Err(format!("{}: not open", self.path)),
+        };
+        if written.is_ok() {
+            self.last_sent = Instant::now();
         }
+        written
     }
 
     /// The latest state sample no older than the configured staleness, waiting up to one ack timeout
@@ -299,27 +353,25 @@ impl Link {
         timeout: Duration,
     ) -> Result<WireState, ArmError> {
         let deadline = Instant::now() + timeout;
-        let mut inner = self.shared.lock();
         loop {
-            if !inner.up {
-                return Err(ArmError::Disconnected(inner.down_reason.clone()));
-            }
-            let now = Instant::now();
-            if let Some((at, s)) = &inner.latest
-                && now.duration_since(*at) <= self.config.stale_after
-                && pred(s)
             {
-                return Ok(s.clone());
+                let inner = self.shared.lock();
+                if !inner.up {
+                    return Err(ArmError::Disconnected(inner.down_reason.clone()));
+                }
+                let now = Instant::now();
+                if let Some((at, s)) = &inner.latest
+                    && now.duration_since(*at) <= self.config.stale_after
+                    && pred(s)
+                {
+                    return Ok(s.clone());
+                }
+                if now >= deadline {
+                    return Err(ArmError::Timeout(timeout.as_secs_f64()));
+                }
+                self.wait_changed(inner, deadline);
             }
-            if now >= deadline {
-                return Err(ArmError::Timeout(timeout.as_secs_f64()));
-            }
-            inner = self
-                .shared
-                .changed
-                .wait_timeout(inner, deadline - now)
-                .unwrap_or_else(|p| p.into_inner())
-                .0;
+            self.beat_if_due();
         }
     }
 }
@@ -340,16 +392,20 @@ fn lock_port(port: &Port) -> MutexGuard<'_, Option<Box<dyn SerialPort>>> {
 /// Sends a heartbeat every `period` while a port is open, so that the controller's watchdog stays
 /// quiet between commands. A failed write is left to the reader to notice.
 fn heartbeat(port: Port, stop: Arc<AtomicBool>, period: Duration) {
-    let bytes = HostMsg::Heartbeat
-        .to_frame(UNSOLICITED)
-        .encode()
-        .expect("an empty payload fits");
+    let bytes = heartbeat_frame();
     while !stop.load(Ordering::SeqCst) {
         std::thread::sleep(period);
         if let Some(p) = lock_port(&port).as_mut() {
             let _ = p.write_all(&bytes);
         }
     }
+}
+
+fn heartbeat_frame() -> Vec<u8> {
+    HostMsg::Heartbeat
+        .to_frame(UNSOLICITED)
+        .encode()
+        .expect("an empty payload fits")
 }
 
 /// Reads and decodes until the port fails, the link moves to a newer generation, or it is dropped.

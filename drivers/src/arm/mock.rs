@@ -24,6 +24,8 @@ pub struct MockArm {
     frozen: bool,
     /// Accepted move targets, in order.
     pub moves: Vec<Joints>,
+    /// Heartbeats received.
+    pub heartbeats: u64,
 }
 
 impl MockArm {
@@ -42,6 +44,7 @@ impl MockArm {
             samples: 0,
             frozen: false,
             moves: Vec::new(),
+            heartbeats: 0,
         }
     }
 
@@ -186,6 +189,11 @@ impl Arm for MockArm {
         self.protective_stop = false;
         self.fault = None;
         self.estop = false;
+        Ok(())
+    }
+
+    fn heartbeat(&mut self) -> Result<(), ArmError> {
+        self.heartbeats += 1;
         Ok(())
     }
 }

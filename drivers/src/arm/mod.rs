@@ -175,4 +175,8 @@ pub trait Arm {
     fn protective_stop(&mut self) -> Result<(), ArmError>;
     /// Clears a protective stop or fault (not a latched e-stop released in hardware: that too, here).
     fn reset(&mut self) -> Result<(), ArmError>;
+    /// Tells the controller that the host's control loop is alive. The loop calls it once a
+    /// period, so that a loop that stops (stuck, killed) trips the controller's watchdog, which
+    /// halts the arm. Required of every arm, so that a wrapper cannot swallow it by default.
+    fn heartbeat(&mut self) -> Result<(), ArmError>;
 }

@@ -277,6 +277,12 @@ impl Arm for SerialArm {
     fn reset(&mut self) -> Result<(), ArmError> {
         self.command(&HostMsg::Reset).map(drop)
     }
+
+    /// The protocol's heartbeat, on the link (for [`super::link::Heartbeat::Caller`] links; with a
+    /// background heartbeat it is one more frame the watchdog sees).
+    fn heartbeat(&mut self) -> Result<(), ArmError> {
+        self.link().heartbeat()
+    }
 }
 
 /// The tool on a [`SerialArm`]'s flange: the protocol's tool messages on the arm's own link. Its
