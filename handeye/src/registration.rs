@@ -193,6 +193,38 @@ pub fn register(pairs: &[Pair]) -> Result<Registration, Error> {
     })
 }
 
+/// The box the camera points of the pairs span, where the predicted TRE is reported: inside it the
+/// fit interpolates, and the TRE grows with the distance from the points' centroid (Fitzpatrick, West
+/// and Maurer 1998), so its corners bound the error over the touched volume.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TouchedVolume {
+    pub centre: Vector3<f64>,
+    /// Corner `k` takes the high end of axis `a` where bit `a` of `k` is set (x = bit 0).
+    pub corners: [Vector3<f64>; 8],
+}
+
+impl TouchedVolume {
+    /// The bounding box of the pairs' camera points.
+    pub fn of(pairs: &[Pair]) -> Self {
+        let lo = pairs
+            .iter()
+            .fold(Vector3::repeat(f64::INFINITY), |a, p| a.inf(&p.camera));
+        let hi = pairs
+            .iter()
+            .fold(Vector3::repeat(f64::NEG_INFINITY), |a, p| a.sup(&p.camera));
+        Self {
+            centre: (lo + hi) / 2.0,
+            corners: std::array::from_fn(|k| {
+                Vector3::new(
+                    if k & 1 == 0 { lo.x } else { hi.x },
+                    if k & 2 == 0 { lo.y } else { hi.y },
+                    if k & 4 == 0 { lo.z } else { hi.z },
+                )
+            }),
+        }
+    }
+}
+
 impl Registration {
     /// The RMS fit residual (FRE), metres.
     pub fn fre_rms(&self) -> f64 {
@@ -226,5 +258,31 @@ impl Registration {
                 (j * cov * j.transpose()).trace().sqrt()
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The box of three points: its centre, and the corners in bit order (x, then y, then z).
+    #[test]
+    fn the_touched_volume_is_the_bounding_box_of_the_camera_points() {
+        let pair = |x, y, z| Pair {
+            camera: Vector3::new(x, y, z),
+            base: Vector3::zeros(),
+            camera_cov: None,
+        };
+        let v = TouchedVolume::of(&[
+            pair(0.125, -0.25, 0.75),
+            pair(-0.125, 0.0, 0.25),
+            pair(0.0, 0.25, 0.5),
+        ]);
+        assert_eq!(v.centre, Vector3::new(0.0, 0.0, 0.5));
+        assert_eq!(v.corners[0], Vector3::new(-0.125, -0.25, 0.25));
+        assert_eq!(v.corners[1], Vector3::new(0.125, -0.25, 0.25));
+        assert_eq!(v.corners[2], Vector3::new(-0.125, 0.25, 0.25));
+        assert_eq!(v.corners[4], Vector3::new(-0.125, -0.25, 0.75));
+        assert_eq!(v.corners[7], Vector3::new(0.125, 0.25, 0.75));
     }
 }

@@ -53,6 +53,21 @@ pub struct Noise {
     pub robot_translation: f64,
 }
 
+impl Noise {
+    /// The corner noise an axis, pixels, pooled from the board poses' fits, each given as its RMS
+    /// reprojection error and its number of corners: their squared errors over their degrees of
+    /// freedom (2 a corner, less the 6 of the pose), the unbiased residual variance of a least-squares
+    /// fit. Floored at 1e-3 px, so that exact corners (or no fits at all) still give [`refine`] the
+    /// positive noise it needs.
+    pub fn pixel_from_pose_fits(fits: impl IntoIterator<Item = (f64, usize)>) -> f64 {
+        let (ss, dof) = fits.into_iter().fold((0.0, 0.0), |(ss, dof), (rms, n)| {
+            let n = n as f64;
+            (ss + rms * rms * n, dof + 2.0 * n - 6.0)
+        });
+        (ss / dof).sqrt().max(1e-3)
+    }
+}
+
 /// The pixel residuals of the stations not in `skip`, with robot poses `hand`.
 fn pixel_residuals(
     hand: &[Isometry3<f64>],
@@ -259,6 +274,16 @@ pub fn refine(
 mod tests {
     use super::*;
     use crate::station::{Mode, Station};
+
+    /// Two fits of 54 corners at 0.3 and 0.5 px RMS: squared errors 0.09 * 54 + 0.25 * 54 = 18.36 px^2
+    /// over 2 * (2 * 54 - 6) = 204 degrees of freedom; exact or missing fits give the floor.
+    #[test]
+    fn pixel_noise_pools_the_pose_fits_over_their_degrees_of_freedom() {
+        let got = Noise::pixel_from_pose_fits([(0.3, 54), (0.5, 54)]);
+        assert!((got - (18.36f64 / 204.0).sqrt()).abs() < 1e-12, "{got}");
+        assert_eq!(Noise::pixel_from_pose_fits([(0.0, 54)]), 1e-3);
+        assert_eq!(Noise::pixel_from_pose_fits([]), 1e-3);
+    }
 
     fn project(p: &Point3<f64>) -> Point2<f64> {
         Point2::new(700.0 * p.x / p.z + 640.0, 700.0 * p.y / p.z + 360.0)

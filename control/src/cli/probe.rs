@@ -11,7 +11,7 @@
 //! metres); `--transform` is a camera -> base file of [`handeye::transform_file`], as `calibrate points
 //! --out` or `calibrate handeye --mode eye-to-hand --out` write it; a camera -> gripper file is refused.
 
-use crate::cli::handeye::read_pairs;
+use crate::handeye_session::table::read_pairs;
 use anyhow::{Context, bail};
 use handeye::transform_file;
 use handeye::{Base, Camera, Point};

@@ -8,6 +8,7 @@
 //! through the full lens model, as OpenCV's `solvePnP` with `SOLVEPNP_ITERATIVE` does for a planar
 //! target. The RMS it reports is what the caller uses to refuse a bad detection.
 
+use super::chessboard::{self, Board};
 use super::{homography, lm, zhang};
 use drivers::camera::Intrinsics;
 use nalgebra::{
@@ -158,10 +159,42 @@ pub fn solve(
     })
 }
 
+/// A board found in one image, with its pose: what one station of a hand-eye calibration sees.
+#[derive(Clone, Debug)]
+pub struct BoardView {
+    /// The image corners, ordered as [`chessboard::find_corners`] orders them (row by row, as
+    /// [`super::board_points`] lists the board's own).
+    pub corners: Vec<Point2<f64>>,
+    pub pose: BoardPose,
+}
+
+/// Why an image gave no board pose.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum ViewError {
+    #[error("board not found: {0}")]
+    NotFound(chessboard::NotFound),
+    #[error("no board pose: {0}")]
+    NoPose(PnpError),
+}
+
+/// Finds `board` in `img` ([`chessboard::find_corners`]) and computes its board -> camera pose through
+/// `camera` ([`solve`]) from `points`, the board's corners in its own frame ([`super::board_points`],
+/// whose length unit the translation takes).
+pub fn view(
+    img: &image::GrayImage,
+    board: Board,
+    points: &[Point3<f64>],
+    camera: &Intrinsics,
+) -> Result<BoardView, ViewError> {
+    let corners = chessboard::find_corners(img, board).map_err(ViewError::NotFound)?;
+    let pose = solve(camera, points, &corners).map_err(ViewError::NoPose)?;
+    Ok(BoardView { corners, pose })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::calib::{board_points, chessboard::Board};
+    use crate::calib::board_points;
     use drivers::camera::StereoCalibration;
     use nalgebra::Vector3;
 
@@ -251,5 +284,67 @@ mod tests {
             solve(&cam, &board, &image),
             Err(PnpError::Degenerate(_))
         ));
+    }
+
+    /// A 9x6 board of 25 mm squares (white margin) 0.5 m in front of a 640x480 pinhole camera, its
+    /// plane facing the camera, drawn with 4x4 supersampling.
+    fn facing_board(cam: &Intrinsics, square: f64) -> image::GrayImage {
+        let (x0, y0, z) = (-4.0 * square, -2.5 * square, 0.5);
+        image::GrayImage::from_fn(cam.width, cam.height, |u, v| {
+            let mut white = 0u32;
+            for k in 0..16 {
+                let du = f64::from(u) + (f64::from(k % 4) + 0.5) / 4.0 - 0.5;
+                let dv = f64::from(v) + (f64::from(k / 4) + 0.5) / 4.0 - 0.5;
+                let bx = (du - cam.cx) / cam.fx * z - x0;
+                let by = (dv - cam.cy) / cam.fy * z - y0;
+                let (i, j) = ((bx / square).floor() as i64, (by / square).floor() as i64);
+                let on_board = (-1..9).contains(&i) && (-1..6).contains(&j);
+                if !on_board || (i + j).rem_euclid(2) == 1 {
+                    white += 1;
+                }
+            }
+            image::Luma([(30 + white * 200 / 16) as u8])
+        })
+    }
+
+    /// The board of [`facing_board`] is found and placed (its centre, which the corner order cannot
+    /// flip, within 0.1 mm of 0.5 m ahead); a blank image names the missing board; board points that do
+    /// not match the corners name the missing pose.
+    #[test]
+    fn a_view_finds_the_board_and_its_pose_or_says_which_step_failed() {
+        let cam = Intrinsics::from_matrix_and_coefficients(
+            640,
+            480,
+            &[500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0],
+            &[],
+        );
+        let board = Board { cols: 9, rows: 6 };
+        let points = board_points(board, 0.025);
+        let got = view(&facing_board(&cam, 0.025), board, &points, &cam).unwrap();
+        assert_eq!(got.corners.len(), 54);
+        let centre = got.pose.pose * Point3::new(0.1, 0.0625, 0.0);
+        assert!(
+            (centre - Point3::new(0.0, 0.0, 0.5)).norm() < 1e-4,
+            "{centre}"
+        );
+        assert!(got.pose.rms < 0.1, "rms {}", got.pose.rms);
+
+        let blank = image::GrayImage::from_pixel(640, 480, image::Luma([128]));
+        let e = view(&blank, board, &points, &cam).unwrap_err();
+        assert!(matches!(e, ViewError::NotFound(_)), "{e:?}");
+        assert!(e.to_string().starts_with("board not found: "), "{e}");
+
+        let e = view(&facing_board(&cam, 0.025), board, &points[..53], &cam).unwrap_err();
+        assert_eq!(
+            e,
+            ViewError::NoPose(PnpError::Mismatched {
+                board: 53,
+                image: 54
+            })
+        );
+        assert_eq!(
+            e.to_string(),
+            "no board pose: 53 board points but 54 image points"
+        );
     }
 }
