@@ -24,7 +24,9 @@ use crate::finder::Finder;
 use crate::report::{
     ArmLinkReport, Breakdown, RemeasureRow, RemeasureSummary, RunReport, RunRow, SupervisorReport,
 };
-use crate::runner::{self, Hardware, Interrupts, RunError, RunOptions, Split, TargetFinder};
+use crate::runner::{
+    self, ArmReads, Hardware, Interrupts, RunError, RunOptions, Split, TargetFinder,
+};
 use crate::sequencer::Outcome;
 use crate::supervisor::SupervisedArm;
 use drivers::arm::ArmModel;
@@ -259,6 +261,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
         limit_s: clock.now() + LIMIT_S,
         interrupts: Some(&INTERRUPTS),
         state_period_s: 1.0 / f64::from(arm.inner().state_hz().max(1)),
+        arm_reads: ArmReads::Stream,
     };
     let started = clock.now();
     let mut capture = Background::new(

@@ -203,6 +203,20 @@ pub struct RunOptions {
     /// them is a dead controller and ends the run in a protective stop
     /// ([`crate::supervisor::liveness`]). Frames have their camera's own timeout (the capture's).
     pub state_period_s: f64,
+    /// How the loop reads the arm each period.
+    pub arm_reads: ArmReads,
+}
+
+/// How the loop reads the arm while it waits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ArmReads {
+    /// A sample taken at the moment of asking ([`Arm::sample`], a round trip): a simulation in
+    /// lock-step with its controller sees the same arm on every run.
+    Sample,
+    /// The newest sample of the arm's own state stream ([`Arm::state`]), which costs the link
+    /// nothing: the field's loop does not add a round trip a period to the traffic of a controller
+    /// that is also streaming, least of all while perception keeps the host's CPU busy.
+    Stream,
 }
 
 /// The sequencer's context for a run: the planner, the scan and place poses solved once.
@@ -360,6 +374,7 @@ where
                     &state.phase,
                     &mut awaiting_move,
                     &mut liveness,
+                    opts.arm_reads,
                     now,
                 )
             });
@@ -559,14 +574,30 @@ fn poll<A: Arm, T: EndEffector>(
     phase: &Phase,
     awaiting: &mut Option<MoveGoal>,
     liveness: &mut Liveness,
+    reads: ArmReads,
     now: f64,
 ) -> Option<Event> {
-    let state = match arm.sample() {
+    let read = match reads {
+        ArmReads::Sample => arm.sample(),
+        ArmReads::Stream => arm.state(),
+    };
+    let mut state = match read {
         Ok(s) => s,
         Err(e) => return Some(Event::ArmFault(e.to_string())),
     };
     liveness.arm_state(state.stamp_s, now);
-    if let Verdict::ProtectiveStop(why) = liveness.verdict(now) {
+    let mut verdict = liveness.verdict(now);
+    if reads == ArmReads::Stream && verdict != Verdict::Live {
+        // Two or three stream frames lost on a damaged line are not a dead controller: ask it
+        // directly before stopping. One that does not answer (after the link's retries) is.
+        state = match arm.sample() {
+            Ok(s) => s,
+            Err(e) => return Some(Event::ArmFault(e.to_string())),
+        };
+        liveness.arm_state(state.stamp_s, now);
+        verdict = liveness.verdict(now);
+    }
+    if let Verdict::ProtectiveStop(why) = verdict {
         return Some(Event::ArmFault(why));
     }
     if state.estop {
@@ -724,6 +755,7 @@ mod tests {
             limit_s: 600.0,
             interrupts: None,
             state_period_s: 0.008,
+            arm_reads: ArmReads::Sample,
         }
     }
 
@@ -740,6 +772,17 @@ mod tests {
         looks: Vec<Vec<Target3d>>,
         ctx: &Context,
     ) -> RunOutcome {
+        harvest_reading(arm, tool, cam, looks, ctx, ArmReads::Sample)
+    }
+
+    fn harvest_reading(
+        arm: &mut MockArm,
+        tool: &mut MockEffector,
+        cam: &mut MockStereoCamera,
+        looks: Vec<Vec<Target3d>>,
+        ctx: &Context,
+        arm_reads: ArmReads,
+    ) -> RunOutcome {
         let clock = SimClock::new();
         let rt = runtime();
         rt.block_on(bring_up(arm, &clock, 0.005)).unwrap();
@@ -751,8 +794,11 @@ mod tests {
             tool,
             capture: &mut capture,
         };
-        rt.block_on(run(ctx, hw, &clock, &options(Some(0.5)), &mut ()))
-            .unwrap()
+        let opts = RunOptions {
+            arm_reads,
+            ..options(Some(0.5))
+        };
+        rt.block_on(run(ctx, hw, &clock, &opts, &mut ())).unwrap()
     }
 
     fn outcomes(run: &RunOutcome) -> Vec<Outcome> {
@@ -994,6 +1040,40 @@ mod tests {
             "nothing was picked on a dead controller"
         );
         assert!(arm.state().unwrap().protective_stop);
+    }
+
+    #[test]
+    fn reading_the_stream_a_lost_stream_is_asked_after_and_only_a_dead_controller_stops() {
+        let (ctx, model) = setup();
+        let mut arm = MockArm::new(model.clone());
+        arm.lose_stream();
+        let (mut tool, mut cam) = (MockEffector::new(), camera(4));
+        let scripted = looks(&ctx, &model, &ROW);
+        let run = harvest_reading(
+            &mut arm,
+            &mut tool,
+            &mut cam,
+            scripted,
+            &ctx,
+            ArmReads::Stream,
+        );
+        assert_eq!(run.ended, "done", "a controller that answers is alive");
+        assert_eq!(outcomes(&run), vec![Outcome::Picked; 3]);
+
+        let mut arm = MockArm::new(model.clone());
+        arm.freeze();
+        let (mut tool, mut cam) = (MockEffector::new(), camera(4));
+        let scripted = looks(&ctx, &model, &ROW);
+        let run = harvest_reading(
+            &mut arm,
+            &mut tool,
+            &mut cam,
+            scripted,
+            &ctx,
+            ArmReads::Stream,
+        );
+        assert!(run.ended.contains("stamp"), "{}", run.ended);
+        assert!(tool.actions.is_empty());
     }
 
     #[test]

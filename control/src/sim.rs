@@ -19,7 +19,9 @@ use crate::config::{Config, LightSetting};
 use crate::finder::Finder;
 use crate::remeasure::Remeasured;
 use crate::report::{ArmLinkReport, RemeasureRow, RemeasureSummary, Report, TargetRow};
-use crate::runner::{self, Attempt, Hardware, Observer, RunError, RunOptions, TargetFinder};
+use crate::runner::{
+    self, ArmReads, Attempt, Hardware, Observer, RunError, RunOptions, TargetFinder,
+};
 use crate::sequencer::Outcome;
 use crate::supervisor::{SupervisedArm, Supervisor};
 use drivers::arm::ArmModel;
@@ -159,6 +161,7 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         limit_s: MAX_SIM_S_PER_TARGET * cfg.sim.targets as f64 + 60.0,
         interrupts: None,
         state_period_s: 1.0 / f64::from(STATE_HZ),
+        arm_reads: ArmReads::Sample,
     };
     let mut taken = TakenLog {
         tool: rig.tool.clone(),

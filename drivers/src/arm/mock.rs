@@ -22,6 +22,9 @@ pub struct MockArm {
     /// Samples taken: each is stamped 1 ms after the last, as a live controller's are, until frozen.
     samples: u64,
     frozen: bool,
+    /// The state stream has stopped after this many samples ([`Arm::state`] repeats that stamp)
+    /// while queries ([`Arm::sample`]) are still answered: a line that loses stream frames.
+    stream_lost: Option<u64>,
     /// Accepted move targets, in order.
     pub moves: Vec<Joints>,
     /// Heartbeats received.
@@ -43,6 +46,7 @@ impl MockArm {
             estop_after_moves: None,
             samples: 0,
             frozen: false,
+            stream_lost: None,
             moves: Vec::new(),
             heartbeats: 0,
         }
@@ -58,6 +62,38 @@ impl MockArm {
     /// carries the same stamp.
     pub fn freeze(&mut self) {
         self.frozen = true;
+    }
+
+    /// A line that delivers no more stream frames while queries are still answered: the stream's
+    /// samples repeat the last stamp, the queried ones advance.
+    pub fn lose_stream(&mut self) {
+        self.stream_lost = Some(self.samples);
+    }
+
+    /// A sample stamped 1 ms after the last (the same stamp once frozen), or the last stream
+    /// sample's stamp again where `stream` asks for the stream's and it is lost.
+    fn reading(&mut self, stream: bool) -> ArmState {
+        let flange = self.model.forward_flange(&self.joints);
+        if !self.frozen {
+            self.samples += 1;
+        }
+        let stamp = match self.stream_lost {
+            Some(last) if stream => last,
+            _ => self.samples,
+        };
+        ArmState {
+            stamp_s: stamp as f64 * 1e-3,
+            joints: self.joints,
+            joint_velocities: [0.0; 6],
+            flange,
+            tcp: flange * self.model.tool,
+            motion: self.motion,
+            fault: self.fault,
+            estop: self.estop,
+            protective_stop: self.protective_stop,
+            enabled: self.enabled,
+            homed: self.homed,
+        }
     }
 
     /// The hardware e-stop: latched, motion halted.
@@ -114,27 +150,11 @@ impl Arm for MockArm {
     }
 
     fn state(&mut self) -> Result<ArmState, ArmError> {
-        let flange = self.model.forward_flange(&self.joints);
-        if !self.frozen {
-            self.samples += 1;
-        }
-        Ok(ArmState {
-            stamp_s: self.samples as f64 * 1e-3,
-            joints: self.joints,
-            joint_velocities: [0.0; 6],
-            flange,
-            tcp: flange * self.model.tool,
-            motion: self.motion,
-            fault: self.fault,
-            estop: self.estop,
-            protective_stop: self.protective_stop,
-            enabled: self.enabled,
-            homed: self.homed,
-        })
+        Ok(self.reading(true))
     }
 
     fn sample(&mut self) -> Result<ArmState, ArmError> {
-        self.state()
+        Ok(self.reading(false))
     }
 
     fn enable(&mut self) -> Result<(), ArmError> {
