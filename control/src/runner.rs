@@ -1045,33 +1045,21 @@ mod tests {
     #[test]
     fn reading_the_stream_a_lost_stream_is_asked_after_and_only_a_dead_controller_stops() {
         let (ctx, model) = setup();
+        let on_stream = |arm: &mut MockArm| {
+            let (mut tool, mut cam) = (MockEffector::new(), camera(4));
+            let scripted = looks(&ctx, &model, &ROW);
+            let run = harvest_reading(arm, &mut tool, &mut cam, scripted, &ctx, ArmReads::Stream);
+            (run, tool)
+        };
         let mut arm = MockArm::new(model.clone());
         arm.lose_stream();
-        let (mut tool, mut cam) = (MockEffector::new(), camera(4));
-        let scripted = looks(&ctx, &model, &ROW);
-        let run = harvest_reading(
-            &mut arm,
-            &mut tool,
-            &mut cam,
-            scripted,
-            &ctx,
-            ArmReads::Stream,
-        );
+        let (run, _) = on_stream(&mut arm);
         assert_eq!(run.ended, "done", "a controller that answers is alive");
         assert_eq!(outcomes(&run), vec![Outcome::Picked; 3]);
 
         let mut arm = MockArm::new(model.clone());
         arm.freeze();
-        let (mut tool, mut cam) = (MockEffector::new(), camera(4));
-        let scripted = looks(&ctx, &model, &ROW);
-        let run = harvest_reading(
-            &mut arm,
-            &mut tool,
-            &mut cam,
-            scripted,
-            &ctx,
-            ArmReads::Stream,
-        );
+        let (run, tool) = on_stream(&mut arm);
         assert!(run.ended.contains("stamp"), "{}", run.ended);
         assert!(tool.actions.is_empty());
     }
