@@ -10,6 +10,7 @@
 
 pub mod arm;
 pub mod camera;
+pub mod can;
 pub mod clock;
 pub mod crop;
 pub mod effector;
