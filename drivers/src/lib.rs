@@ -11,6 +11,7 @@
 pub mod arm;
 pub mod camera;
 pub mod can;
+pub mod canopen;
 pub mod clock;
 pub mod crop;
 pub mod effector;
