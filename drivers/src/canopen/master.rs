@@ -696,3 +696,168 @@ impl<B: CanBus> Master<B> {
         self.send(&f)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::can::memory::{MemoryBus, MemoryEndpoint};
+    use crate::canopen::pdo::PdoMapping;
+    use crate::canopen::sdo_server::{DictionaryStore, SdoServer};
+    use crate::clock::SimClock;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    const EDS: &str = include_str!("../../eds/harvester_cia402_drive.eds");
+
+    fn node(id: u8) -> NodeId {
+        NodeId::new(id).unwrap()
+    }
+
+    fn od(n: NodeId) -> ObjectDictionary {
+        crate::canopen::eds::parse("drive.eds", EDS, n).unwrap()
+    }
+
+    /// A drive that only serves SDOs, and on request sends one TPDO1 from its store, in a thread.
+    struct Server {
+        stop: Arc<AtomicBool>,
+        thread: Option<std::thread::JoinHandle<DictionaryStore>>,
+    }
+
+    impl Server {
+        fn start(mut ep: MemoryEndpoint, n: NodeId) -> Self {
+            let stop = Arc::new(AtomicBool::new(false));
+            let flag = stop.clone();
+            let thread = std::thread::spawn(move || {
+                let mut store = DictionaryStore::new(od(n));
+                let mut server = SdoServer::new();
+                while !flag.load(Ordering::SeqCst) {
+                    let Ok(Some(CanEvent::Frame { frame, .. })) = ep.receive(Duration::from_millis(5))
+                    else {
+                        continue;
+                    };
+                    if frame.id() == CanId::Standard(0x600 + u16::from(n.get()))
+                        && let Some(answer) = server.handle(frame.data(), &mut store)
+                    {
+                        let f = CanFrame::new(CanId::Standard(0x580 + u16::from(n.get())), &answer)
+                            .unwrap();
+                        ep.send(&f).unwrap();
+                    }
+                    if frame.id() == CanId::Standard(0x080) {
+                        // SYNC: TPDO1 as mapped by default (statusword, position actual).
+                        let mut d = store.get(0x6041, 0).unwrap().to_vec();
+                        d.extend_from_slice(store.get(0x6064, 0).unwrap());
+                        let f = CanFrame::new(CanId::Standard(0x180 + u16::from(n.get())), &d).unwrap();
+                        ep.send(&f).unwrap();
+                    }
+                }
+                store
+            });
+            Self {
+                stop,
+                thread: Some(thread),
+            }
+        }
+
+        fn finish(mut self) -> DictionaryStore {
+            self.stop.store(true, Ordering::SeqCst);
+            self.thread.take().unwrap().join().unwrap()
+        }
+    }
+
+    fn master(bus: &MemoryBus) -> Master<MemoryEndpoint> {
+        let config = MasterConfig {
+            sdo_timeout: Duration::from_millis(300),
+            ..MasterConfig::default()
+        };
+        Master::new(bus.endpoint(), config, Arc::new(SimClock::new()))
+    }
+
+    #[test]
+    fn expedited_and_segmented_transfers_both_ways() {
+        let bus = MemoryBus::new();
+        let n = node(3);
+        let server = Server::start(bus.endpoint(), n);
+        let mut m = master(&bus);
+        assert_eq!(m.read::<u32>(n, 0x1000, 0).unwrap(), 0x0002_0192);
+        assert_eq!(m.upload(n, 0x1008, 0).unwrap(), b"harvester CiA 402 drive");
+        let label = b"joint 3, left shoulder: 21 bytes and more";
+        m.download(n, 0x2000, 0, label).unwrap();
+        assert_eq!(m.upload(n, 0x2000, 0).unwrap(), label);
+        m.write(n, 0x607A, 0, -123_456i32).unwrap();
+        assert_eq!(m.read::<i32>(n, 0x607A, 0).unwrap(), -123_456);
+        let id = m.identity(n).unwrap();
+        assert_eq!((id.vendor, id.product, id.serial), (0xEA1, 0x402, 0x1900_0003));
+        let store = server.finish();
+        assert_eq!(store.get(0x2000, 0).unwrap(), label);
+    }
+
+    #[test]
+    fn aborts_and_timeouts_name_the_node_and_the_object() {
+        let bus = MemoryBus::new();
+        let n = node(3);
+        let server = Server::start(bus.endpoint(), n);
+        let mut m = master(&bus);
+        m.set_dictionary(n, od(n));
+        let err = m.write(n, 0x6064, 0, 5i32).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "node 3, object 0x6064:00 (Position actual value): SDO abort 0x06010002 \
+             (attempt to write a read only object)"
+        );
+        let err = m.upload(n, 0x5FFF, 0).unwrap_err();
+        assert!(err.to_string().contains("0x06020000 (object does not exist"), "{err}");
+        let err = m.write(n, 0x6040, 0, 1u32).unwrap_err();
+        assert!(err.to_string().contains("length of service parameter too high"), "{err}");
+        let err = m.read::<u16>(n, 0x1000, 0).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "node 3, object 0x1000:00 (Device type): 4 bytes where 2 were expected"
+        );
+        let err = m.read::<u32>(node(9), 0x1000, 0).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "node 9, object 0x1000:00: no SDO answer within 300ms"
+        );
+        server.finish();
+    }
+
+    #[test]
+    fn tpdos_are_decoded_while_configuring_and_bad_mappings_refused() {
+        let bus = MemoryBus::new();
+        let n = node(2);
+        let server = Server::start(bus.endpoint(), n);
+        let mut m = master(&bus);
+        m.set_dictionary(n, od(n));
+        let tpdo = PdoConfig {
+            direction: Direction::Tx,
+            number: 1,
+            cob_id: PdoConfig::default_cob(Direction::Tx, 1, n),
+            transmission: 1,
+            mapping: PdoMapping::new(vec![Mapped::new(0x6041, 0, 16), Mapped::new(0x6064, 0, 32)])
+                .unwrap(),
+        };
+        m.configure_pdo(n, tpdo).unwrap();
+        m.sync().unwrap();
+        // The SYNC's TPDO arrives while the next SDO waits for its answer.
+        m.read::<u32>(n, 0x1000, 0).unwrap();
+        m.process_until(Instant::now() + Duration::from_millis(50)).unwrap();
+        assert_eq!(m.tpdos_received(n), 1);
+        assert_eq!(m.tpdo_value(n, 0x6064, 0), Some(&0i32.to_le_bytes()[..]));
+        let bad = PdoConfig {
+            direction: Direction::Tx,
+            number: 2,
+            cob_id: 0x282,
+            transmission: 1,
+            mapping: PdoMapping::new(vec![Mapped::new(0x1000, 0, 32)]).unwrap(),
+        };
+        let err = m.configure_pdo(n, bad).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "node 2, object 0x1000:00 (Device type): SDO abort 0x06040041 \
+             (object cannot be mapped to the PDO)"
+        );
+        let store = server.finish();
+        assert_eq!(store.get(0x1A00, 0).unwrap(), [2]);
+        assert_eq!(store.get(0x1A00, 2).unwrap(), 0x6064_0020u32.to_le_bytes());
+        assert_eq!(store.get(0x1800, 1).unwrap(), 0x182u32.to_le_bytes());
+    }
+}

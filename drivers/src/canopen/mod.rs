@@ -8,6 +8,7 @@
 //! bus, and [`heartbeat`] watches the drives' heartbeats on an injected clock.
 
 pub mod cia402;
+pub mod drive;
 pub mod eds;
 pub mod emcy;
 pub mod heartbeat;
@@ -16,6 +17,7 @@ pub mod nmt;
 pub mod od;
 pub mod pdo;
 pub mod sdo;
+pub mod sdo_server;
 pub mod sync;
 
 use std::fmt;
