@@ -8,6 +8,7 @@
 //! - [`rig`]: the three wired together over one simulated clock, behind the `drivers` traits.
 
 pub mod arm;
+pub mod can_drives;
 pub mod cell;
 pub mod controller;
 pub mod dataset;

@@ -46,6 +46,8 @@ enum Cmd {
     },
     /// Serve the arm controller's serial protocol on a pty or device until killed.
     Arm(firmware_stub::controller::ArmServeArgs),
+    /// CiA 402 servo drives on an emulated CAN bus behind slcan adapters on ptys, until killed.
+    CanDrives(firmware_stub::can_drives::CanDrivesArgs),
     /// Serve an emulated GigE Vision camera until killed.
     GigeCamera(firmware_stub::gige::GigeCameraArgs),
     /// Be the far end of a whole robot cell: the arm controller on a pty, two GigE cameras that
@@ -71,6 +73,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Cmd::Arm(args) => firmware_stub::controller::serve(args),
         Cmd::GigeCamera(args) => firmware_stub::gige::serve(args),
+        Cmd::CanDrives(args) => firmware_stub::can_drives::serve(args),
         Cmd::Dataset(args) => firmware_stub::dataset::run(args),
         Cmd::Cell(args) => firmware_stub::cell::run(args),
         Cmd::Render {
