@@ -3,9 +3,9 @@
 //! set-point handshake of CiA 402-2 §12.2 (new set-point, set-point acknowledge, target reached).
 //! Configuration-time services: cyclic motion goes by PDO ([`super::master::Master::send_rpdo`]).
 
+use super::NodeId;
 use super::cia402::{Mode, State, command_toward, control, objects, status};
 use super::master::{Master, MasterError};
-use super::NodeId;
 use crate::can::CanBus;
 use std::time::{Duration, Instant};
 
@@ -75,10 +75,14 @@ pub fn enable<B: CanBus>(m: &mut Master<B>, node: NodeId) -> Result<(), MasterEr
         match command_toward(s) {
             Some(cw) => {
                 m.write(node, objects::CONTROLWORD, 0, cw)?;
-                wait_status(m, node, STEP_TIMEOUT, |sw| State::from_statusword(sw) != Some(s))?;
+                wait_status(m, node, STEP_TIMEOUT, |sw| {
+                    State::from_statusword(sw) != Some(s)
+                })?;
             }
             None => {
-                wait_status(m, node, STEP_TIMEOUT, |sw| State::from_statusword(sw) != Some(s))?;
+                wait_status(m, node, STEP_TIMEOUT, |sw| {
+                    State::from_statusword(sw) != Some(s)
+                })?;
             }
         }
     }
@@ -133,7 +137,8 @@ pub fn profile_move<B: CanBus>(
     m.write(node, objects::PROFILE_ACCELERATION, 0, profile.acceleration)?;
     m.write(node, objects::PROFILE_DECELERATION, 0, profile.deceleration)?;
     m.write(node, objects::TARGET_POSITION, 0, target)?;
-    let start = control::ENABLE_OPERATION | control::NEW_SET_POINT | control::CHANGE_SET_IMMEDIATELY;
+    let start =
+        control::ENABLE_OPERATION | control::NEW_SET_POINT | control::CHANGE_SET_IMMEDIATELY;
     m.write(node, objects::CONTROLWORD, 0, start)?;
     let (acked, sw) = wait_status(m, node, STEP_TIMEOUT, |sw| sw & status::OMS_12 != 0)?;
     if !acked {

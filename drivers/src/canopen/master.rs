@@ -730,7 +730,8 @@ mod tests {
                 let mut store = DictionaryStore::new(od(n));
                 let mut server = SdoServer::new();
                 while !flag.load(Ordering::SeqCst) {
-                    let Ok(Some(CanEvent::Frame { frame, .. })) = ep.receive(Duration::from_millis(5))
+                    let Ok(Some(CanEvent::Frame { frame, .. })) =
+                        ep.receive(Duration::from_millis(5))
                     else {
                         continue;
                     };
@@ -745,7 +746,8 @@ mod tests {
                         // SYNC: TPDO1 as mapped by default (statusword, position actual).
                         let mut d = store.get(0x6041, 0).unwrap().to_vec();
                         d.extend_from_slice(store.get(0x6064, 0).unwrap());
-                        let f = CanFrame::new(CanId::Standard(0x180 + u16::from(n.get())), &d).unwrap();
+                        let f =
+                            CanFrame::new(CanId::Standard(0x180 + u16::from(n.get())), &d).unwrap();
                         ep.send(&f).unwrap();
                     }
                 }
@@ -785,7 +787,10 @@ mod tests {
         m.write(n, 0x607A, 0, -123_456i32).unwrap();
         assert_eq!(m.read::<i32>(n, 0x607A, 0).unwrap(), -123_456);
         let id = m.identity(n).unwrap();
-        assert_eq!((id.vendor, id.product, id.serial), (0xEA1, 0x402, 0x1900_0003));
+        assert_eq!(
+            (id.vendor, id.product, id.serial),
+            (0xEA1, 0x402, 0x1900_0003)
+        );
         let store = server.finish();
         assert_eq!(store.get(0x2000, 0).unwrap(), label);
     }
@@ -804,9 +809,17 @@ mod tests {
              (attempt to write a read only object)"
         );
         let err = m.upload(n, 0x5FFF, 0).unwrap_err();
-        assert!(err.to_string().contains("0x06020000 (object does not exist"), "{err}");
+        assert!(
+            err.to_string()
+                .contains("0x06020000 (object does not exist"),
+            "{err}"
+        );
         let err = m.write(n, 0x6040, 0, 1u32).unwrap_err();
-        assert!(err.to_string().contains("length of service parameter too high"), "{err}");
+        assert!(
+            err.to_string()
+                .contains("length of service parameter too high"),
+            "{err}"
+        );
         let err = m.read::<u16>(n, 0x1000, 0).unwrap_err();
         assert_eq!(
             err.to_string(),
@@ -839,7 +852,8 @@ mod tests {
         m.sync().unwrap();
         // The SYNC's TPDO arrives while the next SDO waits for its answer.
         m.read::<u32>(n, 0x1000, 0).unwrap();
-        m.process_until(Instant::now() + Duration::from_millis(50)).unwrap();
+        m.process_until(Instant::now() + Duration::from_millis(50))
+            .unwrap();
         assert_eq!(m.tpdos_received(n), 1);
         assert_eq!(m.tpdo_value(n, 0x6064, 0), Some(&0i32.to_le_bytes()[..]));
         let bad = PdoConfig {

@@ -150,11 +150,15 @@ impl SdoServer {
                 },
                 _,
             ) => match initiate {
-                Initiate::Expedited { data, len } => match store.write(index, sub, &data[..usize::from(len)]) {
-                    Ok(()) => SdoResponse::InitiateDownload { index, sub },
-                    Err(code) => abort(index, sub, code),
-                },
-                Initiate::Segmented { size } if size.is_some_and(|s| s as usize > MAX_SDO_BYTES) => {
+                Initiate::Expedited { data, len } => {
+                    match store.write(index, sub, &data[..usize::from(len)]) {
+                        Ok(()) => SdoResponse::InitiateDownload { index, sub },
+                        Err(code) => abort(index, sub, code),
+                    }
+                }
+                Initiate::Segmented { size }
+                    if size.is_some_and(|s| s as usize > MAX_SDO_BYTES) =>
+                {
                     abort(index, sub, AbortCode::OUT_OF_MEMORY)
                 }
                 Initiate::Segmented { size } => {
