@@ -13,7 +13,8 @@ pub struct HeartbeatMonitor {
     clock: Arc<dyn Clock>,
     /// Consumer time, seconds: CiA 301 advises it above the producer time (here 2 periods + margin).
     timeout: f64,
-    nodes: BTreeMap<NodeId, Option<(f64, NmtState)>>,
+    /// When each node was last heard (or watched from), and the state it reported.
+    nodes: BTreeMap<NodeId, (f64, Option<NmtState>)>,
 }
 
 impl HeartbeatMonitor {
@@ -28,20 +29,20 @@ impl HeartbeatMonitor {
     /// Starts watching `node`, counting from now.
     pub fn watch(&mut self, node: NodeId) {
         let now = self.clock.now();
-        self.nodes.insert(node, Some((now, NmtState::BootUp)));
+        self.nodes.insert(node, (now, None));
     }
 
     /// A heartbeat (or boot-up) from `node`.
     pub fn seen(&mut self, node: NodeId, state: NmtState) {
         let now = self.clock.now();
         if let Some(slot) = self.nodes.get_mut(&node) {
-            *slot = Some((now, state));
+            *slot = (now, Some(state));
         }
     }
 
     /// The latest reported state of `node`.
     pub fn state(&self, node: NodeId) -> Option<NmtState> {
-        self.nodes.get(&node).copied().flatten().map(|(_, s)| s)
+        self.nodes.get(&node).and_then(|(_, s)| *s)
     }
 
     /// Watched nodes whose last heartbeat is older than the consumer time.
@@ -49,7 +50,7 @@ impl HeartbeatMonitor {
         let now = self.clock.now();
         self.nodes
             .iter()
-            .filter(|(_, last)| last.is_none_or(|(t, _)| now - t > self.timeout))
+            .filter(|(_, (t, _))| now - t > self.timeout)
             .map(|(n, _)| *n)
             .collect()
     }
@@ -67,6 +68,11 @@ mod tests {
         let (a, b) = (NodeId::new(1).unwrap(), NodeId::new(2).unwrap());
         m.watch(a);
         m.watch(b);
+        assert_eq!(m.state(a), None);
+        assert!(
+            m.lost().is_empty(),
+            "the consumer time counts from the watch"
+        );
         for _ in 0..5 {
             clock.advance(0.1);
             m.seen(a, NmtState::Operational);

@@ -193,3 +193,208 @@ pub fn serve(args: CanDrivesArgs) -> anyhow::Result<()> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! The drives against our master over the in-process bus (the python peers test both against
+    //! python `canopen` over slcan in tests/tests/can_canopen_peer.rs).
+    use super::*;
+    use drivers::can::memory::{MemoryBus, MemoryEndpoint};
+    use drivers::can::{CanBus, CanEvent};
+    use drivers::canopen::cia402::{Mode, State};
+    use drivers::canopen::drive::{self as host, Profile};
+    use drivers::canopen::master::{Master, MasterConfig, MasterError};
+    use drivers::canopen::nmt::{NmtCommand, NmtState};
+    use drivers::canopen::pdo::{Direction, Mapped, PdoConfig, PdoMapping};
+    use drivers::clock::SystemClock;
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    /// Drives on a memory bus, in a thread, until dropped.
+    struct Bench {
+        stop: Arc<AtomicBool>,
+        thread: Option<std::thread::JoinHandle<Vec<Drive>>>,
+    }
+
+    impl Bench {
+        fn start(mut ep: MemoryEndpoint, ids: &[u8], silent: Option<u8>) -> Self {
+            let mut drives: Vec<Drive> = ids
+                .iter()
+                .map(|&i| {
+                    let n = NodeId::new(i).unwrap();
+                    Drive::new(n, eds::read(std::path::Path::new(DEFAULT_EDS), n).unwrap())
+                })
+                .collect();
+            let stop = Arc::new(AtomicBool::new(false));
+            let flag = stop.clone();
+            let thread = std::thread::spawn(move || {
+                let start = Instant::now();
+                let mut last = 0.0;
+                while !flag.load(Ordering::SeqCst) {
+                    let mut out = Vec::new();
+                    let now = start.elapsed().as_secs_f64();
+                    if let Ok(Some(CanEvent::Frame { frame, .. })) = ep.receive(TICK) {
+                        for d in drives.iter_mut() {
+                            d.on_frame(&frame, now, &mut out);
+                        }
+                    }
+                    for d in drives.iter_mut() {
+                        if Some(d.node.get()) == silent && now > 0.3 {
+                            d.silent = true;
+                        }
+                        d.tick(now, now - last, &mut out);
+                    }
+                    last = now;
+                    for f in &out {
+                        ep.send(f).unwrap();
+                    }
+                }
+                drives
+            });
+            Self {
+                stop,
+                thread: Some(thread),
+            }
+        }
+
+        fn finish(mut self) -> Vec<Drive> {
+            self.stop.store(true, Ordering::SeqCst);
+            self.thread.take().unwrap().join().unwrap()
+        }
+    }
+
+    fn master(bus: &MemoryBus) -> Master<MemoryEndpoint> {
+        let config = MasterConfig {
+            sdo_timeout: Duration::from_secs(1),
+            heartbeat_timeout_s: 0.25,
+            sync_overflow: None,
+        };
+        Master::new(bus.endpoint(), config, Arc::new(SystemClock::default()))
+    }
+
+    fn node(i: u8) -> NodeId {
+        NodeId::new(i).unwrap()
+    }
+
+    /// Waits for the boot-up or first heartbeat of each node: a drive ignores SDOs before it booted.
+    fn wait_boot(m: &mut Master<MemoryEndpoint>, ids: &[u8]) {
+        let deadline = Instant::now() + Duration::from_secs(20);
+        for &i in ids {
+            m.watch_heartbeat(node(i));
+            while m.nmt_state(node(i)).is_none_or(|s| s == NmtState::BootUp) {
+                assert!(Instant::now() < deadline, "node {i} did not boot");
+                m.poll(Duration::from_millis(10)).unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn profile_position_and_a_fault_on_demand_with_its_emergency() {
+        let bus = MemoryBus::new();
+        let mut m = master(&bus);
+        let bench = Bench::start(bus.endpoint(), &[1, 2], None);
+        wait_boot(&mut m, &[1, 2]);
+        let n = node(2);
+        host::set_mode(&mut m, n, Mode::ProfilePosition).unwrap();
+        host::enable(&mut m, n).unwrap();
+        let profile = Profile {
+            velocity: 400_000,
+            acceleration: 2_000_000,
+            deceleration: 2_000_000,
+        };
+        host::profile_move(&mut m, n, 54_321, profile).unwrap();
+        host::wait_target_reached(&mut m, n, Duration::from_secs(10)).unwrap();
+        let pos: i32 = m.read(n, 0x6064, 0).unwrap();
+        assert!((pos - 54_321).abs() <= 1, "{pos}");
+        // A fault on demand: EMCY with its code, fault state, and enable resets it.
+        m.write(n, 0x2001, 0, 0x2310u16).unwrap();
+        assert_eq!(host::state(&mut m, n).unwrap().1, State::Fault);
+        m.process_until(Instant::now() + Duration::from_millis(20))
+            .unwrap();
+        let emcy = m.take_emergencies();
+        assert_eq!(emcy.len(), 1);
+        assert_eq!((emcy[0].0, emcy[0].1.code), (n, 0x2310));
+        assert_eq!(emcy[0].1.description(), "continuous over-current");
+        host::enable(&mut m, n).unwrap();
+        m.process_until(Instant::now() + Duration::from_millis(20))
+            .unwrap();
+        assert_eq!(m.take_emergencies()[0].1.code, 0x0000, "error reset EMCY");
+        // The other drive stayed where it was.
+        assert_eq!(m.read::<i32>(node(1), 0x6064, 0).unwrap(), 0);
+        bench.finish();
+    }
+
+    #[test]
+    fn cyclic_synchronous_position_follows_and_a_jump_trips_the_following_error() {
+        let bus = MemoryBus::new();
+        let mut m = master(&bus);
+        let bench = Bench::start(bus.endpoint(), &[3], None);
+        wait_boot(&mut m, &[3]);
+        let n = node(3);
+        let tpdo = PdoConfig {
+            direction: Direction::Tx,
+            number: 1,
+            cob_id: PdoConfig::default_cob(Direction::Tx, 1, n),
+            transmission: 1,
+            mapping: PdoMapping::new(vec![Mapped::new(0x6041, 0, 16), Mapped::new(0x6064, 0, 32)])
+                .unwrap(),
+        };
+        let rpdo = PdoConfig {
+            direction: Direction::Rx,
+            number: 1,
+            cob_id: PdoConfig::default_cob(Direction::Rx, 1, n),
+            transmission: 1,
+            mapping: PdoMapping::new(vec![Mapped::new(0x6040, 0, 16), Mapped::new(0x607A, 0, 32)])
+                .unwrap(),
+        };
+        m.configure_pdo(n, tpdo).unwrap();
+        m.configure_pdo(n, rpdo).unwrap();
+        host::set_mode(&mut m, n, Mode::CyclicSynchronousPosition).unwrap();
+        host::enable(&mut m, n).unwrap();
+        m.nmt(NmtCommand::Start, Some(n)).unwrap();
+        let cw = 0x000Fu16.to_le_bytes();
+        for k in 1..=100i32 {
+            m.send_rpdo(n, 1, &[&cw, &(k * 50).to_le_bytes()]).unwrap();
+            m.sync().unwrap();
+            m.process_until(Instant::now() + Duration::from_millis(4))
+                .unwrap();
+        }
+        m.process_until(Instant::now() + Duration::from_millis(50))
+            .unwrap();
+        let last = i32::from_le_bytes(m.tpdo_value(n, 0x6064, 0).unwrap().try_into().unwrap());
+        assert!((last - 5000).abs() <= 60, "TPDO position {last}");
+        assert!(m.tpdos_received(n) >= 90);
+        // A step of 100 000 counts exceeds the 20 000-count following error window.
+        m.send_rpdo(n, 1, &[&cw, &105_000i32.to_le_bytes()])
+            .unwrap();
+        m.sync().unwrap();
+        m.process_until(Instant::now() + Duration::from_millis(50))
+            .unwrap();
+        let codes: Vec<u16> = m.take_emergencies().iter().map(|(_, e)| e.code).collect();
+        assert_eq!(codes, vec![0x8611]);
+        let drives = bench.finish();
+        assert_eq!(drives[0].state(), State::Fault);
+        assert_eq!(drives[0].stats.missed_updates, 0);
+    }
+
+    #[test]
+    fn a_silent_drive_is_a_lost_heartbeat_and_pre_operational_drives_ignore_pdos() {
+        let bus = MemoryBus::new();
+        let mut m = master(&bus);
+        let bench = Bench::start(bus.endpoint(), &[4, 5], Some(5));
+        for i in [4, 5] {
+            m.watch_heartbeat(node(i));
+        }
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while m.lost_nodes() != vec![node(5)] || m.nmt_state(node(4)).is_none() {
+            assert!(Instant::now() < deadline, "lost: {:?}", m.lost_nodes());
+            m.poll(Duration::from_millis(10)).unwrap();
+        }
+        assert_eq!(m.nmt_state(node(4)), Some(NmtState::PreOperational));
+        let err = m.read::<u32>(node(5), 0x1000, 0).unwrap_err();
+        assert!(matches!(err, MasterError::Sdo { .. }), "{err}");
+        let drives = bench.finish();
+        assert_eq!(drives[0].nmt(), NmtState::PreOperational);
+        assert_eq!(drives[0].stats.syncs, 0);
+    }
+}
