@@ -7,6 +7,7 @@
 //! asserted in tests.
 
 use anyhow::{Context, bail};
+use drivers::arm::can::quantile;
 use drivers::arm::link::LinkConfig;
 use drivers::arm::serial::SerialArm;
 use drivers::arm::{Arm, ArmError, ArmModel, MotionLimits};
@@ -15,8 +16,21 @@ use std::time::{Duration, Instant};
 #[derive(clap::Args, Debug)]
 pub struct ArmArgs {
     /// Serial port of the arm controller (a device, or the pty of `firmware_stub arm --pty`).
+    #[arg(long, required_unless_present = "can", conflicts_with = "can")]
+    pub port: Option<String>,
+    /// Or: the CAN bus of six CiA 402 drives, `slcan:PATH[@BITRATE]` or `socketcan:IFNAME`
+    /// (`firmware_stub can-drives` emulates them).
     #[arg(long)]
-    pub port: String,
+    pub can: Option<drivers::can::BusSpec>,
+    /// With --can: the node ids of J1..J6.
+    #[arg(long, default_value = "1-6", requires = "can")]
+    pub nodes: String,
+    /// With --can: the arm model file (its joints' drive scales); the shipped 700 mm arm by default.
+    #[arg(long, requires = "can")]
+    pub model: Option<std::path::PathBuf>,
+    /// With --can: SYNCs per second.
+    #[arg(long, default_value_t = 250.0, requires = "can")]
+    pub rate: f64,
     #[command(subcommand)]
     pub command: ArmCmd,
 }
@@ -43,17 +57,20 @@ pub enum ArmCmd {
 }
 
 /// Joint moves from the command line run gently.
-const MANUAL: MotionLimits = MotionLimits {
+pub(super) const MANUAL: MotionLimits = MotionLimits {
     velocity: 0.5,
     acceleration: 1.0,
 };
 /// Longest a move or homing may take before the command gives up.
-const MOVE_TIMEOUT: Duration = Duration::from_secs(120);
+pub(super) const MOVE_TIMEOUT: Duration = Duration::from_secs(120);
 
 pub fn run(args: ArmArgs) -> anyhow::Result<()> {
+    let Some(port) = args.port.clone() else {
+        return super::arm_can::run(args);
+    };
     let connect = || {
-        SerialArm::connect(&args.port, ArmModel::default_700mm(), LinkConfig::default())
-            .with_context(|| format!("arm on {}", args.port))
+        SerialArm::connect(&port, ArmModel::default_700mm(), LinkConfig::default())
+            .with_context(|| format!("arm on {port}"))
     };
     match args.command {
         ArmCmd::Status => status(&mut connect()?),
@@ -71,10 +88,7 @@ pub fn run(args: ArmArgs) -> anyhow::Result<()> {
                 .map_err(|_| anyhow::anyhow!("move-joints takes six angles"))?;
             let mut arm = connect()?;
             if !arm.controller_state()?.homed {
-                bail!(
-                    "the arm is not homed: run `harvester arm --port {} home` first",
-                    args.port
-                );
+                bail!("the arm is not homed: run `harvester arm --port {port} home` first");
             }
             arm.enable()?;
             arm.move_joints(&target, MANUAL)?;
@@ -201,16 +215,6 @@ fn bench(arm: &mut SerialArm, duration: Duration) -> anyhow::Result<Bench> {
         retries: after.retries - before.retries,
         timeouts: after.timeouts - before.timeouts,
     })
-}
-
-/// The `q` quantile (0..1) of `v`, nearest rank; 0 for no samples.
-fn quantile(v: &[f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    s[((s.len() - 1) as f64 * q).round() as usize]
 }
 
 impl Bench {

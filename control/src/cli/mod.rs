@@ -3,6 +3,7 @@
 //! `report`, `sim`; and the other crates).
 
 pub mod arm;
+pub mod arm_can;
 pub mod bench;
 pub mod calibrate;
 pub mod camera;

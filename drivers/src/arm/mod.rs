@@ -4,6 +4,7 @@
 //! read from the state stream ([`MotionStatus::Settled`]). That is how the serial controller and CANopen
 //! drives behave, and it lets the picking sequence stay a pure state machine that only reacts to events.
 
+pub mod can;
 pub mod link;
 pub mod mock;
 pub mod model;
@@ -11,7 +12,7 @@ pub mod model_file;
 pub mod protocol;
 pub mod serial;
 
-pub use model::{ArmModel, Joints, OpwGeometry, Workspace};
+pub use model::{ArmModel, DriveScale, Joints, OpwGeometry, Workspace};
 pub use model_file::ModelFileError;
 
 use nalgebra::Isometry3;

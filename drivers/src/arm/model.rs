@@ -18,6 +18,29 @@ use super::{ArmError, RejectCode};
 /// Joint positions, radians, J1..J6.
 pub type Joints = [f64; 6];
 
+/// How one joint's drive counts position (CiA 402 position units): `counts = offset + q * counts_per_rad`.
+/// A drive with an absolute encoder reports its joint's angle this way from power-up, so an arm of
+/// such drives knows where it is without homing.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DriveScale {
+    pub counts_per_rad: f64,
+    /// Counts at the joint's zero.
+    pub offset_counts: f64,
+}
+
+impl DriveScale {
+    /// The drive's position for joint angle `q`, rounded to a count. The model file checks that
+    /// every angle within the joint's limits fits an INTEGER32.
+    pub fn counts(&self, q: f64) -> i32 {
+        (self.offset_counts + q * self.counts_per_rad).round() as i32
+    }
+
+    /// The joint angle of a drive position.
+    pub fn radians(&self, counts: i32) -> f64 {
+        (f64::from(counts) - self.offset_counts) / self.counts_per_rad
+    }
+}
+
 /// The box (base frame) the TCP may move in, with a keep-out cylinder around the base axis.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Workspace {
@@ -111,6 +134,9 @@ pub struct ArmModel {
     pub workspace: Workspace,
     /// Where the arm parks after homing.
     pub home: Joints,
+    /// Per joint, how its servo drive counts (an arm of CANopen drives needs them; the serial
+    /// controller does its own conversion).
+    pub drive_scales: Option<[DriveScale; 6]>,
 }
 
 impl std::fmt::Debug for ArmModel {

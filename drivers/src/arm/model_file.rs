@@ -40,7 +40,7 @@
 //! the same metres or radians (to the bit where a decimal does, [`shortest_decimal`]), so that a
 //! written file reads `170.0`, not `169.99999999999997`, and a model survives a write and a read.
 
-use super::model::{ArmModel, Joints, OpwGeometry, Workspace};
+use super::model::{ArmModel, DriveScale, Joints, OpwGeometry, Workspace};
 use crate::pose::{PoseMmDeg, RAD_TO_DEG, mm_to_m, shortest_decimal};
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -111,6 +111,12 @@ struct JointFile {
     max_deg: f64,
     max_velocity_deg_s: f64,
     max_acceleration_deg_s2: f64,
+    /// The joint's servo drive: position counts per radian at the joint (gear ratio included).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    counts_per_rad: Option<f64>,
+    /// The drive's count at the joint's zero.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    offset_counts: Option<f64>,
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -212,6 +218,7 @@ impl ArmFile {
                 )?
                 .to_radians();
         }
+        let drive_scales = self.drive_scales(&c)?;
         for (k, v) in self.tool.xyz_mm.iter().enumerate() {
             c.finite(&format!("tool.xyz_mm[{k}]"), *v)?;
         }
@@ -276,6 +283,7 @@ impl ArmFile {
                 min_radius: mm_to_m(w.min_radius_mm),
             },
             home,
+            drive_scales,
         };
         // Homing ends here, so the controller must be able to accept it as a joint target.
         let tcp = model.forward(&model.home).translation.vector;
@@ -292,6 +300,53 @@ impl ArmFile {
             ));
         }
         Ok(model)
+    }
+
+    /// The drives' scales: on every joint or on none; each angle within the joint's limits must
+    /// be a position an INTEGER32 (CiA 402's 0x607A, 0x6064) holds.
+    fn drive_scales(&self, c: &Check) -> Result<Option<[DriveScale; 6]>, ModelFileError> {
+        let given = self
+            .joints
+            .iter()
+            .filter(|j| j.counts_per_rad.is_some() || j.offset_counts.is_some())
+            .count();
+        if given == 0 {
+            return Ok(None);
+        }
+        let mut scales = [DriveScale {
+            counts_per_rad: 1.0,
+            offset_counts: 0.0,
+        }; 6];
+        for (i, j) in self.joints.iter().enumerate() {
+            let at = |name: &str| format!("joints[{i}].{name}");
+            let (Some(cpr), Some(offset)) = (j.counts_per_rad, j.offset_counts) else {
+                let missing = if j.counts_per_rad.is_none() {
+                    "counts_per_rad"
+                } else {
+                    "offset_counts"
+                };
+                return Err(c.invalid(
+                    &at(missing),
+                    "missing",
+                    "drive scales are given on every joint or on none",
+                ));
+            };
+            let cpr = c.positive(&at("counts_per_rad"), cpr, "counts per radian")?;
+            let offset = c.finite(&at("offset_counts"), offset)?;
+            let reach = j.min_deg.abs().max(j.max_deg.abs()).to_radians() * cpr + offset.abs();
+            if reach > f64::from(i32::MAX) {
+                return Err(c.invalid(
+                    &at("counts_per_rad"),
+                    cpr,
+                    "the joint's range does not fit a 32-bit drive position",
+                ));
+            }
+            scales[i] = DriveScale {
+                counts_per_rad: cpr,
+                offset_counts: offset,
+            };
+        }
+        Ok(Some(scales))
     }
 
     /// The file of a model.
@@ -318,6 +373,8 @@ impl ArmFile {
                 max_deg: deg(m.joint_limits[i].1),
                 max_velocity_deg_s: deg(m.max_joint_velocity[i]),
                 max_acceleration_deg_s2: deg(m.max_joint_acceleration[i]),
+                counts_per_rad: m.drive_scales.map(|s| s[i].counts_per_rad),
+                offset_counts: m.drive_scales.map(|s| s[i].offset_counts),
             }),
             tool: PoseMmDeg::from_isometry(&m.tool),
             workspace: WorkspaceFile {
@@ -513,6 +570,12 @@ mod tests {
                 min_radius: 0.10,
             },
             home: [0.0, 0.0, 0.0, 0.0, 30.0 * deg, 0.0],
+            drive_scales: Some(
+                [10_000.0, 10_000.0, 10_000.0, 5_000.0, 5_000.0, 5_000.0].map(|cpr| DriveScale {
+                    counts_per_rad: cpr,
+                    offset_counts: 0.0,
+                }),
+            ),
         }
     }
 
@@ -795,5 +858,48 @@ mod tests {
         let out = dir.join("out.toml");
         assert!(m.save(&out).is_err() && !out.exists());
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
+
+#[cfg(test)]
+mod drive_scale_tests {
+    use super::*;
+    use crate::arm::model::ARM_700MM_TOML;
+
+    #[test]
+    fn drive_scales_are_on_every_joint_or_none_and_fit_32_bits() {
+        let m = ArmModel::parse(ARM_700MM_TOML, "arm.toml").unwrap();
+        let s = m.drive_scales.unwrap();
+        assert_eq!(s[0].counts(0.5), 5000);
+        assert!((s[3].radians(-2500) + 0.5).abs() < 1e-12);
+        let blocks: Vec<&str> = ARM_700MM_TOML.split("[[joints]]").collect();
+        let mut partial = blocks.clone();
+        let j2 = blocks[3].replacen("offset_counts = 0.0\n", "", 1);
+        partial[3] = &j2;
+        let err = ArmModel::parse(&partial.join("[[joints]]"), "arm.toml").unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "arm.toml: field `joints[2].offset_counts` = \"missing\": drive scales are given on every joint or on none"
+        );
+        let mut huge = blocks.clone();
+        let j0 = blocks[1].replacen("counts_per_rad = 10000.0", "counts_per_rad = 1e9", 1);
+        huge[1] = &j0;
+        let err = ArmModel::parse(&huge.join("[[joints]]"), "arm.toml").unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("does not fit a 32-bit drive position"),
+            "{err}"
+        );
+        let none: String = ARM_700MM_TOML
+            .lines()
+            .filter(|l| !l.starts_with("counts_per_rad") && !l.starts_with("offset_counts"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        assert!(
+            ArmModel::parse(&none, "arm.toml")
+                .unwrap()
+                .drive_scales
+                .is_none()
+        );
     }
 }

@@ -285,9 +285,142 @@ pub trait CanBus: Send {
     fn state(&mut self) -> Result<BusState, CanError>;
 }
 
+impl<T: CanBus + ?Sized> CanBus for Box<T> {
+    fn name(&self) -> &str {
+        (**self).name()
+    }
+    fn send(&mut self, frame: &CanFrame) -> Result<(), CanError> {
+        (**self).send(frame)
+    }
+    fn receive(&mut self, timeout: Duration) -> Result<Option<CanEvent>, CanError> {
+        (**self).receive(timeout)
+    }
+    fn set_filters(&mut self, filters: &[CanFilter]) -> Result<(), CanError> {
+        (**self).set_filters(filters)
+    }
+    fn state(&mut self) -> Result<BusState, CanError> {
+        (**self).state()
+    }
+}
+
+/// Where a bus is, as a configuration or command line names it: `slcan:PATH[@BITRATE]` (a serial
+/// adapter; 1 Mbit/s by default) or `socketcan:IFNAME`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum BusSpec {
+    Slcan {
+        path: std::path::PathBuf,
+        bitrate: slcan::Bitrate,
+    },
+    SocketCan {
+        ifname: String,
+    },
+}
+
+impl std::str::FromStr for BusSpec {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        if let Some(rest) = s.strip_prefix("slcan:") {
+            let (path, bps) = match rest.rsplit_once('@') {
+                Some((p, b)) => (
+                    p,
+                    b.parse::<u32>()
+                        .map_err(|_| format!("{s:?}: bit rate {b:?} is not a number"))?,
+                ),
+                None => (rest, 1_000_000),
+            };
+            if path.is_empty() {
+                return Err(format!("{s:?}: no serial device after slcan:"));
+            }
+            let bitrate = slcan::Bitrate::from_bps(bps).ok_or_else(|| {
+                format!("{s:?}: slcan has no bit rate {bps} (10k, 20k, 50k, 100k, 125k, 250k, 500k, 800k, 1M)")
+            })?;
+            Ok(BusSpec::Slcan {
+                path: path.into(),
+                bitrate,
+            })
+        } else if let Some(ifname) = s.strip_prefix("socketcan:") {
+            if ifname.is_empty() {
+                return Err(format!("{s:?}: no interface after socketcan:"));
+            }
+            Ok(BusSpec::SocketCan {
+                ifname: ifname.into(),
+            })
+        } else {
+            Err(format!(
+                "{s:?}: expected slcan:PATH[@BITRATE] or socketcan:IFNAME"
+            ))
+        }
+    }
+}
+
+impl BusSpec {
+    /// The bus's bit rate, for bus-load figures (SocketCAN's is set with `ip link`: 1 Mbit/s assumed).
+    pub fn bitrate(&self) -> u32 {
+        match self {
+            BusSpec::Slcan { bitrate, .. } => bitrate.bps(),
+            BusSpec::SocketCan { .. } => 1_000_000,
+        }
+    }
+
+    /// Opens the bus.
+    pub fn open(&self) -> Result<Box<dyn CanBus>, CanError> {
+        Ok(match self {
+            BusSpec::Slcan { path, bitrate } => Box::new(slcan_port::SlcanBus::open(
+                path,
+                slcan_port::SlcanConfig {
+                    bitrate: *bitrate,
+                    ..slcan_port::SlcanConfig::default()
+                },
+            )?),
+            BusSpec::SocketCan { ifname } => Box::new(socketcan::SocketCanBus::open(ifname)?),
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bus_specs_parse_or_say_why_not() {
+        assert_eq!(
+            "slcan:/dev/ttyACM0@500000".parse::<BusSpec>(),
+            Ok(BusSpec::Slcan {
+                path: "/dev/ttyACM0".into(),
+                bitrate: slcan::Bitrate::K500
+            })
+        );
+        assert_eq!(
+            "socketcan:can0".parse::<BusSpec>(),
+            Ok(BusSpec::SocketCan {
+                ifname: "can0".into()
+            })
+        );
+        assert!(
+            "slcan:/dev/x@300000"
+                .parse::<BusSpec>()
+                .unwrap_err()
+                .contains("no bit rate 300000")
+        );
+        assert!(
+            "can0"
+                .parse::<BusSpec>()
+                .unwrap_err()
+                .contains("expected slcan:")
+        );
+        let err = BusSpec::SocketCan {
+            ifname: "nocan7".into(),
+        }
+        .open()
+        .err()
+        .unwrap();
+        assert!(
+            err.to_string()
+                .starts_with("socketcan:nocan7: cannot open CAN interface nocan7"),
+            "{err}"
+        );
+    }
 
     #[test]
     fn identifiers_out_of_range_are_refused() {
