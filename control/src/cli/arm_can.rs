@@ -59,20 +59,7 @@ pub fn run(args: ArmArgs) -> anyhow::Result<()> {
             let before = arm.stats();
             let moves = bench(&mut arm, Duration::from_secs_f64(seconds))?;
             let after = arm.stats();
-            let window = drivers::arm::can::CycleStats {
-                cycles: after.cycles - before.cycles,
-                sync_periods_s: after.sync_periods_s[before.sync_periods_s.len()..].to_vec(),
-                missed_updates: after.missed_updates - before.missed_updates,
-                master: drivers::canopen::master::MasterStats {
-                    syncs: after.master.syncs - before.master.syncs,
-                    wire_bits: after.master.wire_bits - before.master.wire_bits,
-                    bus_errors: after.master.bus_errors - before.master.bus_errors,
-                    pdo_errors: after.master.pdo_errors - before.master.pdo_errors,
-                    emergencies: after.master.emergencies - before.master.emergencies,
-                    ..after.master
-                },
-                elapsed_s: after.elapsed_s - before.elapsed_s,
-            };
+            let window = after.since(&before);
             let summary = window.summary(args.rate, spec.bitrate());
             let stopped = arm.stop_reason();
             if json {

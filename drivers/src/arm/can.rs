@@ -108,6 +108,29 @@ pub fn quantile(v: &[f64], q: f64) -> f64 {
 }
 
 impl CycleStats {
+    /// The figures of the interval since `before` (an earlier snapshot of the same cycle).
+    pub fn since(&self, before: &CycleStats) -> CycleStats {
+        let (a, b) = (&self.master, &before.master);
+        CycleStats {
+            cycles: self.cycles - before.cycles,
+            sync_periods_s: self.sync_periods_s
+                [before.sync_periods_s.len().min(self.sync_periods_s.len())..]
+                .to_vec(),
+            missed_updates: self.missed_updates - before.missed_updates,
+            master: MasterStats {
+                frames_sent: a.frames_sent - b.frames_sent,
+                frames_received: a.frames_received - b.frames_received,
+                wire_bits: a.wire_bits - b.wire_bits,
+                syncs: a.syncs - b.syncs,
+                tpdos: a.tpdos - b.tpdos,
+                pdo_errors: a.pdo_errors - b.pdo_errors,
+                bus_errors: a.bus_errors - b.bus_errors,
+                emergencies: a.emergencies - b.emergencies,
+            },
+            elapsed_s: self.elapsed_s - before.elapsed_s,
+        }
+    }
+
     /// Jitter against the nominal `rate_hz` and bus load at `bitrate` bit/s.
     pub fn summary(&self, rate_hz: f64, bitrate: u32) -> CycleSummary {
         let nominal = 1.0 / rate_hz;

@@ -574,7 +574,12 @@ impl<B: CanBus> Master<B> {
             return Ok(());
         }
         let mut toggle = false;
-        let chunks: Vec<&[u8]> = data.chunks(7).collect();
+        // An empty value is one empty last segment.
+        let chunks: Vec<&[u8]> = if data.is_empty() {
+            vec![&[]]
+        } else {
+            data.chunks(7).collect()
+        };
         for (i, chunk) in chunks.iter().enumerate() {
             let last = i + 1 == chunks.len();
             self.sdo_send(
@@ -784,6 +789,9 @@ mod tests {
         let label = b"joint 3, left shoulder: 21 bytes and more";
         m.download(n, 0x2000, 0, label).unwrap();
         assert_eq!(m.upload(n, 0x2000, 0).unwrap(), label);
+        m.download(n, 0x2000, 0, b"").unwrap();
+        assert_eq!(m.upload(n, 0x2000, 0).unwrap(), b"");
+        m.download(n, 0x2000, 0, label).unwrap();
         m.write(n, 0x607A, 0, -123_456i32).unwrap();
         assert_eq!(m.read::<i32>(n, 0x607A, 0).unwrap(), -123_456);
         let id = m.identity(n).unwrap();

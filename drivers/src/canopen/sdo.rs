@@ -23,9 +23,10 @@ pub enum Initiate {
 }
 
 impl Initiate {
-    /// Expedited if `data` fits in 4 bytes, else segmented with its size.
+    /// Expedited if `data` is 1..=4 bytes, else segmented with its size (an empty value has no
+    /// expedited form: n, the count of unused bytes, is 2 bits wide).
     pub fn for_data(data: &[u8]) -> Self {
-        if data.len() <= 4 {
+        if (1..=4).contains(&data.len()) {
             let mut d = [0; 4];
             d[..data.len()].copy_from_slice(data);
             Initiate::Expedited {
@@ -496,6 +497,18 @@ mod tests {
         for r in resps {
             assert_eq!(SdoResponse::decode(&r.encode()).unwrap(), r);
         }
+    }
+
+    #[test]
+    fn an_empty_value_goes_segmented() {
+        assert_eq!(
+            Initiate::for_data(&[]),
+            Initiate::Segmented { size: Some(0) }
+        );
+        assert!(matches!(
+            Initiate::for_data(&[1]),
+            Initiate::Expedited { len: 1, .. }
+        ));
     }
 
     #[test]
