@@ -10,6 +10,8 @@
 
 pub mod arm;
 pub mod camera;
+pub mod can;
+pub mod canopen;
 pub mod clock;
 pub mod crop;
 pub mod effector;
