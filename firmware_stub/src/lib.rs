@@ -5,7 +5,8 @@
 //!   shade, specular highlights and sensor noise;
 //! - [`arm`]: the virtual arm controller: the shared arm model moving in simulated time;
 //! - [`effector`]: the virtual gripper and cutter, which succeed only when the tool is really at a target;
-//! - [`rig`]: the three wired together over one simulated clock, behind the `drivers` traits.
+//! - [`rig`]: the three wired together over one simulated clock, behind the `drivers` traits;
+//! - [`zed2`]: an emulated ZED 2 (V4L2 node, extension unit, sysfs) reached through an LD_PRELOAD shim.
 
 pub mod arm;
 pub mod cell;
@@ -17,3 +18,4 @@ pub mod render;
 pub mod rig;
 pub mod truth;
 pub mod world;
+pub mod zed2;

@@ -53,6 +53,9 @@ enum Cmd {
     Cell(firmware_stub::cell::CellArgs),
     /// Write a labelled detection data set (left renders, YOLO labels, data.yaml) of the virtual row.
     Dataset(firmware_stub::dataset::DatasetArgs),
+    /// Serve an emulated ZED 2 (video node, sensor MCU, sysfs) to programs run with the printed
+    /// LD_PRELOAD environment, until killed.
+    Zed2(firmware_stub::zed2::Zed2Args),
 }
 
 fn looking_forward(p: &[f64]) -> Isometry3<f64> {
@@ -73,6 +76,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Cmd::GigeCamera(args) => firmware_stub::gige::serve(args),
         Cmd::Dataset(args) => firmware_stub::dataset::run(args),
         Cmd::Cell(args) => firmware_stub::cell::run(args),
+        Cmd::Zed2(args) => firmware_stub::zed2::run(args),
         Cmd::Render {
             crop,
             targets,

@@ -4,6 +4,7 @@ pub mod calibration;
 pub mod files;
 pub mod gige;
 pub mod mock;
+pub mod zed2;
 
 pub use calibration::{Distortion, Intrinsics, StereoCalibration};
 

@@ -25,7 +25,7 @@ use nalgebra::{Rotation3, Vector3};
 use std::path::Path;
 
 /// The four resolutions a ZED stores.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum ZedResolution {
     TwoK,
     Fhd,

@@ -1,0 +1,892 @@
+//! The emulated ZED 2's video node: the V4L2 ioctls a UVC camera answers (V4L2 UAPI, "Function
+//! Reference"), on the state one device shares between its open file handles: the format and frame
+//! interval, the controls, the priority (V4L2 UAPI VIDIOC_G_PRIORITY: the kernel's `v4l2_prio_*`
+//! rules), the buffer queue of the handle that allocated it and the stream that fills it.
+//!
+//! Format negotiation follows uvcvideo (`uvc_v4l2_try_format`): any requested pixel format becomes
+//! YUYV, the only one the camera has, and the frame size becomes the camera's size that overlaps the
+//! request most; S_PARM picks the offered interval nearest the request.
+
+use super::buffers::{Buffer, Memory, Queue, State};
+use super::controls::{self, Controls, Kind};
+use super::frames;
+use super::xu::VendorUnit;
+use drivers::camera::StereoCalibration;
+use drivers::camera::files::ZedResolution;
+use drivers::camera::zed2::mode::{Mode, frame_rates};
+use drivers::camera::zed2::xu::{UVCIOC_CTRL_QUERY, UvcXuControlQuery};
+use drivers::crop::Crop;
+use image::RgbImage;
+use nix::errno::Errno;
+use std::collections::HashMap;
+use std::os::fd::OwnedFd;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+use v4l::v4l_sys as sys;
+use v4l::v4l2::vidioc;
+
+/// `v4l2_fourcc('Y', 'U', 'Y', 'V')`.
+pub const YUYV: u32 = u32::from_le_bytes(*b"YUYV");
+const CAPTURE: u32 = sys::v4l2_buf_type_V4L2_BUF_TYPE_VIDEO_CAPTURE;
+const MMAP: u32 = sys::v4l2_memory_V4L2_MEMORY_MMAP;
+const MAX_BUFFERS: u32 = 32;
+const PAGE: usize = 4096;
+
+/// Which camera is emulated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Product {
+    Zed2,
+    Zed2i,
+}
+
+impl Product {
+    pub fn name(self) -> &'static str {
+        match self {
+            Product::Zed2 => "ZED 2",
+            Product::Zed2i => "ZED 2i",
+        }
+    }
+}
+
+/// What the emulated sensors look at and through which calibration.
+pub struct Scene {
+    pub crop: Crop,
+    pub seed: u64,
+    /// Per resolution; `None`: the default rig scaled ([`frames::scaled_rig`]).
+    pub calibration:
+        Option<Box<dyn Fn(ZedResolution) -> anyhow::Result<StereoCalibration> + Send + Sync>>,
+}
+
+struct Shared {
+    mode: Mode,
+    controls: Controls,
+    prios: [u32; 4],
+    queue: Option<Queue>,
+    xu: VendorUnit,
+    /// The developed frame of (resolution, controls version).
+    frame: Option<((ZedResolution, u64), Arc<Vec<u8>>)>,
+}
+
+pub struct Device {
+    pub product: Product,
+    shared: Mutex<Shared>,
+    scene: Scene,
+    renders: Mutex<HashMap<ZedResolution, Arc<(RgbImage, RgbImage)>>>,
+}
+
+/// One open file handle of the node.
+pub struct Handle {
+    pub id: u64,
+    prio: u32,
+    /// The server's end of the descriptor the application holds.
+    pub events: Arc<OwnedFd>,
+}
+
+fn get<T: Copy>(arg: &[u8]) -> Result<T, Errno> {
+    if arg.len() < size_of::<T>() {
+        return Err(Errno::EFAULT);
+    }
+    // SAFETY: `T` is a plain-data V4L2 struct (integers, arrays, unions of integers and raw
+    // pointers), valid for any bytes; the length was checked.
+    Ok(unsafe { std::ptr::read_unaligned(arg.as_ptr().cast::<T>()) })
+}
+
+fn put<T: Copy>(arg: &mut [u8], v: &T) {
+    // SAFETY: as in `get`; `arg` holds at least size_of::<T>() bytes (checked by `get` first).
+    unsafe { std::ptr::write_unaligned(arg.as_mut_ptr().cast::<T>(), *v) }
+}
+
+fn name<const N: usize>(out: &mut [u8; N], s: &str) {
+    out.fill(0);
+    let n = s.len().min(N - 1);
+    out[..n].copy_from_slice(&s.as_bytes()[..n]);
+}
+
+fn cname<const N: usize>(out: &mut [std::os::raw::c_char; N], s: &str) {
+    let mut b = [0u8; N];
+    name(&mut b, s);
+    for (o, v) in out.iter_mut().zip(b) {
+        *o = v as std::os::raw::c_char;
+    }
+}
+
+const PRIO_DEFAULT: u32 = sys::v4l2_priority_V4L2_PRIORITY_DEFAULT;
+
+impl Device {
+    pub fn new(product: Product, unique_id: [u8; 6], scene: Scene) -> Self {
+        let mut prios = [0; 4];
+        prios[PRIO_DEFAULT as usize] = 0;
+        Self {
+            product,
+            shared: Mutex::new(Shared {
+                mode: Mode {
+                    resolution: ZedResolution::Hd,
+                    fps: 30,
+                },
+                controls: Controls::default(),
+                prios,
+                queue: None,
+                xu: VendorUnit::new(unique_id),
+                frame: None,
+            }),
+            scene,
+            renders: Mutex::new(HashMap::new()),
+        }
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Shared> {
+        self.shared.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub fn open(&self, id: u64, events: Arc<OwnedFd>) -> Handle {
+        self.lock().prios[PRIO_DEFAULT as usize] += 1;
+        Handle {
+            id,
+            prio: PRIO_DEFAULT,
+            events,
+        }
+    }
+
+    /// The handle's last close: its priority and, if it owns them, its buffers and stream go.
+    pub fn close(&self, h: &Handle) {
+        let mut s = self.lock();
+        s.prios[h.prio as usize] = s.prios[h.prio as usize].saturating_sub(1);
+        if s.queue.as_ref().is_some_and(|q| q.owner == h.id) {
+            s.queue = None;
+        }
+    }
+
+    /// The memfd behind the buffer at mmap `offset`, if `len` fits in it.
+    pub fn buffer_fd(&self, h: &Handle, offset: u64, len: u64) -> Result<OwnedFd, Errno> {
+        let s = self.lock();
+        let q = s
+            .queue
+            .as_ref()
+            .filter(|q| q.owner == h.id)
+            .ok_or(Errno::EINVAL)?;
+        let i = (offset as usize) / q.stride;
+        if offset as usize % q.stride != 0
+            || i >= q.buffers.len()
+            || len as usize > q.buffers[i].memory.len
+        {
+            return Err(Errno::EINVAL);
+        }
+        q.buffers[i]
+            .memory
+            .fd
+            .try_clone()
+            .map_err(|_| Errno::EMFILE)
+    }
+
+    /// EBUSY while another handle holds a higher priority (`v4l2_prio_check`).
+    fn check_prio(s: &Shared, h: &Handle) -> Result<(), Errno> {
+        let max = (1..=3)
+            .rev()
+            .find(|&p| s.prios[p as usize] > 0)
+            .unwrap_or(0);
+        if h.prio < max {
+            Err(Errno::EBUSY)
+        } else {
+            Ok(())
+        }
+    }
+
+    /// EBUSY when another handle owns the buffers (vb2's `vb2_queue_is_busy`).
+    fn check_owner(s: &Shared, h: &Handle) -> Result<(), Errno> {
+        match &s.queue {
+            Some(q) if q.owner != h.id => Err(Errno::EBUSY),
+            _ => Ok(()),
+        }
+    }
+
+    /// One ioctl: `arg` is the argument struct followed by the data it points to (for
+    /// UVCIOC_CTRL_QUERY and the extended-control ioctls), both updated in place.
+    pub fn ioctl(self: &Arc<Self>, h: &mut Handle, cmd: u32, arg: &mut [u8]) -> Result<(), Errno> {
+        let cmd = cmd as vidioc::_IOC_TYPE;
+        match cmd {
+            vidioc::VIDIOC_QUERYCAP => self.querycap(arg),
+            vidioc::VIDIOC_ENUM_FMT => enum_fmt(arg),
+            vidioc::VIDIOC_ENUM_FRAMESIZES => enum_framesizes(arg),
+            vidioc::VIDIOC_ENUM_FRAMEINTERVALS => enum_frameintervals(arg),
+            vidioc::VIDIOC_G_FMT => {
+                let mode = self.lock().mode;
+                fmt(arg, |_| Ok(mode))
+            }
+            vidioc::VIDIOC_TRY_FMT => fmt(arg, |f| Ok(nearest_mode(f, self.lock().mode.fps))),
+            vidioc::VIDIOC_S_FMT => fmt(arg, |f| {
+                let mut s = self.lock();
+                Self::check_prio(&s, h)?;
+                if s.queue.is_some() {
+                    return Err(Errno::EBUSY);
+                }
+                s.mode = nearest_mode(f, s.mode.fps);
+                Ok(s.mode)
+            }),
+            vidioc::VIDIOC_G_PARM => self.parm(arg, None, h),
+            vidioc::VIDIOC_S_PARM => {
+                let p: sys::v4l2_streamparm = get(arg)?;
+                // SAFETY: the capture member of the union for a capture type (checked in parm).
+                let t = unsafe { p.parm.capture.timeperframe };
+                self.parm(arg, Some(t), h)
+            }
+            vidioc::VIDIOC_ENUMINPUT => {
+                let mut i: sys::v4l2_input = get(arg)?;
+                if i.index != 0 {
+                    return Err(Errno::EINVAL);
+                }
+                let index = i.index;
+                // SAFETY: all-zero is a valid v4l2_input.
+                i = unsafe { std::mem::zeroed() };
+                i.index = index;
+                name(&mut i.name, "Camera 1");
+                i.type_ = sys::V4L2_INPUT_TYPE_CAMERA;
+                put(arg, &i);
+                Ok(())
+            }
+            vidioc::VIDIOC_G_INPUT => {
+                put::<u32>(arg, &0);
+                Ok(())
+            }
+            vidioc::VIDIOC_S_INPUT => {
+                let i: u32 = get(arg)?;
+                Self::check_prio(&self.lock(), h)?;
+                if i == 0 { Ok(()) } else { Err(Errno::EINVAL) }
+            }
+            vidioc::VIDIOC_G_PRIORITY => {
+                let s = self.lock();
+                let max = (1..=3u32)
+                    .rev()
+                    .find(|&p| s.prios[p as usize] > 0)
+                    .unwrap_or(0);
+                put(arg, &max);
+                Ok(())
+            }
+            vidioc::VIDIOC_S_PRIORITY => {
+                let p: u32 = get(arg)?;
+                let mut s = self.lock();
+                if !(1..=3).contains(&p) {
+                    return Err(Errno::EINVAL);
+                }
+                Self::check_prio(&s, h)?;
+                s.prios[h.prio as usize] -= 1;
+                s.prios[p as usize] += 1;
+                h.prio = p;
+                Ok(())
+            }
+            vidioc::VIDIOC_QUERYCTRL => queryctrl(arg),
+            vidioc::VIDIOC_QUERY_EXT_CTRL => query_ext_ctrl(arg),
+            vidioc::VIDIOC_QUERYMENU => Err(Errno::EINVAL),
+            vidioc::VIDIOC_G_CTRL => {
+                let mut c: sys::v4l2_control = get(arg)?;
+                c.value = self.lock().controls.get(c.id).ok_or(Errno::EINVAL)?;
+                put(arg, &c);
+                Ok(())
+            }
+            vidioc::VIDIOC_S_CTRL => {
+                let mut c: sys::v4l2_control = get(arg)?;
+                let v = Controls::validate(c.id, i64::from(c.value)).ok_or(Errno::EINVAL)?;
+                let mut s = self.lock();
+                Self::check_prio(&s, h)?;
+                s.controls.set(c.id, v);
+                c.value = v;
+                put(arg, &c);
+                Ok(())
+            }
+            vidioc::VIDIOC_G_EXT_CTRLS
+            | vidioc::VIDIOC_S_EXT_CTRLS
+            | vidioc::VIDIOC_TRY_EXT_CTRLS => self.ext_ctrls(cmd, arg, h),
+            vidioc::VIDIOC_REQBUFS => self.reqbufs(arg, h),
+            vidioc::VIDIOC_QUERYBUF => self.buffer_op(arg, h, BufOp::Query),
+            vidioc::VIDIOC_QBUF => self.buffer_op(arg, h, BufOp::Queue),
+            vidioc::VIDIOC_DQBUF => self.buffer_op(arg, h, BufOp::Dequeue),
+            vidioc::VIDIOC_STREAMON => self.streamon(arg, h),
+            vidioc::VIDIOC_STREAMOFF => {
+                let t: u32 = get(arg)?;
+                if t != CAPTURE {
+                    return Err(Errno::EINVAL);
+                }
+                let mut s = self.lock();
+                Self::check_prio(&s, h)?;
+                Self::check_owner(&s, h)?;
+                if let Some(q) = s.queue.as_mut() {
+                    q.stop();
+                }
+                Ok(())
+            }
+            c if c == UVCIOC_CTRL_QUERY as vidioc::_IOC_TYPE => {
+                let q: UvcXuControlQuery = get(arg)?;
+                let data = &mut arg[size_of::<UvcXuControlQuery>()..];
+                if data.len() != usize::from(q.size) {
+                    return Err(Errno::EFAULT);
+                }
+                self.lock().xu.query(q.unit, q.selector, q.query, data)
+            }
+            _ => Err(Errno::ENOTTY),
+        }
+    }
+
+    fn querycap(&self, arg: &mut [u8]) -> Result<(), Errno> {
+        // SAFETY: all-zero is a valid v4l2_capability.
+        let mut c: sys::v4l2_capability = unsafe { std::mem::zeroed() };
+        name(&mut c.driver, "uvcvideo");
+        name(&mut c.card, self.product.name());
+        name(&mut c.bus_info, "usb-0000:00:14.0-1.1");
+        c.version = kernel_version();
+        c.device_caps =
+            sys::V4L2_CAP_VIDEO_CAPTURE | sys::V4L2_CAP_STREAMING | sys::V4L2_CAP_EXT_PIX_FORMAT;
+        c.capabilities = c.device_caps | sys::V4L2_CAP_DEVICE_CAPS;
+        put(arg, &c);
+        Ok(())
+    }
+
+    fn parm(&self, arg: &mut [u8], set: Option<sys::v4l2_fract>, h: &Handle) -> Result<(), Errno> {
+        let mut p: sys::v4l2_streamparm = get(arg)?;
+        if p.type_ != CAPTURE {
+            return Err(Errno::EINVAL);
+        }
+        let mut s = self.lock();
+        if let Some(t) = set {
+            Self::check_prio(&s, h)?;
+            if s.queue.as_ref().is_some_and(|q| q.streaming) {
+                return Err(Errno::EBUSY);
+            }
+            let rates = frame_rates(s.mode.resolution);
+            // 0/0 or a zero numerator or denominator asks for the default (the highest rate).
+            s.mode.fps = if t.numerator == 0 || t.denominator == 0 {
+                rates[0]
+            } else {
+                let want = f64::from(t.denominator) / f64::from(t.numerator);
+                *rates
+                    .iter()
+                    .min_by(|a, b| {
+                        (f64::from(**a) - want)
+                            .abs()
+                            .total_cmp(&(f64::from(**b) - want).abs())
+                    })
+                    .unwrap_or(&rates[0])
+            };
+        }
+        // SAFETY: all-zero is a valid v4l2_streamparm.
+        p = unsafe { std::mem::zeroed() };
+        p.type_ = CAPTURE;
+        p.parm.capture = sys::v4l2_captureparm {
+            capability: sys::V4L2_CAP_TIMEPERFRAME,
+            capturemode: 0,
+            timeperframe: sys::v4l2_fract {
+                numerator: 1,
+                denominator: s.mode.fps,
+            },
+            extendedmode: 0,
+            readbuffers: 0,
+            reserved: [0; 4],
+        };
+        put(arg, &p);
+        Ok(())
+    }
+
+    fn ext_ctrls(&self, cmd: vidioc::_IOC_TYPE, arg: &mut [u8], h: &Handle) -> Result<(), Errno> {
+        let mut c: sys::v4l2_ext_controls = get(arg)?;
+        let head = size_of::<sys::v4l2_ext_controls>();
+        let each = size_of::<sys::v4l2_ext_control>();
+        let count = c.count as usize;
+        if arg.len() != head + count * each {
+            return Err(Errno::EFAULT);
+        }
+        // SAFETY: the union's `which` member (every member is a u32).
+        let which = unsafe { c.__bindgen_anon_1.which };
+        let class_ok = |id: u32| {
+            which == sys::V4L2_CTRL_WHICH_CUR_VAL
+                || which == sys::V4L2_CTRL_WHICH_DEF_VAL
+                || (which & 0x0fff_0000) == (id & 0x0fff_0000)
+        };
+        if which != sys::V4L2_CTRL_WHICH_CUR_VAL
+            && which != sys::V4L2_CTRL_WHICH_DEF_VAL
+            && which != sys::V4L2_CTRL_CLASS_USER
+            && which != sys::V4L2_CTRL_WHICH_REQUEST_VAL
+        {
+            // Another class: none of its controls exist here.
+            if count > 0 {
+                c.error_idx = count as u32;
+                put(arg, &c);
+                return Err(Errno::EINVAL);
+            }
+        }
+        if which == sys::V4L2_CTRL_WHICH_REQUEST_VAL {
+            c.error_idx = count as u32;
+            put(arg, &c);
+            return Err(Errno::EINVAL);
+        }
+        let is_get = cmd == vidioc::VIDIOC_G_EXT_CTRLS;
+        if which == sys::V4L2_CTRL_WHICH_DEF_VAL && !is_get {
+            c.error_idx = count as u32;
+            put(arg, &c);
+            return Err(Errno::EINVAL);
+        }
+        let mut s = self.lock();
+        if cmd == vidioc::VIDIOC_S_EXT_CTRLS && count > 0 {
+            if let Err(e) = Self::check_prio(&s, h) {
+                c.error_idx = count as u32;
+                put(arg, &c);
+                return Err(e);
+            }
+        }
+        // Validate first: nothing changes unless every control is good (V4L2 UAPI VIDIOC_G_EXT_CTRLS:
+        // error_idx is `count` for an error found before the hardware was touched, except for TRY).
+        let mut values = Vec::with_capacity(count);
+        for i in 0..count {
+            let mut e: sys::v4l2_ext_control = get(&arg[head + i * each..])?;
+            let bad = |c: &mut sys::v4l2_ext_controls| {
+                c.error_idx = if is_get || cmd == vidioc::VIDIOC_S_EXT_CTRLS {
+                    count as u32
+                } else {
+                    i as u32
+                };
+            };
+            let Some(d) = controls::desc(e.id).filter(|d| d.kind != Kind::Class && class_ok(e.id))
+            else {
+                bad(&mut c);
+                put(arg, &c);
+                return Err(Errno::EINVAL);
+            };
+            if is_get {
+                // SAFETY: integer controls use the `value` member.
+                e.__bindgen_anon_1.value = if which == sys::V4L2_CTRL_WHICH_DEF_VAL {
+                    d.default
+                } else {
+                    s.controls.get(e.id).unwrap_or(d.default)
+                };
+                put(&mut arg[head + i * each..], &e);
+            } else {
+                // SAFETY: as above.
+                let v = unsafe { e.__bindgen_anon_1.value };
+                let v = Controls::validate(e.id, i64::from(v)).ok_or(Errno::EINVAL)?;
+                e.__bindgen_anon_1.value = v;
+                put(&mut arg[head + i * each..], &e);
+                values.push((e.id, v));
+            }
+        }
+        if cmd == vidioc::VIDIOC_S_EXT_CTRLS {
+            for (id, v) in values {
+                s.controls.set(id, v);
+            }
+        }
+        Ok(())
+    }
+
+    fn reqbufs(&self, arg: &mut [u8], h: &Handle) -> Result<(), Errno> {
+        let mut r: sys::v4l2_requestbuffers = get(arg)?;
+        if r.type_ != CAPTURE {
+            return Err(Errno::EINVAL);
+        }
+        r.capabilities = sys::V4L2_BUF_CAP_SUPPORTS_MMAP | sys::V4L2_BUF_CAP_SUPPORTS_ORPHANED_BUFS;
+        r.flags = 0;
+        if r.memory != MMAP {
+            put(arg, &r);
+            return Err(Errno::EINVAL);
+        }
+        let mut s = self.lock();
+        Self::check_prio(&s, h)?;
+        Self::check_owner(&s, h)?;
+        s.queue = None;
+        if r.count > 0 {
+            let (w, hgt) = s.mode.frame_size();
+            let size = (2 * w * hgt) as usize;
+            let stride = size.div_ceil(PAGE) * PAGE;
+            let count = r.count.min(MAX_BUFFERS);
+            let mut buffers = Vec::new();
+            for _ in 0..count {
+                buffers.push(Buffer {
+                    memory: Memory::new(stride).map_err(|_| Errno::ENOMEM)?,
+                    state: State::Dequeued,
+                    bytesused: 0,
+                    sequence: 0,
+                    timestamp: libc::timeval {
+                        tv_sec: 0,
+                        tv_usec: 0,
+                    },
+                });
+            }
+            r.count = count;
+            s.queue = Some(Queue {
+                owner: h.id,
+                buffers,
+                size,
+                stride,
+                queued: Default::default(),
+                done: Default::default(),
+                streaming: false,
+                sequence: 0,
+                generation: 0,
+                events: h.events.clone(),
+            });
+        }
+        put(arg, &r);
+        Ok(())
+    }
+
+    fn buffer_op(&self, arg: &mut [u8], h: &Handle, op: BufOp) -> Result<(), Errno> {
+        let mut b: sys::v4l2_buffer = get(arg)?;
+        if b.type_ != CAPTURE {
+            return Err(Errno::EINVAL);
+        }
+        let mut s = self.lock();
+        if op != BufOp::Query {
+            Self::check_owner(&s, h)?;
+        }
+        let q = s.queue.as_mut().ok_or(Errno::EINVAL)?;
+        let i = match op {
+            BufOp::Query | BufOp::Queue => {
+                if b.index as usize >= q.buffers.len() {
+                    return Err(Errno::EINVAL);
+                }
+                if op == BufOp::Queue {
+                    if b.memory != MMAP || q.buffers[b.index as usize].state != State::Dequeued {
+                        return Err(Errno::EINVAL);
+                    }
+                    q.buffers[b.index as usize].state = State::Queued;
+                    q.queued.push_back(b.index as usize);
+                }
+                b.index as usize
+            }
+            BufOp::Dequeue => {
+                if b.memory != MMAP || !q.streaming {
+                    return Err(Errno::EINVAL);
+                }
+                let i = q.done.pop_front().ok_or(Errno::EAGAIN)?;
+                q.buffers[i].state = State::Dequeued;
+                i
+            }
+        };
+        let buf = &q.buffers[i];
+        // SAFETY: all-zero is a valid v4l2_buffer.
+        let mut out: sys::v4l2_buffer = unsafe { std::mem::zeroed() };
+        out.index = i as u32;
+        out.type_ = CAPTURE;
+        out.memory = MMAP;
+        out.m.offset = (i * q.stride) as u32;
+        out.length = q.size as u32;
+        out.field = sys::v4l2_field_V4L2_FIELD_NONE;
+        out.flags = sys::V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC
+            | sys::V4L2_BUF_FLAG_TSTAMP_SRC_SOE
+            | match buf.state {
+                State::Queued => sys::V4L2_BUF_FLAG_QUEUED,
+                State::Done => sys::V4L2_BUF_FLAG_DONE,
+                State::Dequeued => 0,
+            };
+        if op == BufOp::Dequeue || buf.state == State::Done {
+            out.bytesused = buf.bytesused;
+            out.sequence = buf.sequence;
+            out.timestamp = sys::timeval {
+                tv_sec: buf.timestamp.tv_sec,
+                tv_usec: buf.timestamp.tv_usec,
+            };
+        }
+        b = out;
+        put(arg, &b);
+        Ok(())
+    }
+
+    fn streamon(self: &Arc<Self>, arg: &mut [u8], h: &Handle) -> Result<(), Errno> {
+        let t: u32 = get(arg)?;
+        if t != CAPTURE {
+            return Err(Errno::EINVAL);
+        }
+        let mode = {
+            let s = self.lock();
+            Self::check_prio(&s, h)?;
+            Self::check_owner(&s, h)?;
+            let q = s.queue.as_ref().ok_or(Errno::EINVAL)?;
+            if q.streaming {
+                return Ok(());
+            }
+            s.mode
+        };
+        // Rendering takes a while: outside the device's lock, so that other handles are answered.
+        self.render(mode.resolution).map_err(|_| Errno::EIO)?;
+        let mut s = self.lock();
+        let q = s
+            .queue
+            .as_mut()
+            .filter(|q| q.owner == h.id)
+            .ok_or(Errno::EINVAL)?;
+        q.streaming = true;
+        q.sequence = 0;
+        q.generation += 1;
+        let generation = q.generation;
+        let dev = Arc::clone(self);
+        std::thread::Builder::new()
+            .name("zed2-stream".into())
+            .spawn(move || dev.stream(generation, mode))
+            .map_err(|_| Errno::ENOMEM)?;
+        Ok(())
+    }
+
+    fn render(&self, res: ZedResolution) -> anyhow::Result<Arc<(RgbImage, RgbImage)>> {
+        let mut renders = self.renders.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(r) = renders.get(&res) {
+            return Ok(r.clone());
+        }
+        let rig = match &self.scene.calibration {
+            Some(f) => f(res)?,
+            None => frames::scaled_rig(res),
+        };
+        let r = Arc::new(frames::render(self.scene.crop, self.scene.seed, rig)?);
+        renders.insert(res, r.clone());
+        Ok(r)
+    }
+
+    /// The sensor: one frame every frame period from STREAMON on. A frame finds the oldest queued
+    /// buffer or is lost (no buffer queued, or the emulator woke too late for it); either way the
+    /// frame sequence counts it, as V4L2 asks (VIDIOC_DQBUF `sequence`: gaps are lost frames).
+    fn stream(self: Arc<Self>, generation: u64, mode: Mode) {
+        let period = Duration::from_secs_f64(1.0 / f64::from(mode.fps));
+        let Ok(render) = self.render(mode.resolution) else {
+            return;
+        };
+        let eye_width = mode.resolution.size().0 as usize;
+        let mut next = Instant::now() + period;
+        let mut frame = Vec::new();
+        loop {
+            if let Some(wait) = next.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+            let mut s = self.lock();
+            let version = s.controls.version;
+            let key = (mode.resolution, version);
+            let base = match &s.frame {
+                Some((k, f)) if *k == key => f.clone(),
+                _ => {
+                    let f = Arc::new(frames::develop(&render.0, &render.1, &s.controls.look()));
+                    s.frame = Some((key, f.clone()));
+                    f
+                }
+            };
+            let Some(q) = s
+                .queue
+                .as_mut()
+                .filter(|q| q.streaming && q.generation == generation)
+            else {
+                return;
+            };
+            frame.clear();
+            frame.extend_from_slice(&base);
+            frames::stamp(&mut frame, eye_width, q.sequence);
+            let seq = q.sequence;
+            q.deliver(&frame, seq);
+            q.sequence = q.sequence.wrapping_add(1);
+            next += period;
+            // Frame periods that passed while this thread was not running are frames lost.
+            let now = Instant::now();
+            while next + period < now {
+                q.sequence = q.sequence.wrapping_add(1);
+                next += period;
+            }
+        }
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum BufOp {
+    Query,
+    Queue,
+    Dequeue,
+}
+
+fn kernel_version() -> u32 {
+    // SAFETY: uname fills the struct; its release is a NUL-terminated string.
+    let release = unsafe {
+        let mut u: libc::utsname = std::mem::zeroed();
+        libc::uname(&mut u);
+        std::ffi::CStr::from_ptr(u.release.as_ptr())
+            .to_string_lossy()
+            .into_owned()
+    };
+    let mut parts = release
+        .split(|c: char| !c.is_ascii_digit())
+        .filter_map(|p| p.parse::<u32>().ok());
+    let (a, b, c) = (
+        parts.next().unwrap_or(0),
+        parts.next().unwrap_or(0),
+        parts.next().unwrap_or(0),
+    );
+    (a << 16) | (b.min(255) << 8) | c.min(255)
+}
+
+fn enum_fmt(arg: &mut [u8]) -> Result<(), Errno> {
+    let mut f: sys::v4l2_fmtdesc = get(arg)?;
+    if f.type_ != CAPTURE || f.index != 0 {
+        return Err(Errno::EINVAL);
+    }
+    f.flags = 0;
+    name(&mut f.description, "YUYV 4:2:2");
+    f.pixelformat = YUYV;
+    f.mbus_code = 0;
+    f.reserved = [0; 3];
+    put(arg, &f);
+    Ok(())
+}
+
+fn enum_framesizes(arg: &mut [u8]) -> Result<(), Errno> {
+    let mut f: sys::v4l2_frmsizeenum = get(arg)?;
+    let res = ZedResolution::ALL
+        .get(f.index as usize)
+        .ok_or(Errno::EINVAL)?;
+    if f.pixel_format != YUYV {
+        return Err(Errno::EINVAL);
+    }
+    let (w, h) = Mode {
+        resolution: *res,
+        fps: 15,
+    }
+    .frame_size();
+    f.type_ = sys::v4l2_frmsizetypes_V4L2_FRMSIZE_TYPE_DISCRETE;
+    f.__bindgen_anon_1.discrete = sys::v4l2_frmsize_discrete {
+        width: w,
+        height: h,
+    };
+    f.reserved = [0; 2];
+    put(arg, &f);
+    Ok(())
+}
+
+fn resolution_of(w: u32, h: u32) -> Option<ZedResolution> {
+    ZedResolution::ALL
+        .into_iter()
+        .find(|r| (2 * r.size().0, r.size().1) == (w, h))
+}
+
+fn enum_frameintervals(arg: &mut [u8]) -> Result<(), Errno> {
+    let mut f: sys::v4l2_frmivalenum = get(arg)?;
+    if f.pixel_format != YUYV {
+        return Err(Errno::EINVAL);
+    }
+    let res = resolution_of(f.width, f.height).ok_or(Errno::EINVAL)?;
+    let fps = *frame_rates(res)
+        .get(f.index as usize)
+        .ok_or(Errno::EINVAL)?;
+    f.type_ = sys::v4l2_frmivaltypes_V4L2_FRMIVAL_TYPE_DISCRETE;
+    f.__bindgen_anon_1.discrete = sys::v4l2_fract {
+        numerator: 1,
+        denominator: fps,
+    };
+    f.reserved = [0; 2];
+    put(arg, &f);
+    Ok(())
+}
+
+/// The camera's frame size that overlaps `w` x `h` most (uvcvideo's choice), at the rate nearest
+/// `fps` it has there.
+fn nearest_mode(f: &sys::v4l2_pix_format, fps: u32) -> Mode {
+    let overlap = |r: ZedResolution| {
+        let (w, h) = (2 * r.size().0, r.size().1);
+        let d = u64::from(w.min(f.width)) * u64::from(h.min(f.height));
+        // Ties (a request smaller than every size): the smallest frame.
+        (d, std::cmp::Reverse(u64::from(w) * u64::from(h)))
+    };
+    let resolution = ZedResolution::ALL
+        .into_iter()
+        .max_by_key(|&r| overlap(r))
+        .unwrap_or(ZedResolution::Hd);
+    let rates = frame_rates(resolution);
+    let fps = *rates
+        .iter()
+        .min_by_key(|r| r.abs_diff(fps))
+        .unwrap_or(&rates[0]);
+    Mode { resolution, fps }
+}
+
+/// G_FMT, TRY_FMT and S_FMT: `choose` maps the request to the mode, which is written back.
+fn fmt(
+    arg: &mut [u8],
+    choose: impl FnOnce(&sys::v4l2_pix_format) -> Result<Mode, Errno>,
+) -> Result<(), Errno> {
+    let mut f: sys::v4l2_format = get(arg)?;
+    if f.type_ != CAPTURE {
+        return Err(Errno::EINVAL);
+    }
+    // SAFETY: the pix member for a capture type.
+    let want = unsafe { f.fmt.pix };
+    let mode = choose(&want)?;
+    let (w, h) = mode.frame_size();
+    // SAFETY: all-zero is a valid format union.
+    f.fmt = unsafe { std::mem::zeroed() };
+    f.fmt.pix = sys::v4l2_pix_format {
+        width: w,
+        height: h,
+        pixelformat: YUYV,
+        field: sys::v4l2_field_V4L2_FIELD_NONE,
+        bytesperline: 2 * w,
+        sizeimage: 2 * w * h,
+        colorspace: sys::v4l2_colorspace_V4L2_COLORSPACE_SRGB,
+        priv_: sys::V4L2_PIX_FMT_PRIV_MAGIC,
+        flags: 0,
+        __bindgen_anon_1: unsafe { std::mem::zeroed() },
+        quantization: 0,
+        xfer_func: 0,
+    };
+    put(arg, &f);
+    Ok(())
+}
+
+fn queryctrl(arg: &mut [u8]) -> Result<(), Errno> {
+    let mut q: sys::v4l2_queryctrl = get(arg)?;
+    let d = find_ctrl(q.id)?;
+    // SAFETY: all-zero is a valid v4l2_queryctrl.
+    q = unsafe { std::mem::zeroed() };
+    q.id = d.id;
+    name(&mut q.name, d.name);
+    let (t, flags) = ctrl_type(d);
+    q.type_ = t;
+    q.flags = flags;
+    q.minimum = d.min;
+    q.maximum = d.max;
+    q.step = d.step;
+    q.default_value = d.default;
+    put(arg, &q);
+    Ok(())
+}
+
+fn query_ext_ctrl(arg: &mut [u8]) -> Result<(), Errno> {
+    let mut q: sys::v4l2_query_ext_ctrl = get(arg)?;
+    let d = find_ctrl(q.id)?;
+    // SAFETY: all-zero is a valid v4l2_query_ext_ctrl.
+    q = unsafe { std::mem::zeroed() };
+    q.id = d.id;
+    cname(&mut q.name, d.name);
+    let (t, flags) = ctrl_type(d);
+    q.type_ = t;
+    q.flags = flags;
+    q.minimum = i64::from(d.min);
+    q.maximum = i64::from(d.max);
+    q.step = d.step as u64;
+    q.default_value = i64::from(d.default);
+    q.elem_size = if d.kind == Kind::Class { 0 } else { 4 };
+    q.elems = 1;
+    put(arg, &q);
+    Ok(())
+}
+
+/// The control `id` asks for, following V4L2_CTRL_FLAG_NEXT_CTRL (and NEXT_COMPOUND, of which
+/// there are none).
+fn find_ctrl(id: u32) -> Result<&'static controls::Desc, Errno> {
+    let next = sys::V4L2_CTRL_FLAG_NEXT_CTRL | sys::V4L2_CTRL_FLAG_NEXT_COMPOUND;
+    if id & next != 0 {
+        if id & sys::V4L2_CTRL_FLAG_NEXT_CTRL == 0 {
+            return Err(Errno::EINVAL);
+        }
+        controls::next_after(id & !next).ok_or(Errno::EINVAL)
+    } else {
+        controls::desc(id).ok_or(Errno::EINVAL)
+    }
+}
+
+fn ctrl_type(d: &controls::Desc) -> (u32, u32) {
+    match d.kind {
+        Kind::Integer => (sys::v4l2_ctrl_type_V4L2_CTRL_TYPE_INTEGER, 0),
+        Kind::Boolean => (sys::v4l2_ctrl_type_V4L2_CTRL_TYPE_BOOLEAN, 0),
+        Kind::Class => (
+            sys::v4l2_ctrl_type_V4L2_CTRL_TYPE_CTRL_CLASS,
+            sys::V4L2_CTRL_FLAG_READ_ONLY | sys::V4L2_CTRL_FLAG_WRITE_ONLY,
+        ),
+    }
+}
