@@ -28,6 +28,8 @@
  * - stat() of a node and fstat() of its descriptor say "character device" with the node's device
  *   number (81 for video, 243 for hidraw, minor from the name), which is how v4l-utils decide
  *   what a node is (media-info.cpp: stat, then /sys/dev/char/MAJOR:MINOR/uevent);
+ * - poll()'s POLLPRI and select()'s exceptfds on the video node report pending V4L2 events
+ *   (VIDIOC_DQEVENT), which the server is asked for;
  * - a path under /sys/ that exists under $HARVESTER_ZED2_SYS is opened (open, fopen, opendir,
  *   stat, readlink) there instead: the emulated sysfs entries overlay the machine's.
  * A server that went away (the camera unplugged) makes every call fail with ENODEV, and the node's
@@ -47,6 +49,7 @@
 #include <sys/mman.h>
 #include <dirent.h>
 #include <stdio.h>
+#include <sys/select.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/sysmacros.h>
@@ -58,7 +61,7 @@
 #include <linux/videodev2.h>
 
 /* Message kinds of the shim <-> server protocol (firmware_stub/src/zed2/wire.rs). */
-enum { MSG_OPEN = 0, MSG_IOCTL = 1, MSG_MMAP = 2 };
+enum { MSG_OPEN = 0, MSG_IOCTL = 1, MSG_MMAP = 2, MSG_EVENTS = 3 };
 enum { NODE_VIDEO = 1, NODE_HIDRAW = 2 };
 #define MAX_FDS 4096
 #define MAX_MSG 65536
@@ -91,6 +94,8 @@ static int (*real_fstat)(int, struct stat *);
 static FILE *(*real_fopen)(const char *, const char *);
 static DIR *(*real_opendir)(const char *);
 static ssize_t (*real_readlink)(const char *, char *, size_t);
+static int (*real_select)(int, fd_set *, fd_set *, fd_set *, struct timeval *);
+static int (*real_poll)(struct pollfd *, nfds_t, int);
 
 static pthread_once_t resolved = PTHREAD_ONCE_INIT;
 
@@ -111,6 +116,8 @@ static void resolve(void) {
     real_fopen = dlsym(RTLD_NEXT, "fopen");
     real_opendir = dlsym(RTLD_NEXT, "opendir");
     real_readlink = dlsym(RTLD_NEXT, "readlink");
+    real_select = dlsym(RTLD_NEXT, "select");
+    real_poll = dlsym(RTLD_NEXT, "poll");
 }
 
 static void init(void) { pthread_once(&resolved, resolve); }
@@ -266,16 +273,16 @@ static void drain_events(int fd) {
     }
 }
 
+static int emu_exchange(int fd, struct node *node, unsigned long request, void *arg, size_t size,
+                        size_t extra, void *extra_ptr);
+
 static int emu_ioctl(int fd, struct node *node, unsigned long request, void *arg) {
-    static __thread unsigned char buf[MAX_MSG];
     size_t size = _IOC_SIZE(request);
     size_t extra = 0;
     void *extra_ptr = NULL;
     unsigned int cmd = (unsigned int)request;
-    if (size > 0 && !arg) {
-        errno = EFAULT;
-        return -1;
-    }
+    if (!arg)
+        size = 0; /* the server answers EFAULT for a request that needs an argument, ENOTTY for an unknown one */
     if (node->kind == NODE_VIDEO && cmd == UVCIOC_CTRL_QUERY) {
         struct uvc_xu_control_query *q = arg;
         extra = q->size;
@@ -295,11 +302,27 @@ static int emu_ioctl(int fd, struct node *node, unsigned long request, void *arg
         return -1;
     }
     if (node->kind == NODE_VIDEO && cmd == VIDIOC_DQBUF && !node->nonblock) {
-        /* A blocking DQBUF waits for a filled buffer (or for the device to go away). */
-        struct pollfd p = {fd, POLLIN, 0};
-        while (poll(&p, 1, -1) < 0 && errno == EINTR) {
+        /* A blocking DQBUF waits for a filled buffer; the server answers EAGAIN while it streams
+         * and has none, EINVAL once the stream is off (another thread's STREAMOFF ends the wait,
+         * as vb2 does), ENODEV when the device is gone. The poll's timeout bounds how late a
+         * STREAMOFF is seen. */
+        for (;;) {
+            struct pollfd p = {fd, POLLIN, 0};
+            if (real_poll(&p, 1, 100) < 0 && errno != EINTR)
+                return -1;
+            int r = emu_exchange(fd, node, request, arg, size, extra, extra_ptr);
+            if (r == 0 || errno != EAGAIN)
+                return r;
         }
     }
+    return emu_exchange(fd, node, request, arg, size, extra, extra_ptr);
+}
+
+/* Sends one ioctl to the server and takes its answer. */
+static int emu_exchange(int fd, struct node *node, unsigned long request, void *arg, size_t size,
+                        size_t extra, void *extra_ptr) {
+    static __thread unsigned char buf[MAX_MSG];
+    unsigned int cmd = (unsigned int)request;
     uint32_t head[2] = {MSG_IOCTL, cmd};
     memcpy(buf, head, sizeof head);
     if (size)
@@ -567,4 +590,69 @@ ssize_t readlink(const char *path, char *out, size_t cap) {
     init();
     char buf[4096];
     return real_readlink(overlay(path, buf, sizeof buf), out, cap);
+}
+
+/* The number of V4L2 events waiting for the node's file handle. */
+static unsigned events_pending(struct node *node) {
+    uint32_t head[2] = {MSG_EVENTS, 0};
+    unsigned char answer[8];
+    pthread_mutex_lock(&node->lock);
+    ssize_t got = -1;
+    if (send_msg(node->ctl, head, sizeof head) == 0)
+        got = recv_msg(node->ctl, answer, sizeof answer, NULL);
+    pthread_mutex_unlock(&node->lock);
+    if (got < 8)
+        return 0;
+    uint32_t n;
+    memcpy(&n, answer + 4, 4);
+    return n;
+}
+
+int select(int nfds, fd_set *r, fd_set *w, fd_set *e, struct timeval *tv) {
+    init();
+    fd_set ready;
+    FD_ZERO(&ready);
+    int found = 0;
+    for (int fd = 0; e && fd < nfds && fd < MAX_FDS; fd++) {
+        struct node *node = emulated(fd);
+        if (!node || node->kind != NODE_VIDEO || !FD_ISSET(fd, e))
+            continue;
+        FD_CLR(fd, e);
+        if (events_pending(node)) {
+            FD_SET(fd, &ready);
+            found++;
+        }
+    }
+    if (!found)
+        return real_select(nfds, r, w, e, tv);
+    struct timeval zero = {0, 0};
+    int n = real_select(nfds, r, w, e, &zero);
+    if (n < 0)
+        return n;
+    for (int fd = 0; fd < nfds && fd < MAX_FDS; fd++)
+        if (FD_ISSET(fd, &ready))
+            FD_SET(fd, e);
+    return n + found;
+}
+
+int poll(struct pollfd *fds, nfds_t n, int timeout) {
+    init();
+    int found = 0;
+    for (nfds_t i = 0; i < n; i++) {
+        struct node *node = emulated(fds[i].fd);
+        if (node && node->kind == NODE_VIDEO && (fds[i].events & POLLPRI) && events_pending(node))
+            found++;
+    }
+    int r = real_poll(fds, n, found ? 0 : timeout);
+    if (r < 0 || !found)
+        return r;
+    for (nfds_t i = 0; i < n; i++) {
+        struct node *node = emulated(fds[i].fd);
+        if (node && node->kind == NODE_VIDEO && (fds[i].events & POLLPRI) && events_pending(node)) {
+            if (!fds[i].revents)
+                r++;
+            fds[i].revents |= POLLPRI;
+        }
+    }
+    return r;
 }

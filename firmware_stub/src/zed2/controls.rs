@@ -130,18 +130,21 @@ impl Controls {
         Some(v.min(i64::from(d.max)) as i32)
     }
 
-    /// Sets `id` to `value` (already validated).
-    pub fn set(&mut self, id: u32, value: i32) {
+    /// Sets `id` to `value` (already validated); returns the controls whose value changed.
+    pub fn set(&mut self, id: u32, value: i32) -> Vec<u32> {
+        let mut changed = Vec::new();
         let Some(i) = DESCS.iter().position(|d| d.id == id) else {
-            return;
+            return changed;
         };
         if self.values[i] != value {
             self.values[i] = value;
             self.version += 1;
+            changed.push(id);
         }
         if id == sys::V4L2_CID_EXPOSURE || id == sys::V4L2_CID_GAIN {
-            self.set(sys::V4L2_CID_AUTOGAIN, 0);
+            changed.extend(self.set(sys::V4L2_CID_AUTOGAIN, 0));
         }
+        changed
     }
 
     fn value(&self, id: u32) -> i32 {

@@ -30,6 +30,49 @@ pub const YUYV: u32 = u32::from_le_bytes(*b"YUYV");
 const CAPTURE: u32 = sys::v4l2_buf_type_V4L2_BUF_TYPE_VIDEO_CAPTURE;
 const MMAP: u32 = sys::v4l2_memory_V4L2_MEMORY_MMAP;
 const MAX_BUFFERS: u32 = 32;
+
+/// `_IOC(dir, 'V', nr, size)` (asm-generic/ioctl.h), for the event ioctls the `v4l` crate lacks.
+const fn ioc(dir: u32, nr: u32, size: usize) -> vidioc::_IOC_TYPE {
+    ((dir << 30) | ((size as u32) << 16) | ((b'V' as u32) << 8) | nr) as vidioc::_IOC_TYPE
+}
+const VIDIOC_DQEVENT: vidioc::_IOC_TYPE = ioc(2, 89, size_of::<sys::v4l2_event>());
+const VIDIOC_SUBSCRIBE_EVENT: vidioc::_IOC_TYPE = ioc(1, 90, size_of::<sys::v4l2_event_subscription>());
+/// The requests the node answers (the rest are ENOTTY).
+const KNOWN: &[vidioc::_IOC_TYPE] = &[
+    vidioc::VIDIOC_QUERYCAP,
+    vidioc::VIDIOC_ENUM_FMT,
+    vidioc::VIDIOC_ENUM_FRAMESIZES,
+    vidioc::VIDIOC_ENUM_FRAMEINTERVALS,
+    vidioc::VIDIOC_G_FMT,
+    vidioc::VIDIOC_TRY_FMT,
+    vidioc::VIDIOC_S_FMT,
+    vidioc::VIDIOC_G_PARM,
+    vidioc::VIDIOC_S_PARM,
+    vidioc::VIDIOC_ENUMINPUT,
+    vidioc::VIDIOC_G_INPUT,
+    vidioc::VIDIOC_S_INPUT,
+    vidioc::VIDIOC_G_PRIORITY,
+    vidioc::VIDIOC_S_PRIORITY,
+    vidioc::VIDIOC_QUERYCTRL,
+    vidioc::VIDIOC_QUERY_EXT_CTRL,
+    vidioc::VIDIOC_QUERYMENU,
+    VIDIOC_SUBSCRIBE_EVENT,
+    VIDIOC_UNSUBSCRIBE_EVENT,
+    VIDIOC_DQEVENT,
+    vidioc::VIDIOC_G_CTRL,
+    vidioc::VIDIOC_S_CTRL,
+    vidioc::VIDIOC_G_EXT_CTRLS,
+    vidioc::VIDIOC_S_EXT_CTRLS,
+    vidioc::VIDIOC_TRY_EXT_CTRLS,
+    vidioc::VIDIOC_REQBUFS,
+    vidioc::VIDIOC_QUERYBUF,
+    vidioc::VIDIOC_QBUF,
+    vidioc::VIDIOC_DQBUF,
+    vidioc::VIDIOC_STREAMON,
+    vidioc::VIDIOC_STREAMOFF,
+];
+const VIDIOC_UNSUBSCRIBE_EVENT: vidioc::_IOC_TYPE =
+    ioc(1, 91, size_of::<sys::v4l2_event_subscription>());
 const PAGE: usize = 4096;
 
 /// Which camera is emulated.
@@ -57,7 +100,18 @@ pub struct Scene {
         Option<Box<dyn Fn(ZedResolution) -> anyhow::Result<StereoCalibration> + Send + Sync>>,
 }
 
+/// A handle's control-event subscriptions and pending events (V4L2 UAPI VIDIOC_SUBSCRIBE_EVENT,
+/// V4L2_EVENT_CTRL; one pending event a control, a newer one replacing it, as the kernel keeps
+/// `elems = 1` for control events).
+#[derive(Default)]
+struct Events {
+    subs: Vec<(u32, u32)>,
+    queue: std::collections::VecDeque<sys::v4l2_event>,
+    sequence: u32,
+}
+
 struct Shared {
+    events: HashMap<u64, Events>,
     mode: Mode,
     controls: Controls,
     prios: [u32; 4],
@@ -119,6 +173,7 @@ impl Device {
         Self {
             product,
             shared: Mutex::new(Shared {
+                events: HashMap::new(),
                 mode: Mode {
                     resolution: ZedResolution::Hd,
                     fps: 30,
@@ -139,7 +194,9 @@ impl Device {
     }
 
     pub fn open(&self, id: u64, events: Arc<OwnedFd>) -> Handle {
-        self.lock().prios[PRIO_DEFAULT as usize] += 1;
+        let mut s = self.lock();
+        s.prios[PRIO_DEFAULT as usize] += 1;
+        s.events.insert(id, Events::default());
         Handle {
             id,
             prio: PRIO_DEFAULT,
@@ -151,6 +208,7 @@ impl Device {
     pub fn close(&self, h: &Handle) {
         let mut s = self.lock();
         s.prios[h.prio as usize] = s.prios[h.prio as usize].saturating_sub(1);
+        s.events.remove(&h.id);
         if s.queue.as_ref().is_some_and(|q| q.owner == h.id) {
             s.queue = None;
         }
@@ -178,6 +236,11 @@ impl Device {
             .map_err(|_| Errno::EMFILE)
     }
 
+    /// How many events wait for the handle (what poll's POLLPRI and select's exceptfds report).
+    pub fn events_pending(&self, h: &Handle) -> u32 {
+        self.lock().events.get(&h.id).map_or(0, |e| e.queue.len() as u32)
+    }
+
     /// EBUSY while another handle holds a higher priority (`v4l2_prio_check`).
     fn check_prio(s: &Shared, h: &Handle) -> Result<(), Errno> {
         let max = (1..=3)
@@ -202,7 +265,34 @@ impl Device {
     /// One ioctl: `arg` is the argument struct followed by the data it points to (for
     /// UVCIOC_CTRL_QUERY and the extended-control ioctls), both updated in place.
     pub fn ioctl(self: &Arc<Self>, h: &mut Handle, cmd: u32, arg: &mut [u8]) -> Result<(), Errno> {
+        let size = ((cmd >> 16) & 0x3fff) as usize;
+        if arg.len() < size {
+            // No argument (the shim sends none for a NULL pointer): EFAULT for a request this node
+            // answers, ENOTTY for any other, as the kernel checks the request before copying.
+            let mut probe = vec![0u8; size];
+            return match self.ioctl_checked(h, cmd, &mut probe, true) {
+                Err(Errno::ENOTTY) => Err(Errno::ENOTTY),
+                _ => Err(Errno::EFAULT),
+            };
+        }
+        self.ioctl_checked(h, cmd, arg, false)
+    }
+
+    fn ioctl_checked(
+        self: &Arc<Self>,
+        h: &mut Handle,
+        cmd: u32,
+        arg: &mut [u8],
+        probe: bool,
+    ) -> Result<(), Errno> {
         let cmd = cmd as vidioc::_IOC_TYPE;
+        if probe {
+            return if KNOWN.contains(&cmd) || cmd == UVCIOC_CTRL_QUERY as vidioc::_IOC_TYPE {
+                Ok(())
+            } else {
+                Err(Errno::ENOTTY)
+            };
+        }
         match cmd {
             vidioc::VIDIOC_QUERYCAP => self.querycap(arg),
             vidioc::VIDIOC_ENUM_FMT => enum_fmt(arg),
@@ -276,18 +366,70 @@ impl Device {
             vidioc::VIDIOC_QUERYCTRL => queryctrl(arg),
             vidioc::VIDIOC_QUERY_EXT_CTRL => query_ext_ctrl(arg),
             vidioc::VIDIOC_QUERYMENU => Err(Errno::EINVAL),
+            VIDIOC_SUBSCRIBE_EVENT | VIDIOC_UNSUBSCRIBE_EVENT => {
+                let sub: sys::v4l2_event_subscription = get(arg)?;
+                let mut s = self.lock();
+                let subscribe = cmd == VIDIOC_SUBSCRIBE_EVENT;
+                if sub.type_ == sys::V4L2_EVENT_ALL && !subscribe {
+                    if let Some(e) = s.events.get_mut(&h.id) {
+                        *e = Events::default();
+                    }
+                    return Ok(());
+                }
+                if sub.type_ != sys::V4L2_EVENT_CTRL {
+                    return Err(Errno::EINVAL);
+                }
+                let d = controls::desc(sub.id).ok_or(Errno::EINVAL)?;
+                let value = s.controls.get(d.id).unwrap_or(0);
+                let e = s.events.get_mut(&h.id).ok_or(Errno::EINVAL)?;
+                e.subs.retain(|(id, _)| *id != sub.id);
+                e.queue.retain(|ev| ev.id != sub.id);
+                if subscribe {
+                    e.subs.push((sub.id, sub.flags));
+                    if sub.flags & sys::V4L2_EVENT_SUB_FL_SEND_INITIAL != 0 && d.kind != Kind::Class {
+                        e.queue.push_back(ctrl_event(
+                            d,
+                            value,
+                            sys::V4L2_EVENT_CTRL_CH_VALUE | sys::V4L2_EVENT_CTRL_CH_FLAGS,
+                        ));
+                    }
+                }
+                Ok(())
+            }
+            VIDIOC_DQEVENT => {
+                let mut s = self.lock();
+                let e = s.events.get_mut(&h.id).ok_or(Errno::ENOENT)?;
+                let mut ev = e.queue.pop_front().ok_or(Errno::ENOENT)?;
+                ev.pending = e.queue.len() as u32;
+                ev.sequence = e.sequence;
+                e.sequence = e.sequence.wrapping_add(1);
+                let now = super::buffers::monotonic_now();
+                ev.timestamp = sys::timespec {
+                    tv_sec: now.tv_sec,
+                    tv_nsec: now.tv_usec * 1000,
+                };
+                put(arg, &ev);
+                Ok(())
+            }
             vidioc::VIDIOC_G_CTRL => {
                 let mut c: sys::v4l2_control = get(arg)?;
+                if controls::desc(c.id).is_some_and(|d| d.kind == Kind::Class) {
+                    return Err(Errno::EACCES);
+                }
                 c.value = self.lock().controls.get(c.id).ok_or(Errno::EINVAL)?;
                 put(arg, &c);
                 Ok(())
             }
             vidioc::VIDIOC_S_CTRL => {
                 let mut c: sys::v4l2_control = get(arg)?;
+                if controls::desc(c.id).is_some_and(|d| d.kind == Kind::Class) {
+                    return Err(Errno::EACCES);
+                }
                 let v = Controls::validate(c.id, i64::from(c.value)).ok_or(Errno::EINVAL)?;
                 let mut s = self.lock();
                 Self::check_prio(&s, h)?;
-                s.controls.set(c.id, v);
+                let changed = s.controls.set(c.id, v);
+                notify(&mut s, h.id, &changed);
                 c.value = v;
                 put(arg, &c);
                 Ok(())
@@ -442,12 +584,17 @@ impl Device {
                     i as u32
                 };
             };
-            let Some(d) = controls::desc(e.id).filter(|d| d.kind != Kind::Class && class_ok(e.id))
-            else {
+            let Some(d) = controls::desc(e.id).filter(|_| class_ok(e.id)) else {
                 bad(&mut c);
                 put(arg, &c);
                 return Err(Errno::EINVAL);
             };
+            if d.kind == Kind::Class {
+                // The class control is both read-only and write-only.
+                bad(&mut c);
+                put(arg, &c);
+                return Err(Errno::EACCES);
+            }
             if is_get {
                 // SAFETY: integer controls use the `value` member.
                 e.__bindgen_anon_1.value = if which == sys::V4L2_CTRL_WHICH_DEF_VAL {
@@ -467,7 +614,8 @@ impl Device {
         }
         if cmd == vidioc::VIDIOC_S_EXT_CTRLS {
             for (id, v) in values {
-                s.controls.set(id, v);
+                let changed = s.controls.set(id, v);
+                notify(&mut s, h.id, &changed);
             }
         }
         Ok(())
@@ -681,6 +829,48 @@ impl Device {
                 q.sequence = q.sequence.wrapping_add(1);
                 next += period;
             }
+        }
+    }
+}
+
+fn ctrl_event(d: &controls::Desc, value: i32, changes: u32) -> sys::v4l2_event {
+    // SAFETY: all-zero is a valid v4l2_event.
+    let mut ev: sys::v4l2_event = unsafe { std::mem::zeroed() };
+    ev.type_ = sys::V4L2_EVENT_CTRL;
+    ev.id = d.id;
+    let (t, flags) = ctrl_type(d);
+    let mut ctrl = sys::v4l2_event_ctrl {
+        changes,
+        type_: t,
+        // SAFETY: all-zero is a valid value union.
+        __bindgen_anon_1: unsafe { std::mem::zeroed() },
+        flags,
+        minimum: d.min,
+        maximum: d.max,
+        step: d.step,
+        default_value: d.default,
+    };
+    ctrl.__bindgen_anon_1.value = value;
+    ev.u.ctrl = ctrl;
+    ev
+}
+
+/// Queues a value-change event of each of `changed` for every handle subscribed to it, except the
+/// one that made the change unless it asked for that (V4L2_EVENT_SUB_FL_ALLOW_FEEDBACK).
+fn notify(s: &mut Shared, changer: u64, changed: &[u32]) {
+    for &id in changed {
+        let (Some(d), Some(value)) = (controls::desc(id), s.controls.get(id)) else {
+            continue;
+        };
+        for (&hid, e) in s.events.iter_mut() {
+            let Some(&(_, flags)) = e.subs.iter().find(|(sid, _)| *sid == id) else {
+                continue;
+            };
+            if hid == changer && flags & sys::V4L2_EVENT_SUB_FL_ALLOW_FEEDBACK == 0 {
+                continue;
+            }
+            e.queue.retain(|ev| ev.id != id);
+            e.queue.push_back(ctrl_event(d, value, sys::V4L2_EVENT_CTRL_CH_VALUE));
         }
     }
 }

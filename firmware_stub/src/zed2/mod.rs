@@ -187,6 +187,10 @@ fn serve(device: &Arc<Device>, conn: OwnedFd, id: u64) {
                 let arg = &buf[wire::HEADER..n];
                 wire::reply(&conn, r, arg, None)
             }
+            Ok(Request::Events) => {
+                let n = device.events_pending(&handle);
+                wire::reply(&conn, Ok(()), &n.to_le_bytes(), None)
+            }
             Ok(Request::Mmap { offset, len }) => match device.buffer_fd(&handle, offset, len) {
                 Ok(fd) => wire::reply(&conn, Ok(()), &[], Some(&fd)),
                 Err(e) => wire::reply(&conn, Err(e), &[], None),

@@ -7,6 +7,7 @@
 //! | 0 OPEN | open flags | the node's name (`video0`) | -, the node's descriptor |
 //! | 1 IOCTL | the request number | the argument (`_IOC_SIZE` bytes), then the data it points to | the same, updated |
 //! | 2 MMAP | 0 | offset: u64, length: u64 | -, the buffer's memfd |
+//! | 3 EVENTS | 0 | - | the number of pending events: u32 |
 
 use nix::errno::Errno;
 use nix::sys::socket::{ControlMessage, MsgFlags, recv as sock_recv, sendmsg};
@@ -21,6 +22,7 @@ pub enum Request<'a> {
     Open { flags: u32, name: &'a str },
     Ioctl { cmd: u32 },
     Mmap { offset: u64, len: u64 },
+    Events,
 }
 
 pub fn parse(msg: &[u8]) -> Result<Request<'_>, String> {
@@ -45,6 +47,7 @@ pub fn parse(msg: &[u8]) -> Result<Request<'_>, String> {
                 len: u64_at(HEADER + 8),
             })
         }
+        3 => Ok(Request::Events),
         k => Err(format!("unknown message kind {k} ({} bytes)", msg.len())),
     }
 }
