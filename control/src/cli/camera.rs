@@ -1,13 +1,20 @@
-//! `harvester camera`: GigE Vision cameras through our own client ([`drivers::camera::gige`]).
+//! `harvester camera`: GigE Vision cameras through our own client ([`drivers::camera::gige`]) and
+//! ZED 2 / 2i cameras over V4L2 ([`drivers::camera::zed2`]).
 //!
 //! `camera list` sends DISCOVERY_CMD (GigE Vision 2.x, 16.1.1) to a given address or the broadcast
-//! address and lists who answered; `camera grab` opens one camera with exclusive privilege, streams
-//! `--frames` complete frames (incomplete ones are counted, never saved) and reports the stream's
-//! counters, the frame rate and the process's CPU time.
+//! address and lists who answered, and lists the ZED cameras sysfs shows (with the serial read from
+//! each); `camera grab` opens one GigE camera with exclusive privilege, streams `--frames` complete
+//! frames (incomplete ones are counted, never saved) and reports the stream's counters, the frame
+//! rate and the process's CPU time; `camera grab --zed` does the same with a ZED (frames, dropped,
+//! late and incomplete ones, the serial and the factory calibration it loaded).
 
 use anyhow::{Context, bail};
 use drivers::camera::gige::pixel::PixelFormat;
 use drivers::camera::gige::{self, GigeCamera};
+use drivers::camera::zed2::controls::Setting;
+use drivers::camera::zed2::discovery::{self, Roots};
+use drivers::camera::zed2::mode::Mode;
+use drivers::camera::zed2::{Calibration, Select, Zed2Camera, Zed2Config};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -26,25 +33,80 @@ pub enum CameraCmd {
     Grab(GrabArgs),
 }
 
+/// Where the ZED cameras are looked for.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ZedRoots {
+    /// The sysfs root ZED cameras are discovered in.
+    #[arg(long, default_value = "/sys")]
+    pub sysfs: PathBuf,
+    /// The folder of the device nodes.
+    #[arg(long, default_value = "/dev")]
+    pub dev: PathBuf,
+}
+
+impl ZedRoots {
+    fn roots(&self) -> Roots {
+        Roots {
+            sys: self.sysfs.clone(),
+            dev: self.dev.clone(),
+        }
+    }
+}
+
 #[derive(clap::Args, Debug)]
 pub struct ListArgs {
-    /// Where to send the discovery: one camera's address, or the camera network's broadcast
-    /// address. No default, so that nothing is broadcast on a network nobody named.
+    /// Where to send the GigE Vision discovery: one camera's address, or the camera network's
+    /// broadcast address. No default, so that nothing is broadcast on a network nobody named;
+    /// without it only ZED cameras are listed.
     #[arg(long)]
-    pub address: String,
+    pub address: Option<String>,
     /// How long to collect answers, ms.
     #[arg(long, default_value_t = 500)]
     pub wait_ms: u64,
-    /// Print one JSON array.
+    /// Print one JSON object: `{"gige": [...], "zed": [...]}`.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub zed: ZedRoots,
+}
+
+/// `camera grab --zed`'s options.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ZedGrabArgs {
+    /// Grab from a ZED 2 / 2i over V4L2 instead of a GigE camera.
+    #[arg(long)]
+    pub zed: bool,
+    /// The ZED's video node (default: the first ZED discovered).
+    #[arg(long, conflicts_with = "serial")]
+    pub device: Option<PathBuf>,
+    /// The ZED with this serial number.
+    #[arg(long)]
+    pub serial: Option<u32>,
+    /// Mode: hd2k@15, hd1080@30|15, hd720@60|30|15, vga@100|60|30|15.
+    #[arg(long, default_value = "hd720@30")]
+    pub mode: String,
+    /// Grab for this long instead of --frames, seconds.
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// A folder holding SN<serial>.conf (searched before /usr/local/zed/settings); repeatable.
+    #[arg(long)]
+    pub calibration_dir: Vec<PathBuf>,
+    /// The factory calibration file itself.
+    #[arg(long, conflicts_with = "calibration_dir")]
+    pub calibration: Option<PathBuf>,
+    /// A camera setting, NAME=VALUE (brightness, contrast, saturation, hue, sharpness, gamma,
+    /// exposure, gain, auto-exposure-gain, white-balance, auto-white-balance); repeatable.
+    #[arg(long = "set")]
+    pub settings: Vec<String>,
+    #[command(flatten)]
+    pub roots: ZedRoots,
 }
 
 #[derive(clap::Args, Debug)]
 pub struct GrabArgs {
-    /// The camera: IPv4 address, with `:port` if not 3956.
-    #[arg(long)]
-    pub address: String,
+    /// The GigE camera: IPv4 address, with `:port` if not 3956.
+    #[arg(long, required_unless_present = "zed")]
+    pub address: Option<String>,
     /// Complete frames to grab.
     #[arg(long, default_value_t = 10)]
     pub frames: usize,
@@ -60,6 +122,8 @@ pub struct GrabArgs {
     /// Ask for extended (64-bit) block ids (GigE Vision 2.0 GevGVSPExtendedIDMode).
     #[arg(long)]
     pub extended_ids: bool,
+    #[command(flatten)]
+    pub zed: ZedGrabArgs,
 }
 
 fn camera_address(s: &str) -> anyhow::Result<SocketAddr> {
@@ -96,17 +160,41 @@ pub fn run(args: CameraArgs) -> anyhow::Result<()> {
 }
 
 fn list(a: ListArgs) -> anyhow::Result<()> {
-    let target = camera_address(&a.address)?;
-    let found = gige::discover(target, Duration::from_millis(a.wait_ms))
-        .with_context(|| format!("discovery to {target}"))?;
+    let gige_found = match &a.address {
+        Some(address) => {
+            let target = camera_address(address)?;
+            gige::discover(target, Duration::from_millis(a.wait_ms))
+                .with_context(|| format!("discovery to {target}"))?
+        }
+        None => Vec::new(),
+    };
+    let roots = a.zed.roots();
+    let zed: Vec<serde_json::Value> = discovery::discover(&roots)
+        .into_iter()
+        .map(|f| {
+            // The serial is the extension unit's answer: it needs the node opened.
+            let serial = drivers::camera::zed2::camera::probe_serial(&f);
+            serde_json::json!({
+                "model": f.model.name(),
+                "device": f.video,
+                "imu": f.hidraw,
+                "firmware": f.firmware,
+                "serial": serial.as_ref().ok(),
+                "serial_error": serial.as_ref().err(),
+            })
+        })
+        .collect();
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&found)?);
+        let doc = serde_json::json!({ "gige": gige_found, "zed": zed });
+        println!("{}", serde_json::to_string_pretty(&doc)?);
         return Ok(());
     }
-    if found.is_empty() {
-        println!("no GigE Vision camera answered at {target}");
+    if let Some(address) = &a.address {
+        if gige_found.is_empty() {
+            println!("no GigE Vision camera answered at {address}");
+        }
     }
-    for d in &found {
+    for d in &gige_found {
         println!(
             "{}  {} {}  serial {}  version {}  GigE Vision {}.{}",
             d.address,
@@ -116,6 +204,22 @@ fn list(a: ListArgs) -> anyhow::Result<()> {
             d.device_version,
             d.spec_version.0,
             d.spec_version.1
+        );
+    }
+    if zed.is_empty() {
+        println!("no ZED 2 / 2i in {}", roots.sys.display());
+    }
+    for z in &zed {
+        let serial = z["serial"].as_u64().map_or_else(
+            || format!("unreadable ({})", z["serial_error"]),
+            |s| s.to_string(),
+        );
+        println!(
+            "{}  Stereolabs {}  serial {serial}  firmware {}  imu {}",
+            z["device"].as_str().unwrap_or(""),
+            z["model"].as_str().unwrap_or(""),
+            z["firmware"].as_str().unwrap_or(""),
+            z["imu"].as_str().unwrap_or("none")
         );
     }
     Ok(())
@@ -138,7 +242,10 @@ fn grab_report(a: &GrabArgs) -> anyhow::Result<serde_json::Value> {
     if a.frames == 0 {
         bail!("--frames 0: grab at least one");
     }
-    let address = camera_address(&a.address)?;
+    if a.zed.zed {
+        return grab_zed(a);
+    }
+    let address = camera_address(a.address.as_deref().context("--address: which camera")?)?;
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir).with_context(|| format!("{}", dir.display()))?;
     }
@@ -190,6 +297,122 @@ fn grab_report(a: &GrabArgs) -> anyhow::Result<serde_json::Value> {
         "width": width,
         "height": height,
         "pixel_format": pixel_format,
+        "cpu_seconds": cpu_seconds()?,
+    }))
+}
+
+/// `--set NAME=VALUE`.
+fn setting(s: &str) -> anyhow::Result<(Setting, i64)> {
+    let (name, value) = s
+        .split_once('=')
+        .with_context(|| format!("--set {s:?}: expected NAME=VALUE"))?;
+    let setting: Setting = name.parse().map_err(anyhow::Error::msg)?;
+    let value = value
+        .parse()
+        .with_context(|| format!("--set {s:?}: {value:?} is not a whole number"))?;
+    Ok((setting, value))
+}
+
+/// `camera grab --zed`: `--frames` pairs, or for `--seconds`.
+fn grab_zed(a: &GrabArgs) -> anyhow::Result<serde_json::Value> {
+    let z = &a.zed;
+    let mode: Mode = z.mode.parse().map_err(anyhow::Error::msg)?;
+    if let Some(s) = z.seconds {
+        if !(s.is_finite() && s > 0.0 && s <= 3600.0) {
+            bail!("--seconds {s}: more than 0, at most 3600");
+        }
+    }
+    let settings = z
+        .settings
+        .iter()
+        .map(|s| setting(s))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let config = Zed2Config {
+        roots: z.roots.roots(),
+        select: match (&z.device, z.serial) {
+            (Some(d), _) => Select::Device(d.clone()),
+            (None, Some(s)) => Select::Serial(s),
+            (None, None) => Select::First,
+        },
+        mode,
+        calibration: match &z.calibration {
+            Some(f) => Calibration::File(f.clone()),
+            None => Calibration::Search(z.calibration_dir.clone()),
+        },
+        buffers: 4,
+        timeout: Duration::from_millis(a.timeout_ms),
+    };
+    let mut cam = Zed2Camera::open(&config)?;
+    for (setting, value) in settings {
+        cam.set(setting, value)?;
+    }
+    if let Some(dir) = &a.out {
+        std::fs::create_dir_all(dir).with_context(|| format!("{}", dir.display()))?;
+    }
+    // PNGs are written by a thread of their own through a short queue: a pair that finds it full
+    // is not saved (and counted), so that neither reception nor memory is held up by encoding.
+    let (tx, rx) = std::sync::mpsc::sync_channel::<(u32, drivers::camera::StereoFrame)>(4);
+    let saver = a.out.clone().map(|dir| {
+        std::thread::spawn(move || -> anyhow::Result<()> {
+            for (seq, f) in rx {
+                for (eye, img) in [("left", &f.left), ("right", &f.right)] {
+                    let path = dir.join(format!("frame-{seq:08}-{eye}.png"));
+                    img.save(&path)
+                        .with_context(|| path.display().to_string())?;
+                }
+            }
+            Ok(())
+        })
+    });
+    let started = Instant::now();
+    let (mut first, mut last, mut unsaved) = (None, None, 0u64);
+    let result = loop {
+        let done = match z.seconds {
+            Some(s) => started.elapsed().as_secs_f64() >= s,
+            None => cam.stats().frames >= a.frames as u64,
+        };
+        if done {
+            break Ok(());
+        }
+        match cam.next_frame() {
+            Ok(f) => {
+                first.get_or_insert(f.sequence);
+                last = Some(f.sequence);
+                if saver.is_some() && tx.try_send((f.sequence, f.pair)).is_err() {
+                    unsaved += 1;
+                }
+            }
+            Err(e) => break Err(e),
+        }
+    };
+    let seconds = started.elapsed().as_secs_f64();
+    drop(tx);
+    if let Some(h) = saver {
+        h.join()
+            .map_err(|_| anyhow::anyhow!("the PNG writer panicked"))??;
+    }
+    let node = cam.found().video.display().to_string();
+    result.with_context(|| format!("grab from {node}"))?;
+    let stats = cam.stats();
+    let (w, h) = mode.resolution.size();
+    Ok(serde_json::json!({
+        "device": node,
+        "model": cam.found().model.name(),
+        "serial": cam.serial(),
+        "firmware": cam.found().firmware,
+        "conf": cam.conf(),
+        "mode": mode.name(),
+        "width": w,
+        "height": h,
+        "frames": stats.frames,
+        "dropped": stats.dropped,
+        "late": stats.late,
+        "incomplete": stats.incomplete,
+        "unsaved": unsaved,
+        "first_sequence": first,
+        "last_sequence": last,
+        "seconds": seconds,
+        "fps": if seconds > 0.0 { stats.frames as f64 / seconds } else { 0.0 },
         "cpu_seconds": cpu_seconds()?,
     }))
 }
@@ -252,19 +475,37 @@ mod tests {
             );
         }
         list(ListArgs {
-            address: address.clone(),
+            address: Some(address.clone()),
             wait_ms: 200,
             json: true,
+            zed: ZedRoots {
+                sysfs: dir_without_cameras(),
+                dev: dir_without_cameras(),
+            },
         })
         .unwrap();
         let dir = std::env::temp_dir().join(format!("harvester-camera-grab-{port}"));
         let doc = grab_report(&GrabArgs {
-            address,
+            address: Some(address),
             frames: 5,
             out: Some(dir.clone()),
             json: true,
             timeout_ms: 3000,
             extended_ids: true,
+            zed: ZedGrabArgs {
+                zed: false,
+                device: None,
+                serial: None,
+                mode: "hd720@30".into(),
+                seconds: None,
+                calibration_dir: Vec::new(),
+                calibration: None,
+                settings: Vec::new(),
+                roots: ZedRoots {
+                    sysfs: dir_without_cameras(),
+                    dev: dir_without_cameras(),
+                },
+            },
         })
         .unwrap();
         for k in [
@@ -290,6 +531,34 @@ mod tests {
         let pngs = std::fs::read_dir(&dir).unwrap().count();
         let _ = std::fs::remove_dir_all(&dir);
         assert_eq!(pngs, 5);
+    }
+
+    /// A sysfs root with no cameras in it.
+    fn dir_without_cameras() -> PathBuf {
+        std::env::temp_dir().join("harvester-no-zed")
+    }
+
+    #[test]
+    fn zed_settings_parse_and_bad_ones_are_named() {
+        assert_eq!(setting("gain=40").unwrap(), (Setting::Gain, 40));
+        assert!(
+            setting("gain")
+                .unwrap_err()
+                .to_string()
+                .contains("NAME=VALUE")
+        );
+        assert!(
+            setting("iso=100")
+                .unwrap_err()
+                .to_string()
+                .contains("unknown ZED setting")
+        );
+        assert!(
+            setting("gain=x")
+                .unwrap_err()
+                .to_string()
+                .contains("not a whole number")
+        );
     }
 
     #[test]

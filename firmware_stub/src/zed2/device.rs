@@ -36,7 +36,8 @@ const fn ioc(dir: u32, nr: u32, size: usize) -> vidioc::_IOC_TYPE {
     ((dir << 30) | ((size as u32) << 16) | ((b'V' as u32) << 8) | nr) as vidioc::_IOC_TYPE
 }
 const VIDIOC_DQEVENT: vidioc::_IOC_TYPE = ioc(2, 89, size_of::<sys::v4l2_event>());
-const VIDIOC_SUBSCRIBE_EVENT: vidioc::_IOC_TYPE = ioc(1, 90, size_of::<sys::v4l2_event_subscription>());
+const VIDIOC_SUBSCRIBE_EVENT: vidioc::_IOC_TYPE =
+    ioc(1, 90, size_of::<sys::v4l2_event_subscription>());
 /// The requests the node answers (the rest are ENOTTY).
 const KNOWN: &[vidioc::_IOC_TYPE] = &[
     vidioc::VIDIOC_QUERYCAP,
@@ -238,7 +239,10 @@ impl Device {
 
     /// How many events wait for the handle (what poll's POLLPRI and select's exceptfds report).
     pub fn events_pending(&self, h: &Handle) -> u32 {
-        self.lock().events.get(&h.id).map_or(0, |e| e.queue.len() as u32)
+        self.lock()
+            .events
+            .get(&h.id)
+            .map_or(0, |e| e.queue.len() as u32)
     }
 
     /// EBUSY while another handle holds a higher priority (`v4l2_prio_check`).
@@ -386,7 +390,8 @@ impl Device {
                 e.queue.retain(|ev| ev.id != sub.id);
                 if subscribe {
                     e.subs.push((sub.id, sub.flags));
-                    if sub.flags & sys::V4L2_EVENT_SUB_FL_SEND_INITIAL != 0 && d.kind != Kind::Class {
+                    if sub.flags & sys::V4L2_EVENT_SUB_FL_SEND_INITIAL != 0 && d.kind != Kind::Class
+                    {
                         e.queue.push_back(ctrl_event(
                             d,
                             value,
@@ -870,7 +875,8 @@ fn notify(s: &mut Shared, changer: u64, changed: &[u32]) {
                 continue;
             }
             e.queue.retain(|ev| ev.id != id);
-            e.queue.push_back(ctrl_event(d, value, sys::V4L2_EVENT_CTRL_CH_VALUE));
+            e.queue
+                .push_back(ctrl_event(d, value, sys::V4L2_EVENT_CTRL_CH_VALUE));
         }
     }
 }
