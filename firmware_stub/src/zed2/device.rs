@@ -124,6 +124,8 @@ struct Shared {
 
 pub struct Device {
     pub product: Product,
+    /// Every this-many-th frame is lost on the way (0: none), as a saturated USB link loses them.
+    skip_every: u32,
     shared: Mutex<Shared>,
     scene: Scene,
     renders: Mutex<HashMap<ZedResolution, Arc<(RgbImage, RgbImage)>>>,
@@ -168,11 +170,12 @@ fn cname<const N: usize>(out: &mut [std::os::raw::c_char; N], s: &str) {
 const PRIO_DEFAULT: u32 = sys::v4l2_priority_V4L2_PRIORITY_DEFAULT;
 
 impl Device {
-    pub fn new(product: Product, unique_id: [u8; 6], scene: Scene) -> Self {
+    pub fn new(product: Product, unique_id: [u8; 6], scene: Scene, skip_every: u32) -> Self {
         let mut prios = [0; 4];
         prios[PRIO_DEFAULT as usize] = 0;
         Self {
             product,
+            skip_every,
             shared: Mutex::new(Shared {
                 events: HashMap::new(),
                 mode: Mode {
@@ -825,7 +828,10 @@ impl Device {
             frame.extend_from_slice(&base);
             frames::stamp(&mut frame, eye_width, q.sequence);
             let seq = q.sequence;
-            q.deliver(&frame, seq);
+            let lost = self.skip_every > 0 && seq % self.skip_every == self.skip_every - 1;
+            if !lost {
+                q.deliver(&frame, seq);
+            }
             q.sequence = q.sequence.wrapping_add(1);
             next += period;
             // Frame periods that passed while this thread was not running are frames lost.

@@ -64,6 +64,9 @@ pub struct Zed2Args {
     /// Seed of the row.
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
+    /// Lose every N-th frame on the way (0: none): the gaps a saturated USB link leaves.
+    #[arg(long, default_value_t = 0)]
+    pub skip_every: u32,
 }
 
 /// The environment a program needs for the emulated nodes: `LD_PRELOAD`, `HARVESTER_ZED2_SOCKET`,
@@ -123,6 +126,7 @@ pub fn run(args: Zed2Args) -> anyhow::Result<()> {
             seed: args.seed,
             calibration,
         },
+        args.skip_every,
     ));
     println!("video: {}", nodes.video.display());
     println!("sysfs: {}", args.root.join("sys").display());

@@ -26,6 +26,17 @@ impl Drop for Emulated {
     }
 }
 
+/// `target/<profile>/harvester`, beside the stub (scripts/test.sh builds both).
+pub fn harvester() -> PathBuf {
+    let bin = stub::binary().with_file_name("harvester");
+    assert!(
+        bin.exists(),
+        "{} not found: build it first with `cargo build --release -p control --bin harvester`",
+        bin.display()
+    );
+    bin
+}
+
 /// The factory calibration of the emulated unit (serial 8452341), shipped with the tests.
 pub fn conf() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("data/calib/SN8452341.conf")
