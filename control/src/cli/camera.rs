@@ -189,10 +189,10 @@ fn list(a: ListArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&doc)?);
         return Ok(());
     }
-    if let Some(address) = &a.address {
-        if gige_found.is_empty() {
-            println!("no GigE Vision camera answered at {address}");
-        }
+    if let Some(address) = &a.address
+        && gige_found.is_empty()
+    {
+        println!("no GigE Vision camera answered at {address}");
     }
     for d in &gige_found {
         println!(
@@ -317,10 +317,10 @@ fn setting(s: &str) -> anyhow::Result<(Setting, i64)> {
 fn grab_zed(a: &GrabArgs) -> anyhow::Result<serde_json::Value> {
     let z = &a.zed;
     let mode: Mode = z.mode.parse().map_err(anyhow::Error::msg)?;
-    if let Some(s) = z.seconds {
-        if !(s.is_finite() && s > 0.0 && s <= 3600.0) {
-            bail!("--seconds {s}: more than 0, at most 3600");
-        }
+    if let Some(s) = z.seconds
+        && !(s.is_finite() && s > 0.0 && s <= 3600.0)
+    {
+        bail!("--seconds {s}: more than 0, at most 3600");
     }
     let settings = z
         .settings

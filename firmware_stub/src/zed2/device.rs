@@ -111,6 +111,9 @@ struct Events {
     sequence: u32,
 }
 
+/// A developed frame's resolution and controls version.
+type FrameKey = (ZedResolution, u64);
+
 struct Shared {
     events: HashMap<u64, Events>,
     mode: Mode,
@@ -119,7 +122,7 @@ struct Shared {
     queue: Option<Queue>,
     xu: VendorUnit,
     /// The developed frame of (resolution, controls version).
-    frame: Option<((ZedResolution, u64), Arc<Vec<u8>>)>,
+    frame: Option<(FrameKey, Arc<Vec<u8>>)>,
 }
 
 pub struct Device {
@@ -171,8 +174,6 @@ const PRIO_DEFAULT: u32 = sys::v4l2_priority_V4L2_PRIORITY_DEFAULT;
 
 impl Device {
     pub fn new(product: Product, unique_id: [u8; 6], scene: Scene, skip_every: u32) -> Self {
-        let mut prios = [0; 4];
-        prios[PRIO_DEFAULT as usize] = 0;
         Self {
             product,
             skip_every,
@@ -183,7 +184,7 @@ impl Device {
                     fps: 30,
                 },
                 controls: Controls::default(),
-                prios,
+                prios: [0; 4],
                 queue: None,
                 xu: VendorUnit::new(unique_id),
                 frame: None,
@@ -227,7 +228,7 @@ impl Device {
             .filter(|q| q.owner == h.id)
             .ok_or(Errno::EINVAL)?;
         let i = (offset as usize) / q.stride;
-        if offset as usize % q.stride != 0
+        if !(offset as usize).is_multiple_of(q.stride)
             || i >= q.buffers.len()
             || len as usize > q.buffers[i].memory.len
         {
@@ -573,12 +574,13 @@ impl Device {
             return Err(Errno::EINVAL);
         }
         let mut s = self.lock();
-        if cmd == vidioc::VIDIOC_S_EXT_CTRLS && count > 0 {
-            if let Err(e) = Self::check_prio(&s, h) {
-                c.error_idx = count as u32;
-                put(arg, &c);
-                return Err(e);
-            }
+        if cmd == vidioc::VIDIOC_S_EXT_CTRLS
+            && count > 0
+            && let Err(e) = Self::check_prio(&s, h)
+        {
+            c.error_idx = count as u32;
+            put(arg, &c);
+            return Err(e);
         }
         // Validate first: nothing changes unless every control is good (V4L2 UAPI VIDIOC_G_EXT_CTRLS:
         // error_idx is `count` for an error found before the hardware was touched, except for TRY).

@@ -154,13 +154,13 @@ pub fn find_conf(serial: u32, calibration: &Calibration) -> Result<PathBuf, Stri
     match calibration {
         Calibration::File(path) => {
             let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("");
-            if let Some(other) = stem.strip_prefix("SN").and_then(|s| s.parse::<u32>().ok()) {
-                if other != serial {
-                    return Err(format!(
-                        "{} is the calibration of serial {other}; this camera is serial {serial}",
-                        path.display()
-                    ));
-                }
+            if let Some(other) = stem.strip_prefix("SN").and_then(|s| s.parse::<u32>().ok())
+                && other != serial
+            {
+                return Err(format!(
+                    "{} is the calibration of serial {other}; this camera is serial {serial}",
+                    path.display()
+                ));
             }
             Ok(path.clone())
         }
