@@ -95,11 +95,13 @@ def main():
             mine = cv2.cvtColor(cv2.imread(f"{tmp}/ours_{side}.png", cv2.IMREAD_COLOR),
                                 cv2.COLOR_BGR2RGB)
             diffs.append(float(np.mean(np.abs(mine.astype(np.int16) - img.astype(np.int16)))))
-        o_best, o_med, c_best, c_med = [], [], [], []
+        o_best, o_med, c_best, c_med, o_split, c_cvt = [], [], [], [], [], []
         for _ in range(args.rounds):
             r = run_ours()
             o_best.append(r["best_s"])
             o_med.append(r["median_s"])
+            o_split.append(r["split_best_s"])
+            c_cvt.append(timed(lambda: cv2.cvtColor(frame, cv2.COLOR_YUV2RGB_YUYV), args.iterations)[1])
             med, best = timed(opencv, args.iterations)
             c_best.append(best)
             c_med.append(med)
@@ -111,6 +113,8 @@ def main():
         "opencv_best_ms": min(c_best) * 1e3,
         "opencv_median_ms": sorted(c_med)[len(c_med) // 2] * 1e3,
         "ratio_best": min(o_best) / min(c_best),
+        "ours_split_best_ms": min(o_split) * 1e3,
+        "opencv_cvtcolor_best_ms": min(c_cvt) * 1e3,
         "mean_abs_diff": diffs,
         "opencv": cv2.__version__,
     }

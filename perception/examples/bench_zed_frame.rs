@@ -7,7 +7,7 @@
 //! `bench_zed_frame OUT_DIR [ITERATIONS]` writes `frame.yuyv` (the frame, deterministic texture),
 //! `map_left.f32`, `map_right.f32` (OpenCV's `CV_32FC2` maps, as bench_remap writes them),
 //! `ours_left.png`, `ours_right.png` (our rectified pair), and prints one JSON line: seconds per frame
-//! (median and best of ITERATIONS, default 50).
+//! (median and best of ITERATIONS, default 50) and the best time of the split and conversion alone.
 
 use drivers::camera::StereoCalibration;
 use drivers::camera::zed2::yuyv;
@@ -83,11 +83,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         times.push(start.elapsed().as_secs_f64());
     }
     times.sort_by(f64::total_cmp);
+    // The split and conversion alone, to tell where the time goes.
+    let mut split_times = Vec::with_capacity(iterations);
+    for _ in 0..iterations {
+        let start = Instant::now();
+        yuyv::split(&yuyv_frame, w, h, &mut left, &mut right)?;
+        std::hint::black_box((&left, &right));
+        split_times.push(start.elapsed().as_secs_f64());
+    }
+    split_times.sort_by(f64::total_cmp);
     println!(
         "{{\"width\": {w}, \"height\": {h}, \"iterations\": {iterations}, \"median_s\": {:.6e}, \
-         \"best_s\": {:.6e}, \"threads\": 1}}",
+         \"best_s\": {:.6e}, \"split_best_s\": {:.6e}, \"threads\": 1}}",
         times[times.len() / 2],
-        times[0]
+        times[0],
+        split_times[0]
     );
     Ok(())
 }
