@@ -146,8 +146,8 @@ mod tests {
         assert_eq!(f.len(), 4 * 4 * 2);
         // Grey: Y = 16 + 219 * 100 / 255 ~ 102, chroma 128 (the gamma default 8 keeps it linear).
         assert_eq!(&f[..4], &[102, 128, 102, 128]);
-        // The right eye starts at byte 2 * 4 of each row and is red: Cr above 128, Cb below.
-        assert!(f[9] < 128 && f[11] > 200);
+        // The right eye starts at byte 2 * 4 of each row and is red: Cr = 128 + 68, Cb = 128 - 35.
+        assert!(f[9] < 100 && f[11] > 190, "{:?}", &f[8..12]);
         c.set(v4l::v4l_sys::V4L2_CID_EXPOSURE, 100);
         let brighter = develop(&left, &right, &c.look());
         assert!(brighter[0] > 180, "{}", brighter[0]);
