@@ -547,6 +547,13 @@ impl Arm for CanArm {
     fn reset(&mut self) -> Result<(), ArmError> {
         self.send(Command::Reset, false)
     }
+
+    /// Nothing to send: these drives watch no host heartbeat (CiA 301 heartbeat consumers of the
+    /// master are not configured); the master watches theirs, and the SYNC and RPDO stream of the
+    /// cyclic position mode is what keeps them moving. A master heartbeat producer is not built yet.
+    fn heartbeat(&mut self) -> Result<(), ArmError> {
+        Ok(())
+    }
 }
 
 /// Bring-up by SDO; the joints the drives report.
