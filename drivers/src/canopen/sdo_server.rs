@@ -213,7 +213,8 @@ impl SdoServer {
             }
             (SdoRequest::InitiateUpload { index, sub }, _) => match store.read(index, sub) {
                 Err(code) => abort(index, sub, code),
-                Ok(data) if data.len() <= 4 => SdoResponse::InitiateUpload {
+                // An empty value has no expedited form (see Initiate::for_data).
+                Ok(data) if (1..=4).contains(&data.len()) => SdoResponse::InitiateUpload {
                     index,
                     sub,
                     initiate: Initiate::for_data(&data),
