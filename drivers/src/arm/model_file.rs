@@ -822,13 +822,13 @@ mod tests {
                 "max_velocity_deg_s = 240.0",
                 "max_velocity_deg_s = \"fast\"",
             ),
-            &["line 27", "\"fast\"", "max_velocity_deg_s"],
+            &["line 29", "\"fast\"", "max_velocity_deg_s"],
         );
         let (first_five, _) = ARM_700MM_TOML.rsplit_once("[[joints]]").unwrap();
         let five =
             first_five.to_string() + &ARM_700MM_TOML[ARM_700MM_TOML.find("[tool]").unwrap()..];
         refused(&five, &["length 5", "joints"]);
-        refused(&with("[workspace]", "[workspace"), &["line 58"]);
+        refused(&with("[workspace]", "[workspace"), &["line 70"]);
         refused(
             &with("name = \"compact-700mm\"\n", ""),
             &["missing field `name`"],
