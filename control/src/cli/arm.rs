@@ -10,7 +10,7 @@ use anyhow::{Context, bail};
 use drivers::arm::can::quantile;
 use drivers::arm::link::LinkConfig;
 use drivers::arm::serial::SerialArm;
-use drivers::arm::{Arm, ArmError, ArmModel, MotionLimits};
+use drivers::arm::{Arm, ArmError, ArmModel, Joints, MotionLimits};
 use std::time::{Duration, Instant};
 
 #[derive(clap::Args, Debug)]
@@ -64,6 +64,32 @@ pub(super) const MANUAL: MotionLimits = MotionLimits {
 /// Longest a move or homing may take before the command gives up.
 pub(super) const MOVE_TIMEOUT: Duration = Duration::from_secs(120);
 
+/// The six angles of `move-joints` (degrees on the command line), in radians.
+pub(super) fn joint_target(degrees: &[f64]) -> anyhow::Result<Joints> {
+    degrees
+        .iter()
+        .map(|d| d.to_radians())
+        .collect::<Vec<_>>()
+        .try_into()
+        .map_err(|_| anyhow::anyhow!("move-joints takes six angles"))
+}
+
+/// What a settled `move-joints` prints: the largest joint error against its target.
+pub(super) fn print_settled(reached: &Joints, target: &Joints) {
+    let worst = (0..6)
+        .map(|j| (reached[j] - target[j]).abs().to_degrees())
+        .fold(0.0, f64::max);
+    println!("settled; largest joint error {worst:.4} deg");
+}
+
+/// `bench --seconds`, checked.
+pub(super) fn bench_duration(seconds: f64) -> anyhow::Result<Duration> {
+    if !(seconds.is_finite() && seconds > 0.0 && seconds <= 3600.0) {
+        bail!("--seconds {seconds}: expected 0 < N <= 3600");
+    }
+    Ok(Duration::from_secs_f64(seconds))
+}
+
 pub fn run(args: ArmArgs) -> anyhow::Result<()> {
     let Some(port) = args.port.clone() else {
         return super::arm_can::run(args);
@@ -80,12 +106,7 @@ pub fn run(args: ArmArgs) -> anyhow::Result<()> {
             status(&mut arm)
         }
         ArmCmd::MoveJoints { joints } => {
-            let target: [f64; 6] = joints
-                .iter()
-                .map(|d| d.to_radians())
-                .collect::<Vec<_>>()
-                .try_into()
-                .map_err(|_| anyhow::anyhow!("move-joints takes six angles"))?;
+            let target = joint_target(&joints)?;
             let mut arm = connect()?;
             if !arm.controller_state()?.homed {
                 bail!("the arm is not homed: run `harvester arm --port {port} home` first");
@@ -93,19 +114,14 @@ pub fn run(args: ArmArgs) -> anyhow::Result<()> {
             arm.enable()?;
             arm.move_joints(&target, MANUAL)?;
             let end = arm.wait_settled(MOVE_TIMEOUT)?;
-            let worst = (0..6)
-                .map(|j| (end.joints[j] - target[j]).abs().to_degrees())
-                .fold(0.0, f64::max);
-            println!("settled; largest joint error {worst:.4} deg");
+            print_settled(&end.joints, &target);
             status(&mut arm)
         }
         ArmCmd::Bench { seconds, json } => {
-            if !(seconds.is_finite() && seconds > 0.0 && seconds <= 3600.0) {
-                bail!("--seconds {seconds}: expected 0 < N <= 3600");
-            }
+            let duration = bench_duration(seconds)?;
             let mut arm = connect()?;
             home(&mut arm)?;
-            let r = bench(&mut arm, Duration::from_secs_f64(seconds))?;
+            let r = bench(&mut arm, duration)?;
             if json {
                 println!("{}", serde_json::to_string(&r.json())?);
             } else {

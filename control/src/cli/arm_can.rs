@@ -3,7 +3,9 @@
 //! through the same [`CanArm`] the harvester would run. The figures are measured here, never asserted
 //! in tests.
 
-use super::arm::{ArmArgs, ArmCmd, MANUAL, MOVE_TIMEOUT};
+use super::arm::{
+    ArmArgs, ArmCmd, MANUAL, MOVE_TIMEOUT, bench_duration, joint_target, print_settled,
+};
 use anyhow::{Context, bail};
 use drivers::arm::can::{CanArm, CanArmConfig};
 use drivers::arm::{Arm, ArmModel, MotionStatus};
@@ -36,28 +38,18 @@ pub fn run(args: ArmArgs) -> anyhow::Result<()> {
             status(&mut arm)
         }
         ArmCmd::MoveJoints { joints } => {
-            let target: [f64; 6] = joints
-                .iter()
-                .map(|d| d.to_radians())
-                .collect::<Vec<_>>()
-                .try_into()
-                .map_err(|_| anyhow::anyhow!("move-joints takes six angles"))?;
+            let target = joint_target(&joints)?;
             enable(&mut arm)?;
             arm.move_joints(&target, MANUAL)?;
             let end = arm.wait_settled(MOVE_TIMEOUT)?;
-            let worst = (0..6)
-                .map(|j| (end.joints[j] - target[j]).abs().to_degrees())
-                .fold(0.0, f64::max);
-            println!("settled; largest joint error {worst:.4} deg");
+            print_settled(&end.joints, &target);
             status(&mut arm)
         }
         ArmCmd::Bench { seconds, json } => {
-            if !(seconds.is_finite() && seconds > 0.0 && seconds <= 3600.0) {
-                bail!("--seconds {seconds}: expected 0 < N <= 3600");
-            }
+            let duration = bench_duration(seconds)?;
             home(&mut arm)?;
             let before = arm.stats();
-            let moves = bench(&mut arm, Duration::from_secs_f64(seconds))?;
+            let moves = bench(&mut arm, duration)?;
             let after = arm.stats();
             let window = after.since(&before);
             let summary = window.summary(args.rate, spec.bitrate());
