@@ -32,7 +32,7 @@ use drivers::crop::Crop;
 use firmware_stub::controller::embedded::EmbeddedController;
 use firmware_stub::effector::{WorldTool, capture_tolerance};
 use firmware_stub::render::RenderOptions;
-use firmware_stub::rig::{self, SimRig};
+use firmware_stub::rig::SimRig;
 use firmware_stub::world::{Light, RowConfig, World};
 use handeye::{Base, Mode, Mount, Point, Transform};
 use perception::Rectification;
@@ -92,11 +92,11 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
     let believed = cfg.camera.hand_eye.map_or(true_mount, |h| h.isometry());
     let (mount, hand_eye) = match cfg.camera.mount {
         Mode::EyeInHand => (
-            rig::Mount::EyeInHand(true_mount),
+            Mount::EyeInHand(Transform::from_isometry(true_mount)),
             Mount::EyeInHand(Transform::from_isometry(believed)),
         ),
         Mode::EyeToHand => (
-            rig::Mount::EyeToHand(true_mount),
+            Mount::EyeToHand(Transform::from_isometry(true_mount)),
             Mount::EyeToHand(Transform::from_isometry(believed)),
         ),
     };

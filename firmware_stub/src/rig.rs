@@ -3,6 +3,10 @@
 //!
 //! The camera renders from where it really is: on the flange at the arm's current pose (eye-in-hand)
 //! or fixed in the cell (eye-to-hand). Capture stamps come from the simulated clock.
+//!
+//! Where it really is is a [`Mount`], the one model of the camera mount (`handeye::Mount`): here the
+//! ground truth the renderer draws from, in the controller the calibrated belief. The emulator
+//! converts camera -> base only through it, as the controller does.
 
 use crate::arm::VirtualArm;
 use crate::effector::WorldTool;
@@ -11,26 +15,16 @@ use crate::world::World;
 use drivers::arm::{Arm, ArmModel};
 use drivers::camera::{CameraError, StereoCalibration, StereoCamera, StereoFrame};
 use drivers::clock::{Clock, SimClock};
+pub use handeye::Mount;
+use handeye::Transform;
 use nalgebra::Isometry3;
 use std::sync::{Arc, Mutex};
 
-/// Where the camera really is.
-#[derive(Clone, Copy, Debug)]
-pub enum Mount {
-    /// Camera -> flange.
-    EyeInHand(Isometry3<f64>),
-    /// Camera -> base.
-    EyeToHand(Isometry3<f64>),
-}
-
-impl Mount {
-    /// The left camera's pose in the base frame with the flange at `flange` (base frame).
-    pub fn camera_in_base(&self, flange: &Isometry3<f64>) -> Isometry3<f64> {
-        match self {
-            Mount::EyeToHand(t) => *t,
-            Mount::EyeInHand(x) => flange * x,
-        }
-    }
+/// The left camera's pose in the base frame with the flange at `flange` (base frame).
+pub fn camera_in_base(mount: &Mount, flange: &Isometry3<f64>) -> Isometry3<f64> {
+    *mount
+        .camera_to_base(&Transform::from_isometry(*flange))
+        .isometry()
 }
 
 /// The emulated stereo camera.
@@ -50,7 +44,7 @@ impl SimStereoCamera {
         let s = arm
             .state()
             .map_err(|e| CameraError::Other(format!("arm state: {e}")))?;
-        Ok(self.mount.camera_in_base(&s.flange))
+        Ok(camera_in_base(&self.mount, &s.flange))
     }
 }
 

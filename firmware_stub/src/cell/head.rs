@@ -19,7 +19,7 @@ use crate::arm::VirtualArm;
 use crate::gige::live::{Exposure, LiveView};
 use crate::gige::scene::{Scene, Side};
 use crate::render::{StereoRender, StereoRenderer};
-use crate::rig::Mount;
+use crate::rig::{Mount, camera_in_base};
 use crate::world::World;
 use drivers::arm::Arm;
 use nalgebra::Isometry3;
@@ -119,7 +119,7 @@ impl Head {
             .expect("the virtual arm's state cannot fail")
             .flange;
         let shot = Arc::new(Shot {
-            camera_in_base: self.mount.camera_in_base(&flange),
+            camera_in_base: camera_in_base(&self.mount, &flange),
             world: self.world.lock().unwrap_or_else(|p| p.into_inner()).clone(),
             seed: self.shots.fetch_add(1, Ordering::Relaxed),
             render: OnceLock::new(),
@@ -180,7 +180,9 @@ mod tests {
     use nalgebra::Point3;
 
     fn head() -> (Arc<Head>, VirtualArm, SimClock) {
-        head_at(Mount::EyeInHand(Isometry3::translation(0.0, 0.1, -0.1)))
+        head_at(Mount::EyeInHand(handeye::Transform::from_isometry(
+            Isometry3::translation(0.0, 0.1, -0.1),
+        )))
     }
 
     fn head_at(mount: Mount) -> (Arc<Head>, VirtualArm, SimClock) {
@@ -248,7 +250,7 @@ mod tests {
     #[test]
     fn a_camera_fixed_in_the_cell_stays_where_it_is_when_the_arm_moves() {
         let fixed = Isometry3::translation(0.08, 0.0, 0.46);
-        let (h, mut arm, clock) = head_at(Mount::EyeToHand(fixed));
+        let (h, mut arm, clock) = head_at(Mount::EyeToHand(handeye::Transform::from_isometry(fixed)));
         pan(&mut arm, &clock);
         assert_eq!(h.shot(Side::Left, Instant::now()).camera_in_base, fixed);
     }

@@ -31,6 +31,7 @@ use crate::gige::scene::Side;
 use crate::gige::{Camera, GigeCameraArgs};
 use crate::render::{RenderOptions, StereoRenderer};
 use crate::rig::Mount;
+use handeye::Transform;
 use crate::world::{Light, RowConfig, World};
 use anyhow::{Context, anyhow};
 use drivers::arm::{ArmModel, MotionStatus};
@@ -184,9 +185,9 @@ impl CellArgs {
         let rpy = three("--mount-rpy-deg", &self.mount_rpy_deg, rpy)?;
         let p = pose(xyz, rpy);
         Ok(if self.eye_to_hand {
-            Mount::EyeToHand(p)
+            Mount::EyeToHand(Transform::from_isometry(p))
         } else {
-            Mount::EyeInHand(p)
+            Mount::EyeInHand(Transform::from_isometry(p))
         })
     }
 
@@ -297,7 +298,7 @@ impl Cell {
         let clock: Arc<dyn Clock> = Arc::new(ScaledClock::new(start, args.time_scale));
         let arm = VirtualArm::new(model.clone(), clock.clone());
         let camera = match mount {
-            Mount::EyeInHand(x) => referee::Camera::OnFlange(x),
+            Mount::EyeInHand(x) => referee::Camera::OnFlange(*x.isometry()),
             Mount::EyeToHand(_) => referee::Camera::Fixed,
         };
         let referee = Arc::new(Mutex::new(Referee::new(model, envelope, camera)));
