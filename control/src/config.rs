@@ -228,6 +228,9 @@ pub struct SequenceConfig {
     pub remeasure: RemeasureConfig,
 }
 
+/// The second look's turn about the target, degrees: beyond 45 the view leaves the row's side.
+const VIEW_TURN_DEG: std::ops::RangeInclusive<f64> = 0.0..=45.0;
+
 /// `[sequence.remeasure]`, millimetres and degrees.
 #[derive(Clone, Copy, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -279,6 +282,12 @@ pub struct CropConfig {
     pub order: Order,
     /// Carry the target to the place position and release it (false for cutting a stalk).
     pub place: bool,
+    /// This crop's own second-look turn, in place of `sequence.remeasure.view_turn_deg`: a crop
+    /// localised less tightly (a goji cluster's fit) needs the two looks further apart for a
+    /// hand-eye error to stand out of their noise, since the difference it makes grows as
+    /// 2 sin(turn / 2) ([`crate::remeasure`]).
+    #[serde(default)]
+    pub view_turn_deg: Option<f64>,
 }
 
 impl Config {
@@ -449,12 +458,24 @@ impl Config {
             (
                 "sequence.remeasure.view_turn_deg",
                 r.view_turn_deg,
-                0.0..=45.0,
+                VIEW_TURN_DEG,
             ),
         ] {
             if !(v.is_finite() && range.contains(&v)) {
                 let why = format!("must be {} to {}", range.start(), range.end());
                 return Err(self.invalid(field, v, &why));
+            }
+        }
+        for (name, c) in &self.crops {
+            if let Some(v) = c.view_turn_deg
+                && !(v.is_finite() && VIEW_TURN_DEG.contains(&v))
+            {
+                let why = format!(
+                    "must be {} to {}",
+                    VIEW_TURN_DEG.start(),
+                    VIEW_TURN_DEG.end()
+                );
+                return Err(self.invalid(&format!("crops.{name}.view_turn_deg"), v, &why));
             }
         }
         let d = &self.detect;
@@ -522,6 +543,12 @@ mod tests {
         let e = Config::parse(&bad, "x.toml").unwrap_err().to_string();
         assert!(
             e.contains("sequence.remeasure.view_turn_deg") && e.contains("90"),
+            "{e}"
+        );
+        let bad = DEFAULT_TOML.replace("view_turn_deg = 30.0", "view_turn_deg = 60.0");
+        let e = Config::parse(&bad, "x.toml").unwrap_err().to_string();
+        assert!(
+            e.contains("crops.goji.view_turn_deg") && e.contains("60"),
             "{e}"
         );
         let fixed = DEFAULT_TOML

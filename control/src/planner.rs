@@ -32,6 +32,9 @@ pub struct PlannedTarget {
     pub q_pre: Joints,
     /// Where the camera looks at the target again from, where the run re-measures and a view exists.
     pub view: Option<View>,
+    /// The view from the other side of the target, where one is in reach: looked from when the
+    /// first does not see the target again (a leaf, a neighbour or a glare in the way from there).
+    pub other_view: Option<View>,
     /// What the second look found; `None` where the run does not re-measure (or has not yet).
     pub remeasured: Option<Remeasured>,
 }
@@ -43,6 +46,17 @@ pub struct View {
     pub q: Joints,
     /// The scan's estimate in the camera's frame at this pose: where the second look searches.
     pub expected: Point<Camera>,
+}
+
+/// What follows a second look at a target.
+#[derive(Clone, Debug, PartialEq)]
+pub enum AfterLook {
+    /// On to the pre-approach, for the fused estimate or, not seen again, the scan's.
+    Approach,
+    /// Not seen from the first view: to the other view (now the target's `view`) and look again.
+    LookAgain,
+    /// Not to be approached, for this reason.
+    Skip(String),
 }
 
 /// A measurement the arm will not go for, and why.
@@ -115,15 +129,18 @@ impl Planner {
             let measured = to_base.apply(&in_camera);
             match self.checked_approach(&measured, &in_camera, from) {
                 Ok((target_pose, pre_pose, q_pre)) => {
-                    let (view, remeasured) = match &self.remeasure {
-                        None => (None, None),
-                        Some(policy) => match self.view_for(&measured, &pre_pose, &q_pre, policy) {
-                            Ok(v) => (Some(v), None),
-                            Err(why) => (
-                                None,
-                                Some(Remeasured::Unavailable(format!("no view: {why}"))),
-                            ),
-                        },
+                    let (view, other_view, remeasured) = match &self.remeasure {
+                        None => (None, None, None),
+                        Some(policy) => {
+                            match self.views_for(&measured, &pre_pose, &q_pre, policy) {
+                                Ok((v, other)) => (Some(v), other, None),
+                                Err(why) => (
+                                    None,
+                                    None,
+                                    Some(Remeasured::Unavailable(format!("no view: {why}"))),
+                                ),
+                            }
+                        }
                     };
                     planned.push(PlannedTarget {
                         measurement: i,
@@ -135,6 +152,7 @@ impl Planner {
                         pre_pose,
                         q_pre,
                         view,
+                        other_view,
                         remeasured,
                     })
                 }
@@ -162,27 +180,29 @@ impl Planner {
             })
     }
 
-    /// The view of the target at `p`: the pre-approach pose orbited about the vertical line through
-    /// the target by the policy's turn, towards the arm's mid-plane (the other way if that is out of
-    /// reach), and raised or lowered until the camera is level with the target. The camera keeps its
+    /// The views of the target at `p`: the pre-approach pose orbited about the vertical line through
+    /// the target by the policy's turn, first towards the arm's mid-plane, then the other way, each
+    /// raised or lowered until the camera is level with the target; those in reach, the first to
+    /// look from and the other where the first does not see the target again. The camera keeps its
     /// horizontal distance and its level, and sees the target in the middle of the image, away
     /// from the edges that cut its neighbours: the localisers assume an upright target in the
     /// image (the sugarcane node's upright cylinder), so a view that pitched the camera to centre
     /// the target would bias them. The turn is what makes the two looks differ in orientation,
     /// without which a hand-eye translation error could not show; about the vertical it shows
     /// every error but one along the vertical ([`crate::remeasure`]).
-    pub fn view_for(
+    pub fn views_for(
         &self,
         p: &Point<Base>,
         pre_pose: &Isometry3<f64>,
         q_pre: &Joints,
         policy: &Policy,
-    ) -> Result<View, String> {
+    ) -> Result<(View, Option<View>), String> {
         if matches!(self.hand_eye, Mount::EyeToHand(_)) {
             return Err("the camera is fixed in the cell".into());
         }
         let towards_middle = if p.coords().y > 0.0 { 1.0 } else { -1.0 };
         let mut why = String::new();
+        let mut views = Vec::new();
         for side in [towards_middle, -towards_middle] {
             let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), side * policy.view_turn);
             let orbited = Isometry3::rotation_wrt_point(turn, p.point()) * pre_pose;
@@ -193,33 +213,38 @@ impl Planner {
                 Ok(q) => {
                     let camera = self.camera_to_base(&(pose * self.model.tool.inverse()));
                     let expected = camera.inverse().apply(p);
-                    return Ok(View { pose, q, expected });
+                    views.push(View { pose, q, expected });
                 }
                 Err(e) => why = format!("unreachable: {e}"),
             }
         }
-        Err(why)
+        let mut views = views.into_iter();
+        match views.next() {
+            Some(first) => Ok((first, views.next())),
+            None => Err(why),
+        }
     }
 
     /// The target after its second look: `seen` are the measurements of the capture from its view
     /// (flange and joints at that capture). The nearest within the target's radius is compared and
     /// fused with the scan's estimate ([`crate::remeasure`]), and the approach planned again to the
-    /// fused point from where the arm is. Also returns why the target must be skipped, if it must:
-    /// the estimates disagree (beyond [`DISCREPANCY_SIGMA`]) by more than the policy's limit, or the
-    /// fused point cannot be approached. A difference the two estimates' own uncertainty explains
-    /// is noise, and the fused point the best estimate there is, however far apart they are; one
-    /// they cannot explain means one look is wrong, and going in could hit the plant. A target not
-    /// seen again keeps the scan's estimate and approach.
+    /// fused point from where the arm is. Also returns what comes next ([`AfterLook`]): the target
+    /// must be skipped where the estimates disagree (beyond [`DISCREPANCY_SIGMA`]) by more than the
+    /// policy's limit, or the fused point cannot be approached. A difference the two estimates' own
+    /// uncertainty explains is noise, and the fused point the best estimate there is, however far
+    /// apart they are; one they cannot explain means one look is wrong, and going in could hit the
+    /// plant. A target not seen again is looked at from its other view where it has one; not seen
+    /// from either, it keeps the scan's estimate and approach.
     pub fn remeasure(
         &self,
         t: &PlannedTarget,
         seen: &[Target3d],
         flange_at_capture: &Isometry3<f64>,
         from: &Joints,
-    ) -> (PlannedTarget, Option<String>) {
+    ) -> (PlannedTarget, AfterLook) {
         let mut out = t.clone();
         let Some(policy) = &self.remeasure else {
-            return (out, None);
+            return (out, AfterLook::Approach);
         };
         let to_base = self.camera_to_base(flange_at_capture);
         let estimates: Vec<Estimate> = seen
@@ -244,8 +269,12 @@ impl Planner {
         let c = match comparison {
             Ok(c) => c,
             Err(why) => {
+                if let Some(other) = out.other_view.take() {
+                    out.view = Some(other);
+                    return (out, AfterLook::LookAgain);
+                }
                 out.remeasured = Some(Remeasured::Unavailable(why.into()));
-                return (out, None);
+                return (out, AfterLook::Approach);
             }
         };
         let difference = c.difference.norm();
@@ -262,7 +291,7 @@ impl Planner {
                 c.sigma,
                 policy.skip_beyond * 1e3
             );
-            return (out, Some(why));
+            return (out, AfterLook::Skip(why));
         }
         let in_camera = to_base.inverse().apply(&c.fused.point);
         match self.checked_approach(&c.fused.point, &in_camera, from) {
@@ -272,9 +301,9 @@ impl Planner {
                 out.target_pose = target_pose;
                 out.pre_pose = pre_pose;
                 out.q_pre = q_pre;
-                (out, None)
+                (out, AfterLook::Approach)
             }
-            Err(why) => (out, Some(format!("re-measured: {why}"))),
+            Err(why) => (out, AfterLook::Skip(format!("re-measured: {why}"))),
         }
     }
 
@@ -479,7 +508,7 @@ mod tests {
         let pre = fixed.tool_pose_at(&Vector3::new(0.47, 0.0, 0.4));
         assert!(
             fixed
-                .view_for(&t, &pre, &fixed.model.home, &POLICY)
+                .views_for(&t, &pre, &fixed.model.home, &POLICY)
                 .is_err()
         );
     }
@@ -511,12 +540,12 @@ mod tests {
             );
             if shows {
                 assert!(difference > 0.005, "axis {axis}: {difference}");
-                assert!(skip.is_some_and(|w| w.starts_with("re-measure: ")));
+                assert!(matches!(skip, AfterLook::Skip(w) if w.starts_with("re-measure: ")));
             } else {
                 // The view turns about the vertical, the flange's y axis: an error along it moves
                 // both estimates alike.
                 assert!(difference < 1e-9, "axis {axis}: {difference}");
-                assert!(skip.is_none());
+                assert_eq!(skip, AfterLook::Approach);
             }
         }
     }

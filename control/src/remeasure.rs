@@ -2,7 +2,7 @@
 //!
 //! No seed paper re-measures: each localises once from its scan view and goes in open loop. For a
 //! camera on the flange the runner looks again from beside the target's pre-approach point, the
-//! camera orbited about the target ([`crate::planner::Planner::view_for`]), and the two estimates
+//! camera orbited about the target ([`crate::planner::Planner::views_for`]), and the two estimates
 //! are compared and fused here before the final approach.
 //!
 //! Why it helps: stereo depth error grows as Z² / (f B), and the standoff view is closer than the

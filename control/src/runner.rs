@@ -233,7 +233,7 @@ pub fn context(
         (Mount::EyeInHand(_), None | Some(true)) => Some(Policy {
             skip_beyond: r.skip_beyond_mm * 1e-3,
             pose_sigma: r.pose_sigma_mm * 1e-3,
-            view_turn: r.view_turn_deg.to_radians(),
+            view_turn: crop.view_turn_deg.unwrap_or(r.view_turn_deg).to_radians(),
         }),
         _ => None,
     };
@@ -597,19 +597,29 @@ fn poll<A: Arm, T: EndEffector>(
         liveness.arm_state(state.stamp_s, now);
         verdict = liveness.verdict(now);
     }
-    if let Verdict::ProtectiveStop(why) = verdict {
-        return Some(Event::ArmFault(why));
-    }
-    if state.estop {
-        return Some(Event::ArmFault("e-stop".into()));
-    }
-    if let Some(code) = state.fault {
-        return Some(Event::ArmFault(format!("controller fault {code}")));
-    }
-    // The runner commands a protective stop only as it ends the run: one seen while running is the
-    // controller's own (its watchdog, a drive), and ends the move at once rather than at its timeout.
-    if state.protective_stop {
-        return Some(Event::ArmFault("protective stop on the controller".into()));
+    let fault = if let Verdict::ProtectiveStop(why) = verdict {
+        Some(why)
+    } else if state.estop {
+        Some("e-stop".into())
+    } else if let Some(code) = state.fault {
+        Some(format!("controller fault {code}"))
+    } else if state.protective_stop {
+        // The runner commands a protective stop only as it ends the run: one seen while running is
+        // the controller's own (its watchdog, a drive), and ends the move at once rather than at
+        // its timeout.
+        Some("protective stop on the controller".into())
+    } else {
+        None
+    };
+    if let Some(why) = fault {
+        // A stop that came while the tool acted may have come after the action ended: the tool
+        // says whether it did, so the report holds what the jaws hold.
+        let done = *phase == Phase::Act && matches!(tool.status(), Ok(ToolStatus::Done(_)));
+        return Some(if done {
+            Event::ArmFaultAfterAction(why)
+        } else {
+            Event::ArmFault(why)
+        });
     }
     match phase {
         p if p.is_motion() => {
@@ -1019,6 +1029,47 @@ mod tests {
             run.notes,
             ["protective stop confirmed by a state sample (attempt 1)"]
         );
+    }
+
+    #[test]
+    fn an_estop_seen_while_the_tool_acts_asks_the_tool_whether_it_had_finished() {
+        let model = ArmModel::default_700mm();
+        let mut arm = MockArm::new(model.clone());
+        arm.estop_at_move(1);
+        let limits = drivers::arm::MotionLimits {
+            velocity: 1.0,
+            acceleration: 2.0,
+        };
+        arm.move_joints(&model.home, limits).unwrap();
+        let mut liveness = Liveness::new(0.008, 2.0, 0.0);
+        let mut poll_in = |tool: &mut MockEffector, phase: &Phase| {
+            poll(
+                &mut arm,
+                tool,
+                phase,
+                &mut None,
+                &mut liveness,
+                ArmReads::Sample,
+                0.001,
+            )
+        };
+        // The grasp had ended before the stop: its result stands.
+        let mut done = MockEffector::new();
+        done.command(ToolAction::Grasp).unwrap();
+        assert!(matches!(
+            poll_in(&mut done, &Phase::Act),
+            Some(Event::ArmFaultAfterAction(w)) if w == "e-stop"
+        ));
+        // Not acting, or the action not ended: a plain fault.
+        assert!(matches!(
+            poll_in(&mut done, &Phase::Retreat),
+            Some(Event::ArmFault(w)) if w == "e-stop"
+        ));
+        let mut idle = MockEffector::new();
+        assert!(matches!(
+            poll_in(&mut idle, &Phase::Act),
+            Some(Event::ArmFault(w)) if w == "e-stop"
+        ));
     }
 
     #[test]

@@ -9,7 +9,9 @@
 //! next; then park. Where the run re-measures ([`crate::remeasure`]), the arm first goes to the
 //! target's view (beside its pre-approach point, orbited about the target) and captures again; the fused
 //! estimate replaces the scan's, or the target is skipped when the two disagree beyond the limit.
-//! A view the arm refuses, or a target not seen again, leaves the scan's estimate to go for.
+//! A target not seen again from its view is looked at from its other view, on the far side of the
+//! target, where that is in reach; a view the arm refuses, or a target seen from neither, leaves the
+//! scan's estimate to go for.
 //! A rejected approach skips the target with its reason; a failed action is retried, then the target
 //! counts as missed; a fault, an e-stop, or a failure while retreating or carrying goes to a safe stop.
 //! An operator's stop request (SIGINT, SIGTERM) lets the current motion end, retreats along the
@@ -17,7 +19,7 @@
 //! once.
 
 use crate::config::{ActionKind, RetryBudget};
-use crate::planner::{PlannedTarget, Planner, SkippedTarget};
+use crate::planner::{AfterLook, PlannedTarget, Planner, SkippedTarget};
 use crate::remeasure::{Expected, Remeasured};
 use drivers::arm::{Joints, MotionLimits, RejectCode};
 use drivers::effector::ToolAction;
@@ -78,6 +80,9 @@ pub enum Event {
     ArmRejected(RejectCode, String),
     /// Fault, e-stop or lost link.
     ArmFault(String),
+    /// A fault seen while the tool acted, after the tool had finished the action: the action's
+    /// result stands (the fruit is in the jaws, the stalk cut), then the safe stop.
+    ArmFaultAfterAction(String),
     ToolDone,
     ToolFailed(String),
     /// A capture was localised; `flange` and `joints` are the arm's at capture time.
@@ -343,6 +348,14 @@ pub fn step(ctx: &Context, s: State, event: Option<Event>, now: f64) -> (State, 
         let s = safe_stop(s, why.clone(), now, &mut cmds);
         return (s, cmds);
     }
+    if let Some(Event::ArmFaultAfterAction(why)) = &event {
+        let mut s = s;
+        if s.phase == Phase::Act {
+            s.outcome = Some(Outcome::Picked);
+        }
+        let s = safe_stop(s, why.clone(), now, &mut cmds);
+        return (s, cmds);
+    }
     if let Some(Event::StopRequested(why)) = event {
         let mut s = s;
         if s.stop_requested.is_none() {
@@ -421,11 +434,14 @@ pub fn step(ctx: &Context, s: State, event: Option<Event>, now: f64) -> (State, 
             let Some(t) = s.plan.get(s.current) else {
                 return (s, cmds);
             };
-            let (t, skip) = ctx.planner.remeasure(t, &targets, &flange, &joints);
+            let (t, next) = ctx.planner.remeasure(t, &targets, &flange, &joints);
             s.plan[s.current] = t;
-            match skip {
-                Some(why) => finish_target(ctx, s, Outcome::Skipped(why), now, &mut cmds),
-                None => enter(ctx, s, Phase::PreApproach, now, &mut cmds),
+            match next {
+                AfterLook::Skip(why) => {
+                    finish_target(ctx, s, Outcome::Skipped(why), now, &mut cmds)
+                }
+                AfterLook::LookAgain => enter(ctx, s, Phase::View, now, &mut cmds),
+                AfterLook::Approach => enter(ctx, s, Phase::PreApproach, now, &mut cmds),
             }
         }
         (Phase::Remeasure, Event::CaptureFailed(why)) => {
@@ -873,6 +889,47 @@ mod tests {
     }
 
     #[test]
+    fn a_fault_after_the_tool_has_acted_keeps_the_pick_and_a_fault_before_it_does_not() {
+        let c = ctx(true);
+        let mut ev = at_scan(&c, &[[0.55, 0.0, 0.4], [0.55, 0.1, 0.3]]);
+        ev.push((Some(Event::ArmSettled), 2.0));
+        ev.push((Some(Event::ArmSettled), 2.5));
+        let (s, _) = run(&c, ev.clone());
+        assert_eq!(s.phase, Phase::Act);
+        let (s, cmds) = step(
+            &c,
+            s,
+            Some(Event::ArmFaultAfterAction("e-stop".into())),
+            3.0,
+        );
+        assert!(matches!(s.phase, Phase::SafeStop(ref w) if w == "e-stop"));
+        assert!(matches!(cmds[0], Command::ProtectiveStop));
+        assert!(
+            !cmds
+                .iter()
+                .any(|c| matches!(c, Command::MoveLinear(..) | Command::MoveJoints(..))),
+            "nothing moves after the fault"
+        );
+        assert_eq!(
+            outcomes(&cmds),
+            [
+                Outcome::Picked,
+                Outcome::Skipped("safe stop: e-stop".into())
+            ]
+        );
+        // The same fault before the tool finished: nothing was taken.
+        let (s, _) = run(&c, ev);
+        let (_, cmds) = step(&c, s, Some(Event::ArmFault("e-stop".into())), 3.0);
+        assert_eq!(
+            outcomes(&cmds),
+            [
+                Outcome::Skipped("safe stop: e-stop".into()),
+                Outcome::Skipped("safe stop: e-stop".into())
+            ]
+        );
+    }
+
+    #[test]
     fn a_camera_that_keeps_failing_ends_in_a_safe_stop_after_its_retries() {
         let c = ctx(true);
         let ev = vec![
@@ -1022,16 +1079,55 @@ mod tests {
     }
 
     #[test]
-    fn a_target_not_seen_again_or_a_refused_view_keeps_the_scan_estimate() {
+    fn a_target_not_seen_from_its_view_is_looked_at_from_the_other_side() {
         let c = remeasuring();
         let target = [0.55, 0.0, 0.4];
         let (s, _) = to_remeasure(&c, &[target]);
-        let planned = s.plan[0].clone();
-        // Only a neighbour 60 mm away is seen: not this target.
+        let (first, other) = (s.plan[0].view.unwrap(), s.plan[0].other_view.unwrap());
+        // The two sides: turned one way and the other about the target.
+        let turn = |v: &crate::planner::View| {
+            (v.pose.rotation * s.plan[0].pre_pose.rotation.inverse()).scaled_axis()
+        };
+        assert!((turn(&first) + turn(&other)).norm() < 1e-9);
+        // Only a neighbour 60 mm away is seen from the first: the arm goes to the other side.
         let e = seen_from_view(&c, &s, &[[0.55, 0.06, 0.4]]);
         let (s, cmds) = step(&c, s, Some(e), 2.0);
+        assert_eq!(s.phase, Phase::View);
+        assert!(matches!(cmds[..], [Command::MoveJoints(q, _)] if q == other.q));
+        assert_eq!((s.plan[0].view, s.plan[0].other_view), (Some(other), None));
+        assert_eq!(s.plan[0].remeasured, None);
+        let (s, cmds) = step(&c, s, Some(Event::ArmSettled), 3.0);
+        assert_eq!(s.phase, Phase::Remeasure);
+        assert!(
+            matches!(cmds[..], [Command::Capture(Some(e))] if (e.centre.coords() - other.expected.coords()).norm() < 1e-12)
+        );
+        // Seen from there 1 mm off: fused, and on to the pre-approach.
+        let e = seen_from_view(&c, &s, &[[0.551, 0.0, 0.4]]);
+        let (s, _) = step(&c, s, Some(e), 4.0);
         assert_eq!(s.phase, Phase::PreApproach);
-        assert!(matches!(cmds[..], [Command::MoveJoints(q, _)] if q == planned.q_pre));
+        assert!(matches!(
+            s.plan[0].remeasured,
+            Some(crate::remeasure::Remeasured::Fused { difference, .. }) if (difference - 0.001).abs() < 1e-9
+        ));
+    }
+
+    #[test]
+    fn a_target_seen_from_neither_side_or_a_refused_view_keeps_the_scan_estimate() {
+        let c = remeasuring();
+        let target = [0.55, 0.0, 0.4];
+        let (mut s, _) = to_remeasure(&c, &[target]);
+        let planned = s.plan[0].clone();
+        for (i, now) in [(0, 2.0), (1, 4.0)] {
+            // Only a neighbour 60 mm away is seen, from either side: not this target.
+            let e = seen_from_view(&c, &s, &[[0.55, 0.06, 0.4]]);
+            let (n, _) = step(&c, s, Some(e), now);
+            s = n;
+            if i == 0 {
+                let (n, _) = step(&c, s, Some(Event::ArmSettled), now + 1.0);
+                s = n;
+            }
+        }
+        assert_eq!(s.phase, Phase::PreApproach);
         assert_eq!(s.plan[0].measured, planned.measured);
         assert_eq!(
             s.plan[0].remeasured,

@@ -435,8 +435,7 @@ fn a_keep_out_box_across_an_approach_skips_that_target_before_any_move() {
 }
 
 #[test]
-fn a_hand_eye_file_20_mm_off_is_reported_by_the_second_look_and_every_target_seen_again_is_skipped()
-{
+fn a_hand_eye_file_20_mm_off_is_reported_by_the_second_look_on_every_target_and_each_is_skipped() {
     let _one = ONE_CELL.lock().unwrap_or_else(|p| p.into_inner());
     let cell = Cell::start("hand-eye-off", "tomato", &[], None);
     // The calibration 20 mm off along the flange's z, the tool axis (the camera's depth, where a
@@ -473,7 +472,9 @@ fn a_hand_eye_file_20_mm_off_is_reported_by_the_second_look_and_every_target_see
             ))
             .collect::<Vec<_>>()
     );
-    assert!(seen.len() >= 11, "{report}");
+    // A target the first view does not see is looked at from the other side: every one is seen.
+    assert_eq!(seen.len(), rows.len(), "{report}");
+    assert_eq!(rows.len(), 12, "{report}");
     for r in &seen {
         assert_eq!(r["remeasure"]["discrepancy"], true, "{r}");
         let outcome = r["outcome"].as_str().unwrap();

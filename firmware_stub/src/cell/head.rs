@@ -250,7 +250,8 @@ mod tests {
     #[test]
     fn a_camera_fixed_in_the_cell_stays_where_it_is_when_the_arm_moves() {
         let fixed = Isometry3::translation(0.08, 0.0, 0.46);
-        let (h, mut arm, clock) = head_at(Mount::EyeToHand(handeye::Transform::from_isometry(fixed)));
+        let (h, mut arm, clock) =
+            head_at(Mount::EyeToHand(handeye::Transform::from_isometry(fixed)));
         pan(&mut arm, &clock);
         assert_eq!(h.shot(Side::Left, Instant::now()).camera_in_base, fixed);
     }
