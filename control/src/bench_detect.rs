@@ -2,7 +2,7 @@
 //! renderer's ground truth.
 //!
 //! `bench detect [--crop C] [--images N] [--seed S] [--model FILE] [--conf C] [--threads T]
-//! [--width W --height H] [--json]` renders N views a crop with scene seeds S..S+N-1 through
+//! [--width W --height H] [--domain nominal|shifted] [--json]` renders N views a crop with scene seeds S..S+N-1 through
 //! `firmware_stub::dataset` (the generator of the training data, so the same lens, light, pose and
 //! occlusion draws) at W x H (default 1280x720, the simulated camera's size). Those seeds must lie below
 //! `firmware_stub::dataset::TRAINING_SEEDS`, where the training and validation scenes start: the model
@@ -19,6 +19,7 @@
 
 use anyhow::{Context, bail};
 use firmware_stub::dataset::{self, CLASSES, Generator, Labelled, TRAINING_SEEDS};
+use firmware_stub::world::Domain;
 use perception::detect::coco::{AP_CONF, ClassBox, Evaluation, Scores};
 use perception::detect::{Detector, DetectorConfig, Thresholds, Timing};
 use serde::Serialize;
@@ -50,6 +51,10 @@ pub struct BenchDetectArgs {
     pub width: u32,
     #[arg(long, default_value_t = 720)]
     pub height: u32,
+    /// nominal | shifted: held-out rows of today, or of the shifted domain
+    /// (`firmware_stub::world`'s module doc).
+    #[arg(long, value_enum, default_value_t = Domain::Nominal)]
+    pub domain: Domain,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -129,7 +134,7 @@ pub fn run(args: BenchDetectArgs) -> anyhow::Result<()> {
         );
     }
     let crops = dataset::parse_crops(args.crop.as_deref().unwrap_or("all"))?;
-    let generator = Generator::new(args.width, args.height)?;
+    let generator = Generator::new(args.width, args.height)?.in_domain(args.domain);
     let mut cfg = DetectorConfig::default();
     cfg.runtime.threads = args.threads;
     let mut detector = Detector::load(&args.model, &cfg)?;

@@ -1,7 +1,8 @@
 //! `harvester bench localize`: every localisation method on the same renders of the virtual row,
 //! scored against ground truth.
 //!
-//! Scenes: rows of one crop (ZED2 HD geometry, sensor noise, sun and shade alternating), seen from the
+//! Scenes: rows of one crop (ZED2 HD geometry, sensor noise, sun and shade alternating; the nominal
+//! or the shifted domain, `--domain`), seen from the
 //! scan view 0.4-0.6 m from the targets; leaves hide parts of them. Boxes come from the renderer's
 //! ground-truth id maps, rectified with the same maps as the images (nearest sample), in both images,
 //! optionally perturbed edge by edge with seeded Gaussian noise of `--box-noise` pixels like a real
@@ -17,7 +18,7 @@ use drivers::camera::StereoCalibration;
 use drivers::crop::Crop;
 use firmware_stub::dataset::visible_boxes;
 use firmware_stub::render::{IdMap, RenderOptions, StereoRenderer};
-use firmware_stub::world::{Light, RowConfig, World};
+use firmware_stub::world::{Domain, Light, RowConfig, World};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
 use perception::Rectification;
 use perception::localize::RectifiedPair;
@@ -52,6 +53,10 @@ pub struct BenchLocalizeArgs {
     /// disparity map of dense and sphere-fit, in place of SGBM.
     #[arg(long)]
     pub stereo_model: Option<std::path::PathBuf>,
+    /// nominal | shifted: rows of today, or shapes, colours, light and camera beyond them
+    /// (`firmware_stub::world`'s module doc).
+    #[arg(long, value_enum, default_value_t = Domain::Nominal)]
+    pub domain: Domain,
     /// Print one JSON object keyed by crop, then method.
     #[arg(long)]
     pub json: bool,
@@ -139,10 +144,12 @@ pub struct Scene {
 
 /// Renders the row of `crop` with `seed` from the scan view, rectifies it and derives the boxes of
 /// the targets that are scored (see the module doc), with `box_noise` pixels of edge noise.
+#[allow(clippy::too_many_arguments)]
 pub fn render_scene(
     crop: Crop,
     seed: u64,
     light: Light,
+    domain: Domain,
     box_noise: f64,
     cal: &StereoCalibration,
     rect: &Rectification,
@@ -152,6 +159,7 @@ pub fn render_scene(
     let pos_r = rect.sample_positions(true);
     let mut row = RowConfig::new(crop, TARGETS_PER_SCENE, seed);
     row.light = light;
+    row.domain = domain;
     let world = World::generate(&row).with_context(|| format!("{crop} scene seed {seed}"))?;
     let renderer = StereoRenderer::new(
         cal.clone(),
@@ -224,7 +232,16 @@ pub fn bench_crop(
     for k in 0..args.scenes {
         let seed = args.seed + k as u64;
         let light = if k % 2 == 0 { Light::Sun } else { Light::Shade };
-        let scene = render_scene(crop, seed, light, args.box_noise, &cal, &rect, &camera)?;
+        let scene = render_scene(
+            crop,
+            seed,
+            light,
+            args.domain,
+            args.box_noise,
+            &cal,
+            &rect,
+            &camera,
+        )?;
         let (l, r, truths) = (scene.left, scene.right, scene.truths);
         scored += truths.len();
         let left: Vec<Detection> = truths.iter().map(|t| t.left.clone()).collect();

@@ -71,6 +71,10 @@ pub struct SimConfig {
     pub targets: usize,
     pub seed: u64,
     pub light: LightSetting,
+    /// `nominal` (default) or `shifted`: the virtual row of today, or shapes, colours, light and
+    /// camera beyond it (`firmware_stub::world`'s module doc).
+    #[serde(default)]
+    pub domain: firmware_stub::world::Domain,
     pub supersample: u32,
     pub noise_sigma: f64,
 }
@@ -83,6 +87,7 @@ impl Default for SimConfig {
             targets: 12,
             seed: 7,
             light: LightSetting::Sun,
+            domain: firmware_stub::world::Domain::Nominal,
             supersample: 2,
             noise_sigma: 1.5,
         }

@@ -110,6 +110,7 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
     )?;
 
     let mut row = RowConfig::new(crop, cfg.sim.targets, cfg.sim.seed);
+    row.domain = cfg.sim.domain;
     row.light = match cfg.sim.light {
         LightSetting::Sun => Light::Sun,
         LightSetting::Shade => Light::Shade,

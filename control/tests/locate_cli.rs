@@ -4,7 +4,7 @@ use control::bench_localize::{render_scene, scan_camera};
 use drivers::camera::StereoCalibration;
 use drivers::camera::files::{self, Format};
 use drivers::crop::Crop;
-use firmware_stub::world::Light;
+use firmware_stub::world::{Domain, Light};
 use perception::Rectification;
 use std::path::{Path, PathBuf};
 
@@ -34,6 +34,7 @@ fn camellia_pair(d: &Path) -> Vec<[f64; 3]> {
         Crop::Camellia,
         3,
         Light::Sun,
+        Domain::Nominal,
         0.0,
         &cal,
         &rect,

@@ -17,6 +17,7 @@ fn bench(crop: Crop) -> std::collections::BTreeMap<String, control::bench_locali
         box_noise: 1.0,
         methods: None,
         stereo_model: None,
+        domain: firmware_stub::world::Domain::Nominal,
         json: false,
     };
     let methods: Vec<_> = locate::METHODS

@@ -6,7 +6,8 @@
 //! tools) and `DIR/data.yaml` naming the splits present and the classes, in [`CLASSES`] order.
 //!
 //! Image `k` shows the row of one crop (`--crop all` cycles through the four) generated with scene
-//! seed `S + k`, which also draws everything else about the view: 8-14 targets, sun or shade, the
+//! seed `S + k` in the nominal or the shifted domain (`--domain`, [`crate::world`]'s module doc),
+//! which also draws everything else about the view: 8-14 targets, sun or shade, the
 //! lens (the ZED 2 left camera with its distortion, or the same camera without distortion, which is
 //! what the rectified image looks like) and the camera pose (the scan view at (0.08, 0, 0.46) m
 //! looking along base +x, moved up to 40 mm and turned up to 4 degrees in yaw and pitch, 2 in roll).
@@ -22,7 +23,7 @@
 //! Seeds: the training scenes start at [`TRAINING_SEEDS`]; benchmarks draw held-out scenes below it.
 
 use crate::render::{RenderOptions, StereoRenderer};
-use crate::world::{Light, RowConfig, World, WorldError};
+use crate::world::{Domain, Light, RowConfig, World, WorldError};
 use anyhow::{Context, bail};
 use drivers::camera::{Distortion, Intrinsics, StereoCalibration};
 use drivers::crop::Crop;
@@ -64,6 +65,9 @@ pub struct DatasetArgs {
     pub width: u32,
     #[arg(long, default_value_t = 360)]
     pub height: u32,
+    /// nominal | shifted: the row of today, or shapes, colours, light and camera beyond it.
+    #[arg(long, value_enum, default_value_t = Domain::Nominal)]
+    pub domain: Domain,
 }
 
 /// A box in image pixels (pixel edges: a single pixel at (x, y) is `[x, y, x + 1, y + 1]`).
@@ -135,6 +139,7 @@ pub struct Generator {
     /// With the ZED 2 distortion, and without.
     distorted: StereoRenderer,
     pinhole: StereoRenderer,
+    domain: Domain,
 }
 
 impl Generator {
@@ -151,13 +156,20 @@ impl Generator {
         Ok(Self {
             distorted: rig(true),
             pinhole: rig(false),
+            domain: Domain::Nominal,
         })
+    }
+
+    /// The same generator drawing rows of `domain`.
+    pub fn in_domain(self, domain: Domain) -> Self {
+        Self { domain, ..self }
     }
 
     /// The view of scene `seed` of `crop` (see the module doc for what the seed draws).
     pub fn sample(&self, crop: Crop, seed: u64) -> anyhow::Result<Sample> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0da7_a5e7);
         let mut row = RowConfig::new(crop, rng.random_range(TARGETS), seed);
+        row.domain = self.domain;
         row.light = if rng.random::<bool>() {
             Light::Sun
         } else {
@@ -292,7 +304,7 @@ pub fn run(args: DatasetArgs) -> anyhow::Result<()> {
         bail!("--seed {}: seed + images overflows", args.seed);
     }
     let crops = parse_crops(&args.crop)?;
-    let generator = Generator::new(args.width, args.height)?;
+    let generator = Generator::new(args.width, args.height)?.in_domain(args.domain);
     let images = args.out.join("images").join(&args.split);
     let labels = args.out.join("labels").join(&args.split);
     for d in [&images, &labels] {

@@ -8,7 +8,7 @@ use clap::{Parser, Subcommand};
 use drivers::camera::StereoCalibration;
 use drivers::crop::Crop;
 use firmware_stub::render::{RenderOptions, StereoRenderer};
-use firmware_stub::world::{Light, RowConfig, World};
+use firmware_stub::world::{Domain, Light, RowConfig, World};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -37,6 +37,9 @@ enum Cmd {
         /// Shade instead of sun.
         #[arg(long)]
         shade: bool,
+        /// nominal | shifted (the world module's doc).
+        #[arg(long, value_enum, default_value_t = Domain::Nominal)]
+        domain: Domain,
         /// Camera position in the base frame, mm.
         #[arg(long, num_args = 3, default_values_t = [80.0, 0.0, 460.0])]
         camera_mm: Vec<f64>,
@@ -85,6 +88,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             targets,
             seed,
             shade,
+            domain,
             camera_mm,
             out,
         } => {
@@ -93,6 +97,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 bail!("--camera-mm {camera_mm:?}: must be finite");
             }
             let mut cfg = RowConfig::new(crop, targets, seed);
+            cfg.domain = domain;
             if shade {
                 cfg.light = Light::Shade;
             }

@@ -18,6 +18,10 @@ pub struct SimArgs {
     /// Seed of the row, the renderer's noise and everything random.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// nominal | shifted: the row of today, or shapes, colours, light and camera beyond it
+    /// (default: the config's `[sim] domain`).
+    #[arg(long, value_enum)]
+    pub domain: Option<firmware_stub::world::Domain>,
     /// The detector's ONNX model (default: the config's `[detect] model`, the shipped
     /// models/virtual_row.onnx).
     #[arg(long, conflicts_with = "no_detector")]
@@ -48,6 +52,9 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     }
     if let Some(s) = args.seed {
         cfg.sim.seed = s;
+    }
+    if let Some(d) = args.domain {
+        cfg.sim.domain = d;
     }
     if let Some(m) = args.model {
         cfg.detect.model = Some(m);

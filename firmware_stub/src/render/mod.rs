@@ -2,8 +2,9 @@
 //!
 //! Each pixel averages `S x S` stratified sub-samples, each cast along the ray that
 //! `Intrinsics::project` maps back onto it (distortion included; see [`camera`]). Hits are shaded
-//! under the world's light (see [`shading`]), gamma-encoded to 8 bits and given Gaussian sensor
-//! noise. A per-pixel id map from the pixel-centre ray tells which target each pixel shows.
+//! under the world's light (see [`shading`]), passed through the camera's response where the world
+//! sets one (exposure, white balance, vignetting: [`crate::world::Look`]), gamma-encoded to 8 bits and
+//! given Gaussian sensor noise. A per-pixel id map from the pixel-centre ray tells which target each pixel shows.
 //!
 //! Speed comes from precomputed ray tables, a screen-space tile grid of bounding spheres, a sun-space
 //! grid for shadow rays, and rayon over rows.
@@ -163,6 +164,7 @@ impl StereoRenderer {
         let origin = v3(&pose.translation.vector);
         let dir = |r: &[f32; 2]| normalize(mat_mul(&rot, [r[0] as f64, r[1] as f64, 1.0]));
         let samples = (table.samples * table.samples) as f64;
+        let look = scene.look();
         let row = |v: u32, id_row: &mut [u32], rgb_row: Option<&mut [u8]>| {
             for u in 0..w {
                 let tile = bins.get(table.tile_of(u, v));
@@ -181,7 +183,10 @@ impl StereoRenderer {
                 for r in table.pixel_samples(u, v) {
                     sum = add(sum, scene.radiance(origin, dir(r), tile));
                 }
-                let mean = scale(sum, 1.0 / samples);
+                let mut mean = scale(sum, 1.0 / samples);
+                if let Some(look) = &look {
+                    mean = look.apply(mean, table.centre(u, v));
+                }
                 for (c, out) in px.iter_mut().enumerate() {
                     *out = (encode(mean[c]) + noise.next()).round().clamp(0.0, 255.0) as u8;
                 }

@@ -303,3 +303,90 @@ fn render_speed_of_a_full_stereo_pair() {
         }
     }
 }
+
+/// FNV-1a, 64 bit: a stable digest of bytes (std's hasher may change between releases).
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+/// Digests of the nominal row and of its render (quarter resolution, both cameras, images and id
+/// maps), per crop, as the code before the shifted domain made them: the nominal domain is that row
+/// bit for bit.
+#[test]
+fn the_nominal_row_and_its_render_are_those_of_before_the_shifted_domain() {
+    let renderer = StereoRenderer::new(scaled_rig(4), RenderOptions::default());
+    let mut digests = Vec::new();
+    for crop in Crop::ALL {
+        let world = World::generate(&RowConfig::new(crop, 12, 3)).unwrap();
+        let placed = format!("{:?} {:?}", world.targets(), world.objects());
+        let r = renderer.render(&world, &standard_pose(), 3);
+        let ids: Vec<u8> = r
+            .left_ids
+            .ids
+            .iter()
+            .chain(&r.right_ids.ids)
+            .flat_map(|k| k.to_le_bytes())
+            .collect();
+        let image = [r.left.as_raw().as_slice(), r.right.as_raw(), &ids].concat();
+        digests.push((fnv1a(placed.as_bytes()), fnv1a(&image)));
+    }
+    println!("{digests:#x?}");
+    assert_eq!(digests, GOLDEN);
+}
+
+/// Printed by the test above on commit 59bd2af, before the shifted domain existed.
+const GOLDEN: [(u64, u64); 4] = [
+    (0x421e_5936_18ba_24ef, 0x1c63_e8c3_c869_2c1b),
+    (0x8849_fd63_f2a2_a786, 0x76b3_1d2a_4f9c_755b),
+    (0x2590_b18e_1e7d_0d4d, 0x8210_63d7_d10b_15c3),
+    (0xf561_9852_d68e_295b, 0x01f7_68d8_fe7d_6f02),
+];
+
+#[test]
+fn every_shifted_target_is_at_least_forty_percent_visible_and_the_camera_changes_the_image() {
+    let renderer = StereoRenderer::new(scaled_rig(2), ids_only());
+    for crop in Crop::ALL {
+        for seed in [0, 1] {
+            let mut cfg = RowConfig::new(crop, 12, seed);
+            cfg.domain = crate::world::Domain::Shifted;
+            let world = World::generate(&cfg).unwrap();
+            for (k, (l, r)) in visibility(&renderer, &world, world.targets())
+                .into_iter()
+                .enumerate()
+            {
+                assert!(
+                    l >= 0.4 && r >= 0.4,
+                    "{crop} seed {seed} target {k}: visible {l:.2} left, {r:.2} right"
+                );
+            }
+        }
+    }
+    // The same shifted row with and without a camera response: exposure, white balance and
+    // vignetting move the pixel values, never the geometry.
+    let mut cfg = RowConfig::new(Crop::Tomato, 8, 3);
+    cfg.domain = crate::world::Domain::Shifted;
+    let plain = World::generate(&cfg).unwrap().with_look(None);
+    let world = plain.clone().with_look(Some(crate::world::Look {
+        gain: [1.5, 1.6, 1.7],
+        vignette: 0.3,
+    }));
+    let renderer = StereoRenderer::new(scaled_rig(4), RenderOptions::default());
+    let (a, b) = (
+        renderer.render(&world, &standard_pose(), 1),
+        renderer.render(&plain, &standard_pose(), 1),
+    );
+    assert_eq!(a.left_ids, b.left_ids);
+    let changed = a
+        .left
+        .as_raw()
+        .iter()
+        .zip(b.left.as_raw())
+        .filter(|(x, y)| x.abs_diff(**y) > 8)
+        .count();
+    assert!(
+        changed > a.left.as_raw().len() / 4,
+        "{changed} values changed"
+    );
+}

@@ -2,8 +2,8 @@
 
 use super::accel::ShadowGrid;
 use super::shading::{Lighting, SKY};
-use crate::world::linalg::{V3, axpy, dot, scale};
-use crate::world::{Object, World};
+use crate::world::linalg::{V3, axpy, dot, scale, v3};
+use crate::world::{Look, Object, World};
 use nalgebra::Vector3;
 
 /// Shadow rays start this far off the surface, along its normal, so they do not hit it.
@@ -12,6 +12,7 @@ const SHADOW_OFFSET: f64 = 2e-6;
 /// A world prepared for one frame.
 pub(crate) struct Scene<'a> {
     objects: &'a [Object],
+    look: Option<Look>,
     /// Objects without a bounding sphere (planes), tested by every ray.
     unbounded: Vec<u32>,
     lighting: Lighting,
@@ -21,9 +22,13 @@ pub(crate) struct Scene<'a> {
 impl<'a> Scene<'a> {
     pub fn new(world: &'a World) -> Self {
         let objects = world.objects();
-        let lighting = Lighting::of(world.light());
+        let mut lighting = Lighting::of(world.light());
+        if let (Some(_), Some(travel)) = (lighting.to_sun, world.sun_travel()) {
+            lighting.to_sun = Some(v3(&-travel));
+        }
         Scene {
             objects,
+            look: world.look(),
             unbounded: (0..objects.len() as u32)
                 .filter(|&i| objects[i as usize].bound().is_none())
                 .collect(),
@@ -36,6 +41,11 @@ impl<'a> Scene<'a> {
 
     pub fn objects(&self) -> &'a [Object] {
         self.objects
+    }
+
+    /// The camera's response, where the world sets one.
+    pub fn look(&self) -> Option<Look> {
+        self.look
     }
 
     /// The nearest object along the unit ray among the planes and `candidates`, and its distance.

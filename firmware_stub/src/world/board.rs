@@ -125,6 +125,8 @@ impl World {
         World {
             crop: Crop::Tomato,
             light: Light::Shade,
+            sun: None,
+            look: None,
             targets: Vec::new(),
             objects: vec![object],
         }

@@ -6,6 +6,7 @@ use super::geometry::{Cylinder, Ellipsoid, Shape};
 use super::layout::Footprint;
 use super::sampling::{local_frame, noise_offset, random_rotation, tilted, uniform, vary};
 use super::scene::{Object, Role};
+use super::shift;
 use super::sugarcane::Stalk;
 use super::texture::Material;
 use drivers::crop::Crop;
@@ -16,11 +17,11 @@ use std::f64::consts::{PI, TAU};
 
 const TOMATO_RED: [f64; 3] = [0.72, 0.07, 0.04];
 const CALYX_GREEN: [f64; 3] = [0.15, 0.40, 0.08];
-const PEDUNCLE_GREEN: [f64; 3] = [0.18, 0.38, 0.10];
+pub(super) const PEDUNCLE_GREEN: [f64; 3] = [0.18, 0.38, 0.10];
 const GOJI_ORANGE: [f64; 3] = [0.85, 0.20, 0.04];
 const BRANCH_BROWN: [f64; 3] = [0.30, 0.25, 0.20];
 const CAMELLIA_RED_BROWN: [f64; 3] = [0.65, 0.28, 0.10];
-const STEM_BROWN: [f64; 3] = [0.30, 0.22, 0.14];
+pub(super) const STEM_BROWN: [f64; 3] = [0.30, 0.22, 0.14];
 
 /// One target with its geometry, before it joins the world.
 #[derive(Clone, Debug)]
@@ -72,17 +73,26 @@ impl Fruit {
         }
     }
 
-    /// Target `id` around `centre`.
-    pub fn build(self, id: usize, centre: Point3<f64>, rng: &mut ChaCha8Rng) -> Built {
-        match self {
-            Fruit::Tomato => tomato(id, centre, rng),
-            Fruit::Goji => goji(id, centre, rng),
-            Fruit::Camellia => camellia(id, centre, rng),
+    /// Target `id` around `centre`; with the shift's stream `shift`, as the shifted row draws it.
+    pub fn build(
+        self,
+        id: usize,
+        centre: Point3<f64>,
+        rng: &mut ChaCha8Rng,
+        shift: Option<&mut ChaCha8Rng>,
+    ) -> Built {
+        match (self, shift) {
+            (Fruit::Tomato, None) => tomato(id, centre, rng),
+            (Fruit::Goji, None) => goji(id, centre, rng),
+            (Fruit::Camellia, None) => camellia(id, centre, rng),
+            (Fruit::Tomato, Some(s)) => shift::tomato(id, centre, rng, s),
+            (Fruit::Goji, Some(s)) => shift::goji(id, centre, rng, s),
+            (Fruit::Camellia, Some(s)) => shift::camellia(id, centre, rng, s),
         }
     }
 }
 
-fn truth(id: usize, centre: Point3<f64>, radius: f64) -> TargetTruth {
+pub(super) fn truth(id: usize, centre: Point3<f64>, radius: f64) -> TargetTruth {
     TargetTruth {
         id,
         centre,
@@ -92,7 +102,7 @@ fn truth(id: usize, centre: Point3<f64>, radius: f64) -> TargetTruth {
 }
 
 /// A capped cylinder from `base` along `axis`, textured in its own frame.
-fn rod(
+pub(super) fn rod(
     rng: &mut ChaCha8Rng,
     base: Point3<f64>,
     axis: Vector3<f64>,
@@ -125,17 +135,7 @@ fn tomato(id: usize, centre: Point3<f64>, rng: &mut ChaCha8Rng) -> Built {
         Role::Target(id),
     );
     let top = centre + Vector3::z() * semi.z;
-    let calyx_centre = top - Vector3::z() * (0.02 * r);
-    let calyx = Object::new(
-        Shape::Ellipsoid(Ellipsoid::new(
-            calyx_centre,
-            axes,
-            Vector3::new(0.42 * r, 0.42 * r, 0.10 * r),
-        )),
-        Material::matte(vary(rng, CALYX_GREEN, 0.1), noise_offset(rng)),
-        local_frame(&calyx_centre, &axes),
-        Role::Attachment(id),
-    );
+    let calyx = calyx(rng, top - Vector3::z() * (0.02 * r), axes, r, id);
     let axis = tilted(rng, &Vector3::z(), 20f64.to_radians());
     let (length, radius) = (uniform(rng, 0.025, 0.045), uniform(rng, 0.0025, 0.0035));
     let peduncle = rod(
@@ -153,6 +153,26 @@ fn tomato(id: usize, centre: Point3<f64>, rng: &mut ChaCha8Rng) -> Built {
         objects: vec![fruit, calyx, peduncle],
         host: Vec::new(),
     }
+}
+
+/// A tomato's flattened green calyx at `centre`, in the fruit's `axes`, for a fruit of radius `r`.
+pub(super) fn calyx(
+    rng: &mut ChaCha8Rng,
+    centre: Point3<f64>,
+    axes: Rotation3<f64>,
+    r: f64,
+    id: usize,
+) -> Object {
+    Object::new(
+        Shape::Ellipsoid(Ellipsoid::new(
+            centre,
+            axes,
+            Vector3::new(0.42 * r, 0.42 * r, 0.10 * r),
+        )),
+        Material::matte(vary(rng, CALYX_GREEN, 0.1), noise_offset(rng)),
+        local_frame(&centre, &axes),
+        Role::Attachment(id),
+    )
 }
 
 /// A cluster of 8-14 elongated berries on a jittered Fibonacci shell of radius 12-16 mm. The branch

@@ -29,6 +29,12 @@ impl Ellipsoid {
             max_semi_axis: semi_axes.max(),
         }
     }
+
+    /// The map onto the unit sphere, for tests that recover the semi-axes.
+    #[cfg(test)]
+    pub fn to_unit(&self) -> Matrix3<f64> {
+        self.to_unit
+    }
 }
 
 /// A finite circular cylinder from `base` along the unit `axis`; without caps it is a band (an open

@@ -4,6 +4,50 @@
 //! Frames and units: the robot's base frame (x forward towards the row, y left, z up), metres.
 //! The camera is expected to look from about (0.05, 0, 0.46) along +x; generation checks visibility
 //! from there (see [`RowConfig`]).
+//!
+//! # Domains
+//!
+//! [`Domain::Nominal`] is the row the localisation methods were developed on. [`Domain::Shifted`]
+//! draws, from a stream of its own (the nominal draws stay as they are), what that row never
+//! shows, so that a method tuned on the nominal row can be checked on fruit it was not made for.
+//! Its ranges (all uniform unless said otherwise):
+//!
+//! - **Tomato and Camellia shapes:** ellipsoids of mean radius 30-45 mm (tomato) or 20-30 mm
+//!   (Camellia), polar semi-axis `a (1 + e)` with `e` in -0.25..0.25 (oblate to prolate), the two
+//!   equatorial ones `a` times 0.97-1.03 each; the polar (stem) axis tilted 0-90 degrees from the
+//!   vertical (uniform over the upper hemisphere) and turned at random about it; the stem or
+//!   peduncle at the pole, within 20 degrees of its axis. The truth is the body's centre and mean
+//!   semi-axis.
+//! - **Lumpy surfaces:** with probability 0.6 (tomato, 4-6 lobes) or 0.5 (Camellia, 3-4 lobes),
+//!   lobes round the body's equator: ellipsoids standing 2-6 % of the mean radius out of the body,
+//!   radial semi-axes 45-60 % of the body's extent there, tangential 1.1 times that, polar 75-90 % of
+//!   the body's, spaced evenly with +-0.15 rad jitter.
+//! - **Goji clusters:** 6-16 berries (nominal 8-14) of radius 2.5-5.5 mm (nominal 3-5), elongated
+//!   1.1-1.8 times (nominal 1.3) along their radial direction, on a shell of mean radius 10-18 mm
+//!   (nominal 12-16) flattened or stretched by up to 25 % along a random axis, directions jittered
+//!   up to 0.2 rad and distances +-10 %; the truth is the berries' centroid, as in the nominal row.
+//! - **Partial ripeness:** a target fruit's ripe colour turns into an unripe one (tomato
+//!   yellow-green (0.42, 0.46, 0.10), Camellia green (0.38, 0.42, 0.16), each +-10 %) towards the
+//!   stem end, at 0-1.3 times the polar semi-axis above the centre, over a band of 0.3-0.6 of it; a
+//!   goji berry is unripe (30-100 % of the way from orange to (0.60, 0.50, 0.10)) with probability
+//!   0.25; a sugarcane node's yellow is mixed 0-50 % towards green (0.45, 0.50, 0.20).
+//! - **Touching fruit:** beside each tomato or Camellia target with probability 0.35, an unripe
+//!   fruit (scenery, never a target) of 0.7-1.0 times its radius, pressed against it (centres
+//!   97-100 % of the summed radii apart) within 30 degrees of the row's plane, its ripe colour on
+//!   0-40 % of it; kept only where it is 3 mm clear of every other target and the leaves' cover
+//!   limit holds.
+//! - **Backgrounds in the fruit's hues:** the wall mottled in two of red-brown soil
+//!   (0.42, 0.24, 0.14), dry leaves (0.55, 0.32, 0.12) and bark (0.30, 0.18, 0.11), the ground soil
+//!   mottled with dry leaves, each +-15 % in brightness; 1-3 upright bark trunks (radius 20-50 mm)
+//!   between the targets and the wall; each leaf dry (albedo R 0.40-0.60, G 0.24-0.38,
+//!   B 0.08-0.15) with probability 0.35.
+//! - **Light:** under [`Light::Sun`], with probability 1/3 backlight (the sun behind the row,
+//!   20-45 degrees up, within 40 degrees of the view axis), else the sun behind the camera at
+//!   30-70 degrees up within 60 degrees of the view axis; fruit highlights 1-3 times the nominal
+//!   weight at 0.3-1 times the nominal exponent (stronger, wider speculars).
+//! - **Camera** ([`Look`]): exposure log-uniform 0.55-1.8 (about -0.9 to +0.85 EV, so highlights and
+//!   dark fronts clip), white balance gains of red and blue 0.85-1.15 against green, vignetting
+//!   `1 / (1 + k (x^2 + y^2))^2` with k = 0-0.3.
 
 mod background;
 mod board;
@@ -14,6 +58,7 @@ mod leaves;
 pub(crate) mod linalg;
 mod sampling;
 mod scene;
+mod shift;
 mod sugarcane;
 #[cfg(test)]
 mod tests;
@@ -21,6 +66,7 @@ mod texture;
 
 pub use board::Chessboard;
 pub(crate) use scene::Object;
+pub use shift::{Domain, Look};
 
 use crops::{Built, Fruit, Planting};
 use drivers::crop::Crop;
@@ -60,13 +106,15 @@ pub struct RowConfig {
     pub targets: usize,
     pub seed: u64,
     pub light: Light,
+    /// The nominal row, or the shifted one (module doc).
+    pub domain: Domain,
     /// The box of target centres (base frame).
     pub region_min: Vector3<f64>,
     pub region_max: Vector3<f64>,
 }
 
 impl RowConfig {
-    /// Sun, and target centres in x 0.50-0.62, y +-0.28, z 0.30-0.62 (0.40-0.60 m in front of the
+    /// Sun, the nominal domain, and target centres in x 0.50-0.62, y +-0.28, z 0.30-0.62 (0.40-0.60 m in front of the
     /// camera).
     pub fn new(crop: Crop, targets: usize, seed: u64) -> Self {
         Self {
@@ -74,6 +122,7 @@ impl RowConfig {
             targets,
             seed,
             light: Light::Sun,
+            domain: Domain::Nominal,
             region_min: Vector3::new(0.50, -0.28, 0.30),
             region_max: Vector3::new(0.62, 0.28, 0.62),
         }
@@ -129,6 +178,11 @@ fn max_fit(crop: Crop) -> usize {
 pub struct World {
     crop: Crop,
     light: Light,
+    /// Where the sunlight travels, where the shifted row moves the sun; `None`: the renderer's
+    /// nominal sun.
+    sun: Option<Vector3<f64>>,
+    /// The camera's response, where the shifted row changes it.
+    look: Option<Look>,
     targets: Vec<TargetTruth>,
     objects: Vec<Object>,
 }
@@ -141,19 +195,34 @@ impl World {
         }
         let region = check_region(cfg)?;
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        let (planting, mut cover) = lay_out(cfg, &region, &mut rng)?;
+        let mut shift = match cfg.domain {
+            Domain::Nominal => None,
+            Domain::Shifted => Some(ChaCha8Rng::seed_from_u64(cfg.seed ^ shift::SALT)),
+        };
+        let (planting, mut cover) = lay_out(cfg, &region, &mut rng, shift.as_mut())?;
         let Planting {
-            targets,
+            mut targets,
             scenery,
             stalks,
         } = planting;
+        if let (Some(s), Crop::Sugarcane) = (shift.as_mut(), cfg.crop) {
+            shift::recolour_nodes(s, &mut targets);
+        }
         let mut objects: Vec<Object> = targets
             .iter()
             .flat_map(|t| t.objects.iter().cloned())
             .chain(scenery)
             .collect();
-        objects.push(background::wall(&mut rng, background::WALL_X));
-        objects.push(background::ground(&mut rng));
+        match shift.as_mut() {
+            None => {
+                objects.push(background::wall(&mut rng, background::WALL_X));
+                objects.push(background::ground(&mut rng));
+            }
+            Some(s) => {
+                shift::backdrop(s, &mut rng, &targets, &mut objects);
+                shift::neighbours(s, &mut rng, cfg.crop, &targets, &mut objects, &mut cover);
+            }
+        }
         leaves::grow(
             &mut rng,
             cfg.crop,
@@ -162,9 +231,18 @@ impl World {
             &mut objects,
             &mut cover,
         );
+        let (sun, look) = match shift.as_mut() {
+            None => (None, None),
+            Some(s) => {
+                shift::dry_leaves(s, &mut objects);
+                (shift::sun(s, cfg.light), Some(shift::look(s)))
+            }
+        };
         Ok(World {
             crop: cfg.crop,
             light: cfg.light,
+            sun,
+            look,
             targets: targets.iter().map(|t| t.truth).collect(),
             objects,
         })
@@ -186,6 +264,8 @@ impl World {
         World {
             crop: Crop::Camellia,
             light: Light::Sun,
+            sun: None,
+            look: None,
             targets: vec![TargetTruth {
                 id: 0,
                 centre,
@@ -207,6 +287,8 @@ impl World {
         World {
             crop: Crop::Tomato,
             light: Light::Sun,
+            sun: None,
+            look: None,
             targets: Vec::new(),
             objects: vec![background::wall(&mut rng, depth_x)],
         }
@@ -218,6 +300,16 @@ impl World {
 
     pub fn light(&self) -> Light {
         self.light
+    }
+
+    /// The direction the sunlight travels where the shifted row moved the sun (unit, base frame).
+    pub fn sun_travel(&self) -> Option<Vector3<f64>> {
+        self.sun
+    }
+
+    /// The camera's response where the shifted row changes it.
+    pub fn look(&self) -> Option<Look> {
+        self.look
     }
 
     pub fn targets(&self) -> &[TargetTruth] {
@@ -240,6 +332,12 @@ impl World {
 
     pub(crate) fn objects(&self) -> &[Object] {
         &self.objects
+    }
+
+    /// The same row seen through another camera response.
+    #[cfg(test)]
+    pub(crate) fn with_look(self, look: Option<Look>) -> World {
+        World { look, ..self }
     }
 
     /// A copy with every leaf removed, to measure how much the leaves hide.
@@ -291,6 +389,7 @@ fn lay_out(
     cfg: &RowConfig,
     region: &Region,
     rng: &mut ChaCha8Rng,
+    mut shift: Option<&mut ChaCha8Rng>,
 ) -> Result<(Planting, Cover), WorldError> {
     let n = cfg.targets;
     let too_many = |placed| WorldError::TooMany {
@@ -306,7 +405,7 @@ fn lay_out(
                     n,
                     region,
                     rng,
-                    |rng, id| fruit.build(id, region.sample(rng), rng),
+                    |rng, id| fruit.build(id, region.sample(rng), rng, shift.as_deref_mut()),
                     Built::footprint,
                 )
                 .map_err(too_many)?;

@@ -197,3 +197,98 @@ fn errors_name_the_offending_value() {
         assert!(e.to_string().contains("60"), "{e}");
     }
 }
+
+/// Semi-axes of an ellipsoid shape, from the singular values of its map onto the unit sphere.
+fn semi_axes(shape: &Shape) -> Option<Vector3<f64>> {
+    match shape {
+        Shape::Ellipsoid(e) => Some(e.to_unit().singular_values().map(|s| 1.0 / s)),
+        _ => None,
+    }
+}
+
+#[test]
+fn the_shifted_row_draws_shapes_colours_light_and_camera_beyond_the_nominal_one() {
+    let (mut eccentric, mut lumpy, mut touching, mut backlit, mut seen) = (0, 0, 0, 0, 0);
+    let mut worst_ratio: f64 = 1.0;
+    for crop in Crop::ALL {
+        for seed in 0..8 {
+            let mut cfg = RowConfig::new(crop, 12, seed);
+            cfg.domain = Domain::Shifted;
+            cfg.light = if seed % 2 == 0 {
+                Light::Sun
+            } else {
+                Light::Shade
+            };
+            let w = World::generate(&cfg).unwrap_or_else(|e| panic!("{crop} seed {seed}: {e}"));
+            assert_eq!(w.targets().len(), 12);
+            let again = World::generate(&cfg).unwrap();
+            assert_eq!(
+                format!("{:?}", w.objects()),
+                format!("{:?}", again.objects())
+            );
+            let nominal = World::generate(&RowConfig {
+                domain: Domain::Nominal,
+                ..cfg.clone()
+            });
+            let nominal = nominal.unwrap();
+            assert!(nominal.look().is_none() && nominal.sun_travel().is_none());
+            assert_ne!(
+                format!("{:?}", nominal.objects()),
+                format!("{:?}", w.objects())
+            );
+            let look = w.look().expect("a shifted row sets the camera");
+            let exposure = look.gain[1];
+            assert!((0.55..=1.8).contains(&exposure), "exposure {exposure}");
+            for c in [0, 2] {
+                assert!((0.85..=1.15).contains(&(look.gain[c] / exposure)));
+            }
+            assert!((0.0..=0.3).contains(&look.vignette));
+            match (cfg.light, w.sun_travel()) {
+                (Light::Shade, s) => assert!(s.is_none()),
+                (Light::Sun, Some(t)) => {
+                    assert!((t.norm() - 1.0).abs() < 1e-12 && t.z < 0.0);
+                    backlit += usize::from(t.x < 0.0);
+                }
+                (Light::Sun, None) => panic!("no sun"),
+            }
+            if crop != Crop::Tomato && crop != Crop::Camellia {
+                continue;
+            }
+            for t in w.targets() {
+                let own: Vec<&Object> = w
+                    .objects()
+                    .iter()
+                    .filter(|o| o.target_id() == Some(t.id))
+                    .collect();
+                let body = semi_axes(&own[0].shape).expect("a fruit is an ellipsoid");
+                let ratio = body.max() / body.min();
+                worst_ratio = worst_ratio.max(ratio);
+                eccentric += usize::from(ratio > 1.15);
+                lumpy += usize::from(own.len() > 1);
+                seen += 1;
+                assert!((body.sum() / 3.0 - t.radius).abs() < 1e-12);
+            }
+            touching += w
+                .objects()
+                .iter()
+                .filter(|o| o.role == Role::Scenery)
+                .filter_map(|o| Some((o, semi_axes(&o.shape)?)))
+                .filter(|(o, semi)| {
+                    let c = Point3::from(o.bound().unwrap().0);
+                    w.targets()
+                        .iter()
+                        .any(|t| (c - t.centre).norm() <= t.radius + semi.sum() / 3.0 + 1e-9)
+                })
+                .count();
+        }
+    }
+    // Nominal tomatoes stay within 1.05 / 0.95 = 1.105; the shift reaches 1.03 / 0.75 at most.
+    assert!(
+        worst_ratio > 1.2 && worst_ratio <= 1.03 / 0.75 + 1e-9,
+        "{worst_ratio}"
+    );
+    assert!(eccentric * 3 > seen, "{eccentric} of {seen} eccentric");
+    assert!(lumpy * 4 > seen, "{lumpy} of {seen} lumpy");
+    assert!(touching > 10, "{touching} touching neighbours");
+    assert!(backlit > 0, "no backlight in 16 sunny rows");
+}

@@ -138,6 +138,13 @@ pub(crate) enum Pattern {
     },
     /// A calibration chessboard, in the board's own coordinates.
     Checker(super::board::Chessboard),
+    /// A fruit not yet fully ripe (the shifted row): the albedo turns into `other` towards local +z
+    /// (the stem end), smoothly over `width` metres about the local height `from`.
+    Ripening {
+        other: V3,
+        from: f64,
+        width: f64,
+    },
 }
 
 #[derive(Clone, Debug)]
@@ -194,6 +201,10 @@ impl Material {
             }
             Pattern::Leaf { .. } => self.albedo,
             Pattern::Checker(board) => scale(self.albedo, board.albedo(local[0], local[1])),
+            Pattern::Ripening { other, from, width } => {
+                let m = smoothstep(((local[2] - from) / width + 0.5).clamp(0.0, 1.0));
+                add(scale(self.albedo, 1.0 - m), scale(*other, m))
+            }
         };
         scale(base, shade)
     }
