@@ -1,5 +1,6 @@
 //! How `harvester sim` finds its targets in a rectified pair: the detector's boxes on the left image,
-//! each located by `region-fit` ([`perception::locate::region`]), as a field harvester runs; or,
+//! each located by `region-fit` ([`perception::locate::region`]) behind the depth gate
+//! ([`perception::locate::depth_gate`]), as a field harvester runs; or,
 //! without a model, colour regions alone ([`RegionStereo`], which needs no detector).
 //!
 //! Only boxes of the crop being harvested are kept: the shipped model knows all four crops, and a
@@ -12,6 +13,7 @@ use perception::Rectification;
 use perception::detect::coco::iou;
 use perception::detect::{Detector, DetectorConfig};
 use perception::localize::RectifiedPair;
+use perception::locate::depth_gate::DepthGate;
 use perception::locate::region::{MIN_IOU, RegionFit};
 use perception::locate::{BoxPx, Detection, Detections, Localizer};
 use perception::{RegionStereo, SceneLocalizer, Target3d};
@@ -23,7 +25,7 @@ pub enum Finder {
         detector: Box<Detector>,
         /// The model's index of the crop's class.
         class: usize,
-        region: RegionFit,
+        region: DepthGate<RegionFit>,
     },
 }
 
@@ -41,7 +43,7 @@ impl Finder {
         Ok(Finder::Detector {
             detector: Box::new(detector),
             class,
-            region: RegionFit::default(),
+            region: DepthGate(RegionFit::default()),
         })
     }
 }

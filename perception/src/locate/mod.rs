@@ -20,6 +20,7 @@ pub mod boxes;
 pub mod census;
 pub mod cloud;
 pub mod dense;
+pub mod depth_gate;
 pub mod lbp_ncc;
 pub mod otsu;
 pub mod region;
@@ -43,6 +44,11 @@ pub enum LocateError {
     NoMatch(String),
     #[error("the box leaves the image or is too small to match")]
     BadBox,
+    #[error(
+        "depth {z:.3} m is outside the {lo:.3}-{hi:.3} m that the box's size and the camera allow \
+         (a false match)"
+    )]
+    ImplausibleDepth { z: f64, lo: f64, hi: f64 },
 }
 
 /// A localisation method of the seam.
@@ -72,21 +78,23 @@ pub fn method(name: &str) -> Option<Box<dyn Localizer>> {
     method_with(name, &cloud::DenseSource::Sgbm)
 }
 
-/// A method by its CLI name, `dense` and `sphere-fit` on the disparity map of `source`.
+/// A method by its CLI name, `dense` and `sphere-fit` on the disparity map of `source`, behind the
+/// depth gate ([`depth_gate`]) as every method is.
 pub fn method_with(name: &str, source: &cloud::DenseSource) -> Option<Box<dyn Localizer>> {
+    use depth_gate::DepthGate;
     match name {
-        "sift-homography" => Some(Box::new(sift::SiftHomography::default())),
-        "census" => Some(Box::new(census::CensusMatch::default())),
-        "lbp-ncc" => Some(Box::new(lbp_ncc::LbpNcc::default())),
-        "region-fit" => Some(Box::new(region::RegionFit::default())),
-        "dense" => Some(Box::new(dense::DenseDepth {
+        "sift-homography" => Some(Box::new(DepthGate(sift::SiftHomography::default()))),
+        "census" => Some(Box::new(DepthGate(census::CensusMatch::default()))),
+        "lbp-ncc" => Some(Box::new(DepthGate(lbp_ncc::LbpNcc::default()))),
+        "region-fit" => Some(Box::new(DepthGate(region::RegionFit::default()))),
+        "dense" => Some(Box::new(DepthGate(dense::DenseDepth {
             source: source.clone(),
             ..Default::default()
-        })),
-        "sphere-fit" => Some(Box::new(sphere::SphereCloud {
+        }))),
+        "sphere-fit" => Some(Box::new(DepthGate(sphere::SphereCloud {
             source: source.clone(),
             ..Default::default()
-        })),
+        }))),
         _ => None,
     }
 }
