@@ -11,6 +11,7 @@
 //! The job says when the frame has arrived, apart from the answer, so that the loop's liveness
 //! watch ([`crate::supervisor::liveness`]) times the camera and not the detector.
 
+use crate::recording::{CaptureRecord, Recorder};
 use crate::remeasure::Expected;
 use crate::runner::TargetFinder;
 use crate::sequencer::Event;
@@ -34,6 +35,11 @@ pub struct Request {
     pub expected: Option<Expected>,
     pub flange: Isometry3<f64>,
     pub joints: Joints,
+    /// The runner's clock when the capture was asked for: the recording's stamp of the pair.
+    pub at_s: f64,
+    /// Where the rectified pair and what perception found in it are recorded, if anywhere (after
+    /// perception, so the recording costs the capture nothing but a hand-over).
+    pub recorder: Option<Recorder>,
 }
 
 /// What a capture delivers, in this order.
@@ -77,7 +83,20 @@ fn perceive<S: StereoCamera + ?Sized, F: TargetFinder + ?Sized>(
         left: &left,
         right: &right,
     };
-    let event = match finder.find(&pair, request.crop, request.expected.as_ref()) {
+    let found = finder.find(&pair, request.crop, request.expected.as_ref());
+    let perception_s = now() - t0;
+    if let Some(r) = &request.recorder {
+        r.capture(CaptureRecord {
+            t: request.at_s,
+            crop: request.crop,
+            expected: request.expected,
+            left,
+            right,
+            found: found.clone(),
+            flange: request.flange,
+        });
+    }
+    let event = match found {
         Ok(targets) => Event::Localised {
             targets,
             flange: request.flange,
@@ -87,7 +106,7 @@ fn perceive<S: StereoCamera + ?Sized, F: TargetFinder + ?Sized>(
     };
     News::Done {
         event,
-        perception_s: now() - t0,
+        perception_s,
     }
 }
 

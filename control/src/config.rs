@@ -55,6 +55,9 @@ pub struct Config {
     /// Where the configuration came from, for error messages.
     #[serde(skip)]
     pub source: String,
+    /// The file's text as read, which a recording keeps as its attachment.
+    #[serde(skip)]
+    pub text: String,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
@@ -337,6 +340,7 @@ impl Config {
             }
         })?;
         cfg.source = file.to_string();
+        cfg.text = text.to_string();
         cfg.validate()?;
         Ok(cfg)
     }

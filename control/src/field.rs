@@ -21,6 +21,7 @@ use crate::config::{
     ArmHardware, CameraHardware, Config, ConfigError, HardwareConfig, ToolHardware,
 };
 use crate::finder::Finder;
+use crate::recording::{Destination, Recording, RecordingError, Setup};
 use crate::report::{
     ArmLinkReport, Breakdown, RemeasureRow, RemeasureSummary, RunReport, RunRow, SupervisorReport,
 };
@@ -29,9 +30,9 @@ use crate::runner::{
 };
 use crate::sequencer::Outcome;
 use crate::supervisor::SupervisedArm;
-use drivers::arm::ArmModel;
 use drivers::arm::link::{HEARTBEAT_PERIOD, Heartbeat, LinkConfig};
 use drivers::arm::serial::SerialArm;
+use drivers::arm::{Arm, ArmModel};
 use drivers::camera::files;
 use drivers::camera::gige::{self, GigeStereo, Setting};
 use drivers::clock::{Clock, SystemClock};
@@ -39,6 +40,7 @@ use drivers::crop::Crop;
 use drivers::effector::{EndEffector, ToolAction, ToolError, ToolStatus};
 use handeye::{Base, Camera, Flange, Mode, Mount, transform_file};
 use perception::Rectification;
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Duration;
 
@@ -55,6 +57,8 @@ pub enum FieldError {
     File(String),
     #[error(transparent)]
     Run(#[from] RunError),
+    #[error(transparent)]
+    Recording(#[from] RecordingError),
 }
 
 /// Operator requests from SIGINT and SIGTERM, once the run has begun.
@@ -91,6 +95,8 @@ pub struct FieldOptions {
     pub crop: Option<String>,
     /// ISO 10218-1's reduced speed (250 mm/s at the TCP) whatever `[safety]` says.
     pub reduced_speed: bool,
+    /// The run's recording ([`crate::recording`]).
+    pub record: Destination,
 }
 
 /// A probe or no tool at all (`tool = { kind = "none" }`): touching is the action, so each action
@@ -245,6 +251,26 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
     let mut serial_tool = serial.tool_handle();
     let mut arm = SupervisedArm::new(serial, supervisor);
     let clock = SystemClock::default();
+    // The recording's clock is the loop's, offset to UNIX time.
+    let origin_ns = crate::recording::wall_ns();
+    let recording = match opts.record.resolve(crop.name())? {
+        None => None,
+        Some(path) => {
+            let mut run = BTreeMap::from([
+                ("mode".to_string(), "run".to_string()),
+                ("crop".to_string(), crop.name().to_string()),
+                ("config".to_string(), cfg.source.clone()),
+                ("localizer".to_string(), localizer.clone()),
+                ("arm".to_string(), port_name.clone()),
+            ]);
+            if let Some(m) = &cfg.detect.model {
+                run.insert("model".to_string(), m.display().to_string());
+            }
+            let cal = drivers::camera::StereoCamera::calibration(&camera);
+            let setup = Setup::for_run(path, origin_ns, cfg, arm.inner().model(), cal, run);
+            Some(Recording::start(setup)?)
+        }
+    };
     let period = cfg.sequence.control_period_s;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
@@ -262,6 +288,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
         interrupts: Some(&INTERRUPTS),
         state_period_s: 1.0 / f64::from(arm.inner().state_hz().max(1)),
         arm_reads: ArmReads::Stream,
+        recorder: recording.as_ref().map(Recording::recorder),
     };
     let started = clock.now();
     let mut capture = Background::new(
@@ -314,6 +341,16 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
                 || cfg.safety.as_ref().is_some_and(|s| s.reduced_speed),
         },
     );
+    if let Some(r) = recording {
+        let failed = r.recorder().failure();
+        let path = r.path().display().to_string();
+        let json = serde_json::to_string(&report).map_err(|e| FieldError::File(e.to_string()))?;
+        let written = r.finish(Some(json));
+        if let Some(why) = failed {
+            return Err(RecordingError::Write { path, why }.into());
+        }
+        written?;
+    }
     Ok(FieldRun {
         report,
         signal: INTERRUPTS.signal(),

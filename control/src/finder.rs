@@ -23,7 +23,8 @@ pub enum Finder {
         detector: Box<Detector>,
         /// The model's index of the crop's class.
         class: usize,
-        region: RegionFit,
+        /// How each box is located: `region-fit` in a run, any method of the seam in a replay.
+        region: Box<dyn Localizer>,
     },
 }
 
@@ -31,7 +32,31 @@ impl Finder {
     /// The detector of `cfg.model` for `crop`, or colour regions when there is no model. A model
     /// that cannot be loaded, or that has no class named as the crop, is an error naming both.
     pub fn new(cfg: &DetectorConfig, crop: Crop) -> Result<Self, String> {
+        Self::with_method(cfg, crop, None)
+    }
+
+    /// As [`Finder::new`], each box located by `method` (a name of [`perception::locate::METHODS`];
+    /// `None` is `region-fit`). A method needs the detector's boxes: without a model it is an error.
+    pub fn with_method(
+        cfg: &DetectorConfig,
+        crop: Crop,
+        method: Option<&str>,
+    ) -> Result<Self, String> {
+        let region: Box<dyn Localizer> = match method {
+            None => Box::new(RegionFit::default()),
+            Some(name) => perception::locate::method(name).ok_or_else(|| {
+                format!(
+                    "method {name:?}: unknown (expected one of: {})",
+                    perception::locate::METHODS.join(", ")
+                )
+            })?,
+        };
         let Some(path) = &cfg.model else {
+            if let Some(name) = method {
+                return Err(format!(
+                    "method {name:?} locates the detector's boxes: it needs a detector model"
+                ));
+            }
             return Ok(Finder::Colour(RegionStereo::default()));
         };
         let detector = Detector::load(path, cfg).map_err(|e| {
@@ -41,7 +66,7 @@ impl Finder {
         Ok(Finder::Detector {
             detector: Box::new(detector),
             class,
-            region: RegionFit::default(),
+            region,
         })
     }
 }

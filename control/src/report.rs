@@ -3,6 +3,20 @@
 use crate::remeasure::Remeasured;
 use serde::Serialize;
 use std::fmt::Write;
+use std::path::Path;
+
+/// Writes `report` as pretty JSON to `path` atomically: to a temporary file beside it, then
+/// renamed over it, so a reader (or a run killed while writing) never sees half a report.
+pub fn write_atomic<R: Serialize>(path: &Path, report: &R) -> Result<(), String> {
+    let text = serde_json::to_string_pretty(report).map_err(|e| e.to_string())?;
+    let name = path
+        .file_name()
+        .map_or_else(|| "report".into(), |n| n.to_string_lossy().into_owned());
+    let tmp = path.with_file_name(format!(".{name}.tmp"));
+    let fail = |e: std::io::Error| format!("{}: cannot write report: {e}", path.display());
+    std::fs::write(&tmp, format!("{text}\n")).map_err(fail)?;
+    std::fs::rename(&tmp, path).map_err(fail)
+}
 
 /// A target's second look from the standoff ([`crate::remeasure`]), millimetres.
 #[derive(Clone, Debug, Serialize)]

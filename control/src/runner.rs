@@ -19,6 +19,7 @@
 use crate::capture::{Capture, News, Request};
 use crate::config::{Config, CropConfig};
 use crate::planner::{PlannedTarget, Planner, SkippedTarget};
+use crate::recording::{AttemptRecord, Level, LogTopic, Recorder};
 use crate::remeasure::{Expected, Policy, Remeasured};
 use crate::sequencer::{Command, Context, Event, Outcome, Phase, State, step};
 use crate::supervisor::liveness::{Liveness, Verdict};
@@ -205,6 +206,9 @@ pub struct RunOptions {
     pub state_period_s: f64,
     /// How the loop reads the arm each period.
     pub arm_reads: ArmReads,
+    /// Where the run is recorded ([`crate::recording`]), if it is: the states the loop reads, its
+    /// phases, commands and events, each capture (by the capture), each target's story.
+    pub recorder: Option<Recorder>,
 }
 
 /// How the loop reads the arm while it waits.
@@ -352,6 +356,10 @@ where
         ctx.capture_timeout_s + FRAME_GRACE_S,
         clock.now(),
     );
+    let rec = opts.recorder.as_ref();
+    let mut recording_failed = false;
+    // When the capture under way was asked for: its pair, and so its transforms, are stamped then.
+    let mut capture_at = 0.0;
 
     while !state.is_finished() {
         let now = clock.now();
@@ -365,6 +373,15 @@ where
         if let Err(e) = arm.heartbeat() {
             pending.get_or_insert(Event::ArmFault(format!("heartbeat: {e}")));
         }
+        // A recording that fails stops the run as an operator's stop would: the run does not go on
+        // unrecorded.
+        if pending.is_none()
+            && !recording_failed
+            && let Some(why) = rec.and_then(Recorder::failure)
+        {
+            recording_failed = true;
+            pending = Some(Event::StopRequested(format!("recording failed: {why}")));
+        }
         let event = interrupted(opts.interrupts, &mut interrupts_seen)
             .or_else(|| pending.take())
             .or_else(|| {
@@ -374,17 +391,36 @@ where
                     &state.phase,
                     &mut awaiting_move,
                     &mut liveness,
-                    opts.arm_reads,
+                    (opts.arm_reads, rec),
                     now,
                 )
             });
         let had_event = event.is_some();
+        if let Some(r) = rec
+            && let Some(e) = &event
+        {
+            record_event(r, ctx, e, (now, capture_at));
+        }
+        let phase_before = rec.map(|_| state.phase.clone());
         let (next, cmds) = step(ctx, state, event, now);
         state = next;
+        if let (Some(r), Some(before)) = (rec, phase_before)
+            && before != state.phase
+        {
+            r.log(
+                now,
+                LogTopic::Log,
+                Level::Info,
+                format!("phase {before:?} -> {:?}", state.phase),
+            );
+        }
         if was_capturing && state.phase != Phase::Capture {
             story = Split::default();
         }
         for cmd in cmds {
+            if let Some(r) = rec {
+                record_command(r, &cmd, now);
+            }
             match cmd {
                 Command::MoveJoints(q, limits) => {
                     awaiting_move = Some(MoveGoal::Joints(q));
@@ -401,7 +437,13 @@ where
                 Command::Stop => {
                     let _ = arm.stop();
                 }
-                Command::ProtectiveStop => notes.push(protective_stop(arm)),
+                Command::ProtectiveStop => {
+                    let note = protective_stop(arm);
+                    if let Some(r) = rec {
+                        r.log(now, LogTopic::Supervisor, Level::Error, note.clone());
+                    }
+                    notes.push(note);
+                }
                 Command::Tool(action) => {
                     if let Err(e) = tool.command(action) {
                         pending = Some(Event::ToolFailed(e.to_string()));
@@ -412,11 +454,14 @@ where
                     match arm.sample() {
                         Ok(s) => {
                             liveness.frame_requested(clock.now());
+                            capture_at = now;
                             capture.start(Request {
                                 crop: opts.crop,
                                 expected,
                                 flange: s.flange,
                                 joints: s.joints,
+                                at_s: now,
+                                recorder: opts.recorder.clone(),
                             });
                         }
                         Err(e) => {
@@ -435,22 +480,26 @@ where
                     ended_s,
                 } => {
                     let split = std::mem::take(&mut story);
-                    keep(
-                        record(&target, outcome, started_s, ended_s, split),
-                        &mut attempts,
-                    )
+                    let attempt = record(&target, outcome, started_s, ended_s, split);
+                    if let Some(r) = rec {
+                        record_attempt(r, now, attempts.len(), &attempt, Some(target.covariance));
+                    }
+                    keep(attempt, &mut attempts)
                 }
-                Command::RecordSkipped(SkippedTarget { measured, reason }) => keep(
-                    Attempt {
+                Command::RecordSkipped(SkippedTarget { measured, reason }) => {
+                    let attempt = Attempt {
                         measured,
                         radius: None,
                         outcome: Outcome::Skipped(reason),
                         cycle_s: None,
                         split: Split::default(),
                         remeasured: None,
-                    },
-                    &mut attempts,
-                ),
+                    };
+                    if let Some(r) = rec {
+                        record_attempt(r, now, attempts.len(), &attempt, None);
+                    }
+                    keep(attempt, &mut attempts)
+                }
                 Command::Finished => {}
             }
         }
@@ -574,7 +623,7 @@ fn poll<A: Arm, T: EndEffector>(
     phase: &Phase,
     awaiting: &mut Option<MoveGoal>,
     liveness: &mut Liveness,
-    reads: ArmReads,
+    (reads, rec): (ArmReads, Option<&Recorder>),
     now: f64,
 ) -> Option<Event> {
     let read = match reads {
@@ -596,6 +645,9 @@ fn poll<A: Arm, T: EndEffector>(
         };
         liveness.arm_state(state.stamp_s, now);
         verdict = liveness.verdict(now);
+    }
+    if let Some(r) = rec {
+        r.arm(now, &state);
     }
     if let Verdict::ProtectiveStop(why) = verdict {
         return Some(Event::ArmFault(why));
@@ -627,6 +679,88 @@ fn poll<A: Arm, T: EndEffector>(
         },
         _ => None,
     }
+}
+
+/// The recording's side of an event: refusals, faults and stops on `/supervisor`, the rest of the
+/// story on `/log`, and where the camera was at each capture on `/tf`.
+fn record_event(r: &Recorder, ctx: &Context, event: &Event, (now, capture_at): (f64, f64)) {
+    let (topic, level, text) = match event {
+        Event::ArmSettled | Event::ToolDone => return,
+        Event::ArmRejected(code, why) => (
+            LogTopic::Supervisor,
+            Level::Warning,
+            format!("move refused: {code}: {why}"),
+        ),
+        Event::ArmFault(why) => (LogTopic::Supervisor, Level::Error, format!("arm: {why}")),
+        Event::ToolFailed(why) => (LogTopic::Log, Level::Warning, format!("tool: {why}")),
+        Event::CaptureFailed(why) => (LogTopic::Log, Level::Warning, format!("capture: {why}")),
+        Event::StopRequested(why) => (LogTopic::Supervisor, Level::Warning, format!("stop: {why}")),
+        Event::Halt(why) => (LogTopic::Supervisor, Level::Error, format!("halt: {why}")),
+        Event::Localised {
+            targets, flange, ..
+        } => {
+            let camera_to_base = ctx.planner.camera_to_base(flange);
+            let eye_in_hand = matches!(ctx.planner.hand_eye, Mount::EyeInHand(_));
+            r.transforms(capture_at, flange, camera_to_base.isometry(), eye_in_hand);
+            (
+                LogTopic::Log,
+                Level::Info,
+                format!("localised {} targets", targets.len()),
+            )
+        }
+    };
+    r.log(now, topic, level, text);
+}
+
+/// Each command on `/log`: a retry shows as the same command again.
+fn record_command(r: &Recorder, cmd: &Command, now: f64) {
+    let text = match cmd {
+        Command::MoveJoints(q, _) => format!("move joints to {q:.4?}"),
+        Command::MoveLinear(p, _) => {
+            format!("move linear to {:.4?}", p.translation.vector.as_slice())
+        }
+        Command::Stop => "stop".into(),
+        Command::ProtectiveStop => "protective stop".into(),
+        Command::Capture(None) => "capture".into(),
+        Command::Capture(Some(_)) => "capture (second look)".into(),
+        Command::Tool(action) => format!("tool {action:?}"),
+        Command::Record { .. } | Command::RecordSkipped(_) | Command::Finished => return,
+    };
+    r.log(now, LogTopic::Log, Level::Debug, text);
+}
+
+/// A target's story on `/targets`; a skip on `/supervisor` with its reason. The file is flushed
+/// after each, so a pick is on disk before the next one starts.
+fn record_attempt(
+    r: &Recorder,
+    now: f64,
+    index: usize,
+    a: &Attempt,
+    covariance: Option<nalgebra::Matrix3<f64>>,
+) {
+    let outcome = match &a.outcome {
+        Outcome::Picked => "picked".to_string(),
+        Outcome::Missed(why) => format!("missed: {why}"),
+        Outcome::Skipped(why) => format!("skipped: {why}"),
+    };
+    if let Outcome::Skipped(why) = &a.outcome {
+        r.log(
+            now,
+            LogTopic::Supervisor,
+            Level::Warning,
+            format!("target {index} skipped: {why}"),
+        );
+    }
+    r.attempt(AttemptRecord {
+        t: now,
+        index,
+        estimate: a.measured.coords().into(),
+        covariance,
+        radius: a.radius,
+        outcome,
+        cycle_s: a.cycle_s,
+    });
+    r.flush();
 }
 
 fn record(
@@ -756,6 +890,7 @@ mod tests {
             interrupts: None,
             state_period_s: 0.008,
             arm_reads: ArmReads::Sample,
+            recorder: None,
         }
     }
 

@@ -17,6 +17,7 @@
 use crate::capture::Inline;
 use crate::config::{Config, LightSetting};
 use crate::finder::Finder;
+use crate::recording::{Destination, Recording, RecordingError, Setup, Written};
 use crate::remeasure::Remeasured;
 use crate::report::{ArmLinkReport, RemeasureRow, RemeasureSummary, Report, TargetRow};
 use crate::runner::{
@@ -36,6 +37,8 @@ use firmware_stub::rig::{self, SimRig};
 use firmware_stub::world::{Light, RowConfig, World};
 use handeye::{Base, Mode, Mount, Point, Transform};
 use perception::Rectification;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
 use std::time::Instant;
 
 /// Simulated seconds a capture takes: exposure and transfer, rectification, localisation on the
@@ -48,8 +51,28 @@ const MATCH_RADIUS_M: f64 = 0.03;
 /// The embedded controller's state-stream rate, Hz (the protocol's default).
 const STATE_HZ: u16 = 125;
 
+/// What a simulated run writes besides its report.
+#[derive(Clone, Debug)]
+pub struct SimOptions {
+    /// The recording ([`crate::recording`]).
+    pub record: Destination,
+    /// The JSON report, rewritten (atomically) after each target and at the end.
+    pub report: Option<PathBuf>,
+}
+
+/// A simulated run: its report, and the recording it wrote.
+#[derive(Debug)]
+pub struct SimRun {
+    pub report: Report,
+    pub recording: Option<Written>,
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
+    #[error(transparent)]
+    Recording(#[from] RecordingError),
+    #[error("{0}")]
+    Report(String),
     #[error(transparent)]
     Config(#[from] crate::config::ConfigError),
     #[error("virtual row: {0}")]
@@ -63,23 +86,58 @@ pub enum SimError {
 }
 
 /// Which target the virtual tool took for each picked attempt: the simulator's side of the score.
-struct TakenLog {
+/// Where the report has a file, it is rewritten after each attempt, scored so far.
+struct TakenLog<'a> {
     tool: WorldTool,
     /// One entry an attempt, in order.
     taken: Vec<Option<usize>>,
+    attempts: Vec<Attempt>,
+    partial: Option<PartialReport<'a>>,
+    /// The first report that could not be written.
+    failed: Option<String>,
 }
 
-impl Observer for TakenLog {
+/// What an incremental report needs besides the attempts.
+struct PartialReport<'a> {
+    path: PathBuf,
+    cfg: &'a Config,
+    crop: Crop,
+    truth: &'a [(usize, Point<Base>, f64)],
+    localizer: String,
+    clock: drivers::clock::SimClock,
+    wall: Instant,
+}
+
+impl Observer for TakenLog<'_> {
     fn attempt(&mut self, attempt: &Attempt) {
         self.taken.push(match attempt.outcome {
             Outcome::Picked => self.tool.taken().last().copied(),
             _ => None,
         });
+        self.attempts.push(attempt.clone());
+        if let Some(p) = &self.partial {
+            use drivers::clock::Clock;
+            let report = score(
+                LinkStats::default(),
+                p.cfg,
+                p.crop,
+                p.truth,
+                &self.attempts,
+                &self.taken,
+                p.clock.now(),
+                p.wall.elapsed().as_secs_f64(),
+                &p.localizer,
+                format!("running: {} attempts so far", self.attempts.len()),
+            );
+            if let Err(e) = crate::report::write_atomic(&p.path, &report) {
+                self.failed.get_or_insert(e);
+            }
+        }
     }
 }
 
-/// Runs a simulated harvest as configured.
-pub fn run(cfg: &Config) -> Result<Report, SimError> {
+/// Runs a simulated harvest as configured, recording it and writing its report as `opts` say.
+pub fn run(cfg: &Config, options: &SimOptions) -> Result<SimRun, SimError> {
     let wall = Instant::now();
     let crop = cfg.crop()?;
     let crop_cfg = *cfg
@@ -122,6 +180,7 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         .collect();
     let rig_cal = StereoCalibration::zed2_hd();
     let rectification = Rectification::new(&rig_cal);
+    let rig_cal_for_recording = rig_cal.clone();
     let mut rig = SimRig::new(
         world,
         model.clone(),
@@ -135,6 +194,26 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         capture_tolerance(crop),
     );
     let mut finder = Finder::new(&cfg.detect, crop).map_err(SimError::Detector)?;
+    let localizer = finder.name();
+    let recording = match options.record.resolve(crop.name())? {
+        None => None,
+        Some(path) => {
+            let mut run = BTreeMap::from([
+                ("mode".to_string(), "sim".to_string()),
+                ("crop".to_string(), crop.name().to_string()),
+                ("seed".to_string(), cfg.sim.seed.to_string()),
+                ("targets".to_string(), cfg.sim.targets.to_string()),
+                ("config".to_string(), cfg.source.clone()),
+                ("localizer".to_string(), localizer.clone()),
+            ]);
+            if let Some(m) = &cfg.detect.model {
+                run.insert("model".to_string(), m.display().to_string());
+            }
+            let mut setup = Setup::for_run(path, 0, cfg, &model, &rig_cal_for_recording, run);
+            setup.truth = truth.iter().map(|(_, p, _)| p.coords().into()).collect();
+            Some(Recording::start(setup)?)
+        }
+    };
     let controller = EmbeddedController::start(
         rig.arm.clone(),
         std::sync::Arc::new(rig.clock.clone()),
@@ -162,10 +241,22 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         interrupts: None,
         state_period_s: 1.0 / f64::from(STATE_HZ),
         arm_reads: ArmReads::Sample,
+        recorder: recording.as_ref().map(Recording::recorder),
     };
     let mut taken = TakenLog {
         tool: rig.tool.clone(),
         taken: Vec::new(),
+        attempts: Vec::new(),
+        partial: options.report.clone().map(|path| PartialReport {
+            path,
+            cfg,
+            crop,
+            truth: &truth,
+            localizer: localizer.clone(),
+            clock: rig.clock.clone(),
+            wall,
+        }),
+        failed: None,
     };
     let mut capture = Inline::new(&mut rig.camera, &mut finder, &rectification, &clock);
     let outcome = runtime.block_on(runner::run(
@@ -185,7 +276,8 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
     controller
         .shutdown()
         .map_err(|e| SimError::Arm(format!("{e:#}")))?;
-    Ok(score(
+    let failed = recording.as_ref().and_then(|r| r.recorder().failure());
+    let report = score(
         link,
         cfg,
         crop,
@@ -194,9 +286,30 @@ pub fn run(cfg: &Config) -> Result<Report, SimError> {
         &taken.taken,
         outcome.ended_at_s,
         wall.elapsed().as_secs_f64(),
-        &finder.name(),
+        &localizer,
         outcome.ended,
-    ))
+    );
+    if let Some(why) = taken.failed {
+        return Err(SimError::Report(why));
+    }
+    let written = match recording {
+        None => None,
+        Some(r) => {
+            let json =
+                serde_json::to_string(&report).map_err(|e| SimError::Report(e.to_string()))?;
+            let path = r.path().display().to_string();
+            let written = r.finish(Some(json));
+            // The run stopped for the recording: that is the error, whatever the finish says.
+            if let Some(why) = failed {
+                return Err(RecordingError::Write { path, why }.into());
+            }
+            Some(written?)
+        }
+    };
+    Ok(SimRun {
+        report,
+        recording: written,
+    })
 }
 
 #[allow(clippy::too_many_arguments)]

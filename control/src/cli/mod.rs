@@ -12,6 +12,8 @@ pub mod disparity;
 pub mod handeye;
 pub mod locate;
 pub mod probe;
+pub mod recording;
+pub mod replay;
 pub mod run;
 pub mod sim;
 
@@ -25,13 +27,11 @@ pub fn emit_report<R: serde::Serialize>(
     file: Option<&Path>,
     json: bool,
 ) -> anyhow::Result<()> {
-    let text = serde_json::to_string_pretty(report)?;
     if let Some(path) = file {
-        std::fs::write(path, format!("{text}\n"))
-            .map_err(|e| anyhow::anyhow!("{}: cannot write report: {e}", path.display()))?;
+        crate::report::write_atomic(path, report).map_err(anyhow::Error::msg)?;
     }
     if json {
-        println!("{text}");
+        println!("{}", serde_json::to_string_pretty(report)?);
     } else {
         print!("{}", table(report));
     }
@@ -71,6 +71,10 @@ pub enum Cmd {
     Detect(crate::cli::detect::DetectArgs),
     /// Probe-touch accuracy test: dX, dY, dZ, dE of converted camera points against touched points.
     ProbeTouch(crate::cli::probe::ProbeTouchArgs),
+    /// Recordings (MCAP): check and repair one cut short, summarise a run.
+    Recording(crate::cli::recording::RecordingArgs),
+    /// Perception again on a recording's frames, compared with what the run found.
+    Replay(crate::cli::replay::ReplayArgs),
 }
 
 /// Runs a parsed command line; the exit status, or the error as one line for the user.
@@ -86,5 +90,7 @@ pub fn run(cli: Cli) -> anyhow::Result<u8> {
         Cmd::Disparity(args) => crate::cli::disparity::run(args).map(|()| 0),
         Cmd::Detect(args) => crate::cli::detect::run(args).map(|()| 0),
         Cmd::ProbeTouch(args) => crate::cli::probe::run(args).map(|()| 0),
+        Cmd::Recording(args) => crate::cli::recording::run(args),
+        Cmd::Replay(args) => crate::cli::replay::run(args).map(|()| 0),
     }
 }

@@ -23,6 +23,12 @@ pub struct RunArgs {
     /// Print the JSON report instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Record the run to this MCAP file (default: runs/<UTC timestamp>-<crop>.mcap).
+    #[arg(long, value_name = "FILE", conflicts_with = "no_record")]
+    pub record: Option<PathBuf>,
+    /// Do not record the run.
+    #[arg(long)]
+    pub no_record: bool,
 }
 
 /// The exit status: 0, or 128 + the signal that stopped the run (130 for SIGINT, 143 for SIGTERM).
@@ -31,6 +37,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<u8> {
     let opts = FieldOptions {
         crop: args.crop,
         reduced_speed: args.reduced_speed,
+        record: super::sim::destination(args.record, args.no_record),
     };
     let run = field::run(&cfg, &opts)?;
     super::emit_report(

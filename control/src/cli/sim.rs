@@ -1,7 +1,9 @@
 //! `harvester sim`: a simulated harvest on the virtual row, scored against ground truth.
 
 use crate::config::Config;
+use crate::recording::Destination;
 use crate::report::Report;
+use crate::sim::SimOptions;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -31,6 +33,21 @@ pub struct SimArgs {
     /// Print the JSON report instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Record the run to this MCAP file (default: runs/<UTC timestamp>-<crop>.mcap).
+    #[arg(long, value_name = "FILE", conflicts_with = "no_record")]
+    pub record: Option<PathBuf>,
+    /// Do not record the run.
+    #[arg(long)]
+    pub no_record: bool,
+}
+
+/// The recording's destination of `--record FILE` / `--no-record`.
+pub fn destination(record: Option<PathBuf>, no_record: bool) -> Destination {
+    match (record, no_record) {
+        (_, true) => Destination::Off,
+        (Some(f), false) => Destination::File(f),
+        (None, false) => Destination::Default,
+    }
 }
 
 pub fn run(args: SimArgs) -> anyhow::Result<()> {
@@ -56,6 +73,24 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         cfg.detect.model = None;
     }
     cfg.validate()?;
-    let report = crate::sim::run(&cfg)?;
-    super::emit_report(&report, Report::table, args.report.as_deref(), args.json)
+    let opts = SimOptions {
+        record: destination(args.record, args.no_record),
+        report: args.report.clone(),
+    };
+    let run = crate::sim::run(&cfg, &opts)?;
+    super::emit_report(
+        &run.report,
+        Report::table,
+        args.report.as_deref(),
+        args.json,
+    )?;
+    if let Some(w) = run.recording {
+        eprintln!(
+            "recorded {} ({} messages, {:.1} MB)",
+            w.path.display(),
+            w.messages,
+            w.bytes as f64 / 1e6
+        );
+    }
+    Ok(())
 }

@@ -1,0 +1,376 @@
+//! The recording's thread: encodes what the loop handed over and writes it to the MCAP file, with
+//! the flushing policy of [`super::FLUSH_AFTER`].
+
+use super::topics::{self as t};
+use super::{CaptureRecord, Entry, LogTopic, Setup, Written};
+use foxglove::Encode;
+use image::ImageEncoder;
+use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+use mcap::records::{MessageHeader, Metadata};
+use mcap::{Attachment, Compression, WriteOptions, Writer};
+use perception::Rectification;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
+use std::path::PathBuf;
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+/// Chunks are closed at this size too (the flushing closes most of them first).
+const CHUNK_BYTES: u64 = 8 << 20;
+/// zstd's fastest level: most bytes are PNG already, so a higher level gains little.
+const ZSTD_LEVEL: u32 = 1;
+/// A true centre within this of an estimate is that estimate's target (the simulator's scoring
+/// radius, `sim::MATCH_RADIUS_M`).
+const TRUTH_RADIUS_M: f64 = 0.03;
+
+/// A channel and its next sequence number.
+struct Channel {
+    id: u16,
+    sequence: u32,
+}
+
+struct Channels {
+    left: Channel,
+    right: Channel,
+    calibration: Channel,
+    detections: Channel,
+    perception: Channel,
+    targets: Channel,
+    tf: Channel,
+    joints: Channel,
+    tcp: Channel,
+    supervisor: Channel,
+    log: Channel,
+}
+
+/// The file under the MCAP writer: buffered, and put on disk by each flush (`fsync` of the data),
+/// so a flush of the writer ([`Writer::flush`], which closes the chunk) survives a power cut too.
+struct Durable(BufWriter<File>);
+
+impl Write for Durable {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.0.flush()?;
+        self.0.get_ref().sync_data()
+    }
+}
+
+impl Seek for Durable {
+    fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
+        self.0.seek(pos)
+    }
+}
+
+pub(super) struct FileWriter {
+    mcap: Writer<Durable>,
+    path: PathBuf,
+    channels: Channels,
+    rectification: Rectification,
+    truth: Vec<[f64; 3]>,
+    captures: u64,
+    messages: u64,
+    /// When the oldest message not yet flushed was written.
+    unflushed_since: Option<Instant>,
+    buffer: Vec<u8>,
+}
+
+/// The error's own words: an I/O error says what the OS said (no space left, ...).
+pub(super) fn mcap_err(e: mcap::McapError) -> String {
+    match e {
+        mcap::McapError::Io(io) => io.to_string(),
+        other => other.to_string(),
+    }
+}
+
+fn schema_of<T: Encode>(mcap: &mut Writer<Durable>) -> Result<u16, String> {
+    let s = T::get_schema().ok_or("a well-known type without its schema")?;
+    mcap.add_schema(&s.name, &s.encoding, &s.data)
+        .map_err(mcap_err)
+}
+
+impl FileWriter {
+    /// Creates the file and writes everything known at the start, flushed to disk.
+    pub(super) fn create(setup: Setup) -> Result<Self, String> {
+        let file = File::create(&setup.path).map_err(|e| format!("cannot create it: {e}"))?;
+        let options = WriteOptions::new()
+            .compression(Some(Compression::Zstd))
+            .compression_level(ZSTD_LEVEL)
+            .chunk_size(Some(CHUNK_BYTES))
+            .library(format!("harvester {}", env!("CARGO_PKG_VERSION")));
+        let mut mcap =
+            Writer::with_options(Durable(BufWriter::new(file)), options).map_err(mcap_err)?;
+        let no_meta = BTreeMap::new();
+        let channel = |mcap: &mut Writer<_>, schema: u16, topic: &str, encoding: &str| {
+            mcap.add_channel(schema, topic, encoding, &no_meta)
+                .map(|id| Channel { id, sequence: 0 })
+                .map_err(mcap_err)
+        };
+        let image = schema_of::<foxglove::schemas::CompressedImage>(&mut mcap)?;
+        let calibration = schema_of::<foxglove::schemas::CameraCalibration>(&mut mcap)?;
+        let annotations = schema_of::<foxglove::schemas::ImageAnnotations>(&mut mcap)?;
+        let scene = schema_of::<foxglove::schemas::SceneUpdate>(&mut mcap)?;
+        let tf = schema_of::<foxglove::schemas::FrameTransforms>(&mut mcap)?;
+        let pose = schema_of::<foxglove::schemas::PoseInFrame>(&mut mcap)?;
+        let log = schema_of::<foxglove::schemas::Log>(&mut mcap)?;
+        let json = |mcap: &mut Writer<_>, name: &str, schema: &str| {
+            mcap.add_schema(name, "jsonschema", schema.as_bytes())
+                .map_err(mcap_err)
+        };
+        let joints = json(&mut mcap, "harvester.JointState", t::JOINT_STATE_SCHEMA)?;
+        let perception = json(&mut mcap, "harvester.Perception", t::PERCEPTION_SCHEMA)?;
+        let channels = Channels {
+            left: channel(&mut mcap, image, t::LEFT_IMAGE, "protobuf")?,
+            right: channel(&mut mcap, image, t::RIGHT_IMAGE, "protobuf")?,
+            calibration: channel(&mut mcap, calibration, t::LEFT_CALIBRATION, "protobuf")?,
+            detections: channel(&mut mcap, annotations, t::DETECTIONS, "protobuf")?,
+            perception: channel(&mut mcap, perception, t::PERCEPTION, "json")?,
+            targets: channel(&mut mcap, scene, t::TARGETS, "protobuf")?,
+            tf: channel(&mut mcap, tf, t::TF, "protobuf")?,
+            joints: channel(&mut mcap, joints, t::JOINTS, "json")?,
+            tcp: channel(&mut mcap, pose, t::TCP, "protobuf")?,
+            supervisor: channel(&mut mcap, log, t::SUPERVISOR, "protobuf")?,
+            log: channel(&mut mcap, log, t::LOG, "protobuf")?,
+        };
+        let now = super::wall_ns();
+        for (name, media_type, data) in &setup.attachments {
+            mcap.attach(&Attachment {
+                log_time: setup.origin_ns,
+                create_time: now,
+                name: name.clone(),
+                media_type: media_type.clone(),
+                data: data.as_slice().into(),
+            })
+            .map_err(mcap_err)?;
+        }
+        mcap.write_metadata(&Metadata {
+            name: t::RUN_METADATA.to_string(),
+            metadata: setup.run.clone(),
+        })
+        .map_err(mcap_err)?;
+        let mut writer = Self {
+            mcap,
+            path: setup.path.clone(),
+            channels,
+            rectification: Rectification::new(&setup.calibration),
+            truth: setup.truth,
+            captures: 0,
+            messages: 0,
+            unflushed_since: None,
+            buffer: Vec::new(),
+        };
+        writer.flush()?;
+        Ok(writer)
+    }
+
+    /// Closes the chunk, hands the bytes to the OS and asks it to put them on disk.
+    fn flush(&mut self) -> Result<(), String> {
+        self.mcap.flush().map_err(mcap_err)?;
+        self.unflushed_since = None;
+        Ok(())
+    }
+
+    fn write(
+        &mut self,
+        pick: fn(&mut Channels) -> &mut Channel,
+        ns: u64,
+        wall: u64,
+        data: &[u8],
+    ) -> Result<(), String> {
+        let channel = pick(&mut self.channels);
+        let header = MessageHeader {
+            channel_id: channel.id,
+            sequence: channel.sequence,
+            log_time: ns,
+            publish_time: wall,
+        };
+        channel.sequence = channel.sequence.wrapping_add(1);
+        self.mcap
+            .write_to_known_channel(&header, data)
+            .map_err(mcap_err)?;
+        self.messages += 1;
+        self.unflushed_since.get_or_insert_with(Instant::now);
+        Ok(())
+    }
+
+    fn encoded<T: Encode>(&mut self, msg: &T) -> Result<Vec<u8>, String> {
+        let mut buf = std::mem::take(&mut self.buffer);
+        buf.clear();
+        msg.encode(&mut buf).map_err(|e| e.to_string())?;
+        Ok(buf)
+    }
+
+    fn proto<T: Encode>(
+        &mut self,
+        pick: fn(&mut Channels) -> &mut Channel,
+        ns: u64,
+        wall: u64,
+        msg: &T,
+    ) -> Result<(), String> {
+        let buf = self.encoded(msg)?;
+        let result = self.write(pick, ns, wall, &buf);
+        self.buffer = buf;
+        result
+    }
+
+    fn json<T: serde::Serialize>(
+        &mut self,
+        pick: fn(&mut Channels) -> &mut Channel,
+        ns: u64,
+        wall: u64,
+        msg: &T,
+    ) -> Result<(), String> {
+        let data = serde_json::to_vec(msg).map_err(|e| e.to_string())?;
+        self.write(pick, ns, wall, &data)
+    }
+
+    fn capture(&mut self, ns: u64, wall: u64, c: &CaptureRecord) -> Result<(), String> {
+        let index = self.captures;
+        self.captures += 1;
+        for (image, pick) in [
+            (
+                &c.left,
+                (|c: &mut Channels| &mut c.left) as fn(&mut Channels) -> &mut Channel,
+            ),
+            (&c.right, |c: &mut Channels| &mut c.right),
+        ] {
+            let msg = foxglove::schemas::CompressedImage {
+                timestamp: t::timestamp(ns),
+                frame_id: t::CAMERA.to_string(),
+                data: png(image)?.into(),
+                format: "png".to_string(),
+            };
+            self.proto(pick, ns, wall, &msg)?;
+        }
+        let cal = t::rectified_calibration(ns, &self.rectification);
+        self.proto(|c| &mut c.calibration, ns, wall, &cal)?;
+        let targets = c.found.as_deref().unwrap_or(&[]);
+        let boxes = t::detections(ns, c.crop.name(), targets);
+        self.proto(|c| &mut c.detections, ns, wall, &boxes)?;
+        let perception = t::PerceptionMessage::of(index, c);
+        self.json(|c| &mut c.perception, ns, wall, &perception)
+    }
+
+    fn nearest_truth(&self, at: [f64; 3]) -> Option<[f64; 3]> {
+        let at = nalgebra::Vector3::from(at);
+        self.truth
+            .iter()
+            .map(|t| (t, (nalgebra::Vector3::from(*t) - at).norm()))
+            .filter(|(_, d)| *d < TRUTH_RADIUS_M)
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(t, _)| *t)
+    }
+
+    fn entry(&mut self, entry: Entry) -> Result<(), String> {
+        match entry {
+            Entry::Arm(ns, wall, s) => {
+                self.json(|c| &mut c.joints, ns, wall, &t::joint_state(&s))?;
+                self.proto(|c| &mut c.tcp, ns, wall, &t::tcp(ns, &s))
+            }
+            Entry::Log(ns, wall, topic, level, text) => {
+                let (pick, name): (fn(&mut Channels) -> &mut Channel, _) = match topic {
+                    LogTopic::Log => (|c| &mut c.log, "runner"),
+                    LogTopic::Supervisor => (|c| &mut c.supervisor, "supervisor"),
+                };
+                self.proto(pick, ns, wall, &t::log(ns, level, name, &text))
+            }
+            Entry::Capture(ns, wall, c) => self.capture(ns, wall, &c),
+            Entry::Transforms {
+                ns,
+                wall,
+                flange,
+                camera_to_base,
+                eye_in_hand,
+            } => {
+                let tf = t::capture_transforms(ns, &flange, &camera_to_base, eye_in_hand);
+                self.proto(|c| &mut c.tf, ns, wall, &tf)
+            }
+            Entry::Attempt(ns, wall, a) => {
+                let truth = self.nearest_truth(a.estimate);
+                self.proto(|c| &mut c.targets, ns, wall, &t::target(ns, &a, truth))?;
+                self.proto(|c| &mut c.tf, ns, wall, &t::target_transform(ns, &a))
+            }
+            Entry::Flush => self.flush(),
+            Entry::Finish(_) => unreachable!("handled by run"),
+        }
+    }
+
+    /// Writes entries until the last one, flushing by age; a failure ends the recording and is
+    /// kept in `failure` for the runner.
+    pub(super) fn run(
+        mut self,
+        rx: Receiver<Entry>,
+        failure: &Arc<Mutex<Option<String>>>,
+    ) -> Result<Written, String> {
+        let result = self.drain(&rx);
+        if let Err(e) = &result
+            && let Ok(mut f) = failure.lock()
+        {
+            f.get_or_insert_with(|| e.clone());
+        }
+        // Senders that wait on a full queue are released as the receiver goes.
+        drop(rx);
+        result
+    }
+
+    fn drain(&mut self, rx: &Receiver<Entry>) -> Result<Written, String> {
+        loop {
+            let wait = self
+                .unflushed_since
+                .map_or(super::FLUSH_AFTER * 4, |since| {
+                    super::FLUSH_AFTER.saturating_sub(since.elapsed())
+                });
+            let entry = match rx.recv_timeout(wait) {
+                Ok(Entry::Finish(report)) => return self.finish(report),
+                Ok(entry) => Some(entry),
+                Err(RecvTimeoutError::Timeout) => None,
+                // Every handle is gone without a finish (the run failed): close the file properly.
+                Err(RecvTimeoutError::Disconnected) => return self.finish(None),
+            };
+            if let Some(entry) = entry {
+                self.entry(entry)?;
+            }
+            if self
+                .unflushed_since
+                .is_some_and(|s| s.elapsed() >= super::FLUSH_AFTER)
+            {
+                self.flush()?;
+            }
+        }
+    }
+
+    fn finish(&mut self, report: Option<String>) -> Result<Written, String> {
+        if let Some(json) = report {
+            self.mcap
+                .write_metadata(&Metadata {
+                    name: t::REPORT_METADATA.to_string(),
+                    metadata: BTreeMap::from([("json".to_string(), json)]),
+                })
+                .map_err(mcap_err)?;
+        }
+        // The summary section and the footer, then the file's own flush (with its fsync).
+        self.mcap.finish().map_err(mcap_err)?;
+        Ok(Written {
+            path: self.path.clone(),
+            messages: self.messages,
+            bytes: std::fs::metadata(&self.path).map_or(0, |m| m.len()),
+        })
+    }
+}
+
+/// The image as PNG: lossless, so a replay sees the pixels perception saw (fdeflate's fast mode).
+fn png(image: &image::RgbImage) -> Result<Vec<u8>, String> {
+    let mut out = Vec::with_capacity(image.as_raw().len() / 2);
+    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Sub)
+        .write_image(
+            image.as_raw(),
+            image.width(),
+            image.height(),
+            image::ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| format!("PNG: {e}"))?;
+    Ok(out)
+}
