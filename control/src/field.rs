@@ -97,6 +97,59 @@ pub struct FieldOptions {
     pub reduced_speed: bool,
     /// The run's recording ([`crate::recording`]).
     pub record: Destination,
+    /// The JSON report, rewritten (atomically) after each target; the caller writes the last one.
+    pub report: Option<std::path::PathBuf>,
+}
+
+/// Rewrites the report after each target's story, so a run that dies leaves its targets so far.
+struct IncrementalReport<'a> {
+    path: std::path::PathBuf,
+    crop: Crop,
+    cfg: &'a Config,
+    localizer: &'a str,
+    clock: &'a SystemClock,
+    started: f64,
+    attempts: Vec<runner::Attempt>,
+    failed: Option<String>,
+}
+
+impl runner::Observer for IncrementalReport<'_> {
+    fn attempt(&mut self, attempt: &runner::Attempt) {
+        self.attempts.push(attempt.clone());
+        let so_far = runner::RunOutcome {
+            attempts: self.attempts.clone(),
+            ended: format!("running: {} attempts so far", self.attempts.len()),
+            ended_at_s: self.clock.now(),
+            split: Split::default(),
+            notes: Vec::new(),
+        };
+        let zero_link = ArmLinkReport {
+            transport: "counted at the end".to_string(),
+            commands: 0,
+            retries: 0,
+            timeouts: 0,
+            crc_rejected: 0,
+        };
+        let zero_supervisor = SupervisorReport {
+            forwarded: 0,
+            capped: 0,
+            refused: 0,
+            reduced_speed: false,
+        };
+        let seconds = self.clock.now() - self.started;
+        let partial = report(
+            self.crop,
+            self.cfg,
+            &so_far,
+            seconds,
+            self.localizer,
+            zero_link,
+            zero_supervisor,
+        );
+        if let Err(e) = crate::report::write_atomic(&self.path, &partial) {
+            self.failed.get_or_insert(e);
+        }
+    }
 }
 
 /// A probe or no tool at all (`tool = { kind = "none" }`): touching is the action, so each action
@@ -297,22 +350,37 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
         finder,
         std::sync::Arc::new(rectification),
     );
+    let mut partial = opts.report.clone().map(|path| IncrementalReport {
+        path,
+        crop,
+        cfg,
+        localizer: &localizer,
+        clock: &clock,
+        started,
+        attempts: Vec::new(),
+        failed: None,
+    });
+    let observer: &mut dyn runner::Observer = match &mut partial {
+        Some(p) => p,
+        None => &mut (),
+    };
     let outcome = match hw.tool {
         ToolHardware::Serial => runtime.block_on(runner::run(
             &ctx,
             hardware(&mut arm, &mut serial_tool, &mut capture),
             &clock,
             &run_opts,
-            &mut (),
+            observer,
         )),
         ToolHardware::None => runtime.block_on(runner::run(
             &ctx,
             hardware(&mut arm, &mut NoTool(None), &mut capture),
             &clock,
             &run_opts,
-            &mut (),
+            observer,
         )),
     };
+    let partial_failed = partial.and_then(|p| p.failed);
     // A capture job stuck in its driver (the run ended on it) is not waited for.
     drop(capture);
     runtime.shutdown_background();
@@ -341,6 +409,9 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
                 || cfg.safety.as_ref().is_some_and(|s| s.reduced_speed),
         },
     );
+    if let Some(why) = partial_failed {
+        return Err(FieldError::File(why));
+    }
     if let Some(r) = recording {
         let failed = r.recorder().failure();
         let path = r.path().display().to_string();

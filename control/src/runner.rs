@@ -1114,6 +1114,56 @@ mod tests {
         assert!(arm.state().unwrap().protective_stop);
     }
 
+    /// Fails the recording as the first target's story ends (the disk filled up under it).
+    struct DiskFills(Arc<std::sync::Mutex<Option<String>>>);
+
+    impl Observer for DiskFills {
+        fn attempt(&mut self, _: &Attempt) {
+            *self.0.lock().unwrap() = Some("No space left on device".into());
+        }
+    }
+
+    #[test]
+    fn a_recording_that_fails_stops_the_run_safely_and_no_target_is_attempted_unrecorded() {
+        let (ctx, model) = setup();
+        let mut arm = MockArm::new(model.clone());
+        let mut tool = MockEffector::new();
+        let mut cam = camera(4);
+        let clock = SimClock::new();
+        let rt = runtime();
+        rt.block_on(bring_up(&mut arm, &clock, 0.005)).unwrap();
+        let rect = Rectification::new(cam.calibration());
+        let mut finder = Scripted(looks(&ctx, &model, &ROW).into());
+        let mut capture = Inline::new(&mut cam, &mut finder, &rect, &clock);
+        let (recorder, failure) = Recorder::detached();
+        let opts = RunOptions {
+            recorder: Some(recorder),
+            ..options(Some(0.5))
+        };
+        let hw = Hardware {
+            arm: &mut arm,
+            tool: &mut tool,
+            capture: &mut capture,
+        };
+        let run = rt
+            .block_on(run(&ctx, hw, &clock, &opts, &mut DiskFills(failure)))
+            .unwrap();
+        assert_eq!(
+            run.ended,
+            "stopped: recording failed: No space left on device"
+        );
+        assert_eq!(outcomes(&run)[0], Outcome::Picked);
+        assert!(
+            outcomes(&run)[1..]
+                .iter()
+                .all(|o| matches!(o, Outcome::Skipped(_))),
+            "{:?}",
+            outcomes(&run)
+        );
+        assert_eq!(tool.actions.len(), 2, "one grasp and its release only");
+        assert_eq!(arm.moves.last(), Some(&ctx.scan_joints), "parked");
+    }
+
     #[test]
     fn a_tool_that_takes_nothing_is_retried_then_missed_and_nothing_is_placed() {
         let (ctx, model) = setup();

@@ -38,6 +38,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<u8> {
         crop: args.crop,
         reduced_speed: args.reduced_speed,
         record: super::sim::destination(args.record, args.no_record),
+        report: args.report.clone(),
     };
     let run = field::run(&cfg, &opts)?;
     super::emit_report(

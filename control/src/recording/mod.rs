@@ -246,6 +246,20 @@ impl Recorder {
         }
     }
 
+    /// A recorder whose entries go nowhere, and the failure it reports, for the runner's tests.
+    #[cfg(test)]
+    pub(crate) fn detached() -> (Self, Arc<Mutex<Option<String>>>) {
+        let (tx, rx) = sync_channel(QUEUE_LEN);
+        std::thread::spawn(move || while rx.recv().is_ok() {});
+        let failure = Arc::new(Mutex::new(None));
+        let recorder = Recorder {
+            tx,
+            failure: failure.clone(),
+            origin_ns: 0,
+        };
+        (recorder, failure)
+    }
+
     /// An arm state read by the loop at `t`.
     pub fn arm(&self, t: f64, state: &ArmState) {
         self.send(Entry::Arm(

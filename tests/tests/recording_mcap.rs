@@ -1,0 +1,418 @@
+//! Recordings of `harvester sim` read back by an independent reader: the Python `mcap` reader with
+//! `mcap-protobuf-support` and Foxglove's `foxglove-schemas-protobuf` wheel
+//! (`scripts/read_recording.py`; `scripts/deps.d/mcap.sh` installs them). Every message of every
+//! topic decodes, the counts match the run's report, log times are monotonic per topic; a run
+//! killed with SIGKILL leaves a file that `harvester recording check --repair` makes whole, with
+//! every message but the last second's; `harvester replay` gives the recorded targets again; bad
+//! input is one line and exit 1.
+
+mod stub;
+
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn harvester_binary() -> PathBuf {
+    let bin = stub::binary().with_file_name("harvester");
+    assert!(
+        bin.exists(),
+        "{} not found: build it with `cargo build --release -p control` (scripts/test.sh does)",
+        bin.display()
+    );
+    bin
+}
+
+fn harvester(args: &[&str]) -> Output {
+    Command::new(harvester_binary())
+        .args(args)
+        .current_dir(repo())
+        .output()
+        .expect("run harvester")
+}
+
+fn dir() -> PathBuf {
+    let d = std::env::temp_dir().join(format!("harvester-recording-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// The Python reader's account of `file`.
+fn python_read(file: &Path, digests: bool) -> Value {
+    let mut cmd = Command::new("python3");
+    cmd.arg(repo().join("scripts/read_recording.py")).arg(file);
+    if digests {
+        cmd.arg("--digests");
+    }
+    let out = cmd.output().expect("run python3");
+    assert!(
+        out.status.success(),
+        "the Python reader refused {}: {}",
+        file.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// What every readable recording must show the Python reader.
+fn assert_decodes(py: &Value) {
+    assert_eq!(py["failures"], Value::Array(vec![]), "decode failures");
+    for (topic, t) in py["topics"].as_object().unwrap() {
+        assert_eq!(t["monotonic"], true, "{topic}: log times go back");
+    }
+}
+
+fn count(py: &Value, topic: &str) -> u64 {
+    py["topics"][topic]["messages"].as_u64().unwrap_or(0)
+}
+
+const SIM: [&str; 7] = ["sim", "--crop", "tomato", "--targets", "3", "--seed", "5"];
+
+#[test]
+fn a_sim_recording_decodes_in_python_and_its_counts_match_the_report() {
+    let (rec, rep) = (dir().join("sim.mcap"), dir().join("sim.json"));
+    let mut args = SIM.to_vec();
+    args.extend(["--record", s(&rec), "--report", s(&rep)]);
+    let out = harvester(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: Value = serde_json::from_str(&std::fs::read_to_string(&rep).unwrap()).unwrap();
+    let py = python_read(&rec, false);
+    assert_decodes(&py);
+    let channels: Vec<&str> = py["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_str().unwrap())
+        .collect();
+    for topic in [
+        "/camera/left/image",
+        "/camera/right/image",
+        "/camera/left/calibration",
+        "/detections",
+        "/perception",
+        "/targets",
+        "/tf",
+        "/arm/joints",
+        "/arm/tcp",
+        "/log",
+    ] {
+        assert!(count(&py, topic) > 0, "{topic}: no messages");
+        assert!(channels.contains(&topic), "{topic}: no channel");
+    }
+    assert!(channels.contains(&"/supervisor"));
+    // One image pair a capture, each with its calibration, boxes and perception record.
+    let captures = count(&py, "/perception");
+    assert_eq!(py["image_pairs"].as_u64().unwrap(), captures);
+    for topic in [
+        "/camera/left/image",
+        "/camera/right/image",
+        "/camera/left/calibration",
+        "/detections",
+    ] {
+        assert_eq!(count(&py, topic), captures, "{topic}");
+    }
+    assert_eq!(py["image_sizes"], serde_json::json!([[1280, 720]]));
+    // One target entity a target the run measured: the report's found and false detections.
+    let entities = py["target_entities"].as_object().unwrap();
+    let measured = report["found"].as_u64().unwrap() + report["false_detections"].as_u64().unwrap();
+    assert_eq!(entities.len() as u64, measured, "{entities:?}");
+    let picked = entities
+        .values()
+        .filter(|e| e["outcome"] == "picked")
+        .count();
+    assert_eq!(picked as u64, report["picked"].as_u64().unwrap());
+    // The estimate, its ellipsoid and (in sim) the true centre.
+    assert!(entities.values().all(|e| e["spheres"] == 3), "{entities:?}");
+    // The report as metadata, the same as the file; the configuration, model and calibration.
+    let meta: Value =
+        serde_json::from_str(py["metadata"]["report"]["json"].as_str().unwrap()).unwrap();
+    assert_eq!(meta, report);
+    assert_eq!(py["metadata"]["run"]["seed"], "5");
+    assert_eq!(
+        py["attachments"],
+        serde_json::json!(["arm_model.toml", "calibration.json", "config.toml"])
+    );
+
+    // The same method gives the recorded targets again; another one shows its differences.
+    let out = harvester(&["replay", s(&rec), "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let same: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(same["paired"].as_u64().unwrap() > 0);
+    assert!(
+        same["max_difference_mm"].as_f64().unwrap() < 1e-6,
+        "{}",
+        same["max_difference_mm"]
+    );
+    assert_eq!(
+        (&same["only_recorded"], &same["only_replayed"]),
+        (&0.into(), &0.into())
+    );
+    let again = harvester(&["replay", s(&rec), "--json"]);
+    assert_eq!(
+        again.stdout, out.stdout,
+        "the same file and options, the same output"
+    );
+    let out = harvester(&["replay", s(&rec), "--method", "census", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let other: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(other["localizer"], "detector virtual_row.onnx + census");
+    assert!(
+        other["max_difference_mm"].as_f64().unwrap() > 1e-3,
+        "{other}"
+    );
+
+    // The summary from the file alone agrees with the report.
+    let out = harvester(&["recording", "summary", s(&rec), "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["picked"], report["picked"]);
+    assert_eq!(summary["targets"].as_u64().unwrap(), measured);
+    assert_eq!(summary["ended"], report["ended"]);
+}
+
+/// Each topic's messages as (log time, data digest), and each message's publish time, in order.
+type Digests = (BTreeMap<String, Vec<(u64, String)>>, Vec<u64>);
+
+fn digests(py: &Value) -> Digests {
+    let mut by_topic: BTreeMap<String, Vec<(u64, String)>> = BTreeMap::new();
+    let mut publish = Vec::new();
+    for d in py["digests"].as_array().unwrap() {
+        let topic = d[0].as_str().unwrap().to_string();
+        by_topic
+            .entry(topic)
+            .or_default()
+            .push((d[1].as_u64().unwrap(), d[2].as_str().unwrap().to_string()));
+        publish.push(d[3].as_u64().unwrap());
+    }
+    (by_topic, publish)
+}
+
+fn wall_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64
+}
+
+/// `kill -9` at ten seeded moments of a sim run. The run is deterministic, so each killed run's
+/// messages are a prefix, topic by topic, of a complete run's (same seed, same bytes but for the
+/// publish times); the repaired file holds such a prefix, and passes the Python reader. What it lost
+/// is bounded by time: its last message was handed over at most 1 s before the kill, plus twice the
+/// pause the complete run made after that message (rendering and perception hand nothing over
+/// while they run, and nothing that was not produced can be lost).
+#[test]
+fn a_run_killed_at_random_moments_is_recovered_but_its_last_second() {
+    let sim = ["--targets", "2", "--seed", "9", "--no-detector"];
+    let base = ["sim", "--crop", "tomato"];
+    let full = dir().join("full.mcap");
+    let _ = std::fs::remove_file(&full);
+    let mut args = base.to_vec();
+    args.extend(sim);
+    args.extend(["--record", s(&full)]);
+    // The complete run, and when its recording began (the kills fall after that).
+    let started = Instant::now();
+    let mut child = Command::new(harvester_binary())
+        .args(&args)
+        .current_dir(repo())
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut begun = None;
+    let status = loop {
+        if begun.is_none() && full.exists() {
+            begun = Some(started.elapsed().as_secs_f64());
+        }
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let wall = started.elapsed().as_secs_f64();
+    let begun = begun.expect("the recording began");
+    assert!(status.success());
+    let (reference, ref_publish) = digests(&python_read(&full, true));
+    // The pause after each reference message (to the next one handed over).
+    let pause_after: Vec<u64> = ref_publish
+        .windows(2)
+        .map(|w| w[1].saturating_sub(w[0]))
+        .chain([0])
+        .collect();
+
+    let mut seed: u64 = 0x5eed_0017;
+    for attempt in 0..10 {
+        seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+        let u = (seed >> 11) as f64 / (1u64 << 53) as f64;
+        let at = Duration::from_secs_f64(begun + 0.2 + u * (wall - begun - 0.2).max(0.1));
+        let file = dir().join(format!("killed-{attempt}.mcap"));
+        let _ = std::fs::remove_file(&file);
+        let mut args = base.to_vec();
+        args.extend(sim);
+        args.extend(["--record", s(&file)]);
+        let mut child = Command::new(harvester_binary())
+            .args(&args)
+            .current_dir(repo())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(at);
+        let killed_at = wall_ns();
+        let finished = child.try_wait().unwrap().is_some();
+        child.kill().unwrap(); // SIGKILL
+        child.wait().unwrap();
+        if !file.exists() {
+            // Killed before the recording began: nothing was recorded, and nothing produced.
+            eprintln!("try {attempt}: killed at {at:?}, before the recording started");
+            continue;
+        }
+        let fixed = dir().join(format!("repaired-{attempt}.mcap"));
+        if attempt == 0 && !finished {
+            // Cut short: `check` says so in one line and exits 1 without --repair.
+            let out = harvester(&["recording", "check", s(&file)]);
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(1), "{err}");
+            assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+            assert!(err.contains("--repair"), "{err}");
+        }
+        let out = harvester(&["recording", "check", s(&file), "--repair", s(&fixed)]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let py = python_read(&fixed, true);
+        assert_decodes(&py);
+        let (got, publish) = digests(&py);
+        for (topic, msgs) in &got {
+            let all = &reference[topic];
+            assert!(
+                msgs.len() <= all.len() && msgs[..] == all[..msgs.len()],
+                "try {attempt}: {topic} is not a prefix of the complete run's"
+            );
+        }
+        let kept: usize = got.values().map(Vec::len).sum();
+        let last = publish.iter().copied().max().unwrap_or(0);
+        let lost_s = killed_at.saturating_sub(last) as f64 * 1e-9;
+        let pause_s = pause_after
+            .get(kept.saturating_sub(1))
+            .copied()
+            .unwrap_or(0) as f64
+            * 1e-9;
+        eprintln!(
+            "try {attempt}: killed at {:.2} s, {kept} of {} messages kept, the last handed over \
+             {lost_s:.2} s before the kill (the complete run paused {pause_s:.2} s after it)",
+            at.as_secs_f64(),
+            ref_publish.len()
+        );
+        if finished {
+            assert_eq!(kept, ref_publish.len(), "a run that ended keeps everything");
+        } else {
+            assert!(
+                lost_s <= 1.0 + 2.0 * pause_s,
+                "try {attempt}: nothing handed over in the last {lost_s:.2} s before the kill"
+            );
+        }
+    }
+}
+
+fn one_line_exit_1(args: &[&str], needle: &str) {
+    let out = harvester(args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+    assert!(err.contains(needle), "{args:?}: {err}");
+    assert!(!err.contains("panicked"), "{args:?}: {err}");
+}
+
+#[test]
+fn bad_recordings_and_unwritable_destinations_are_one_line_and_exit_1() {
+    let not = dir().join("not.mcap");
+    std::fs::write(&not, "this is not a recording\n").unwrap();
+    for cmd in [
+        vec!["recording", "check", s(&not)],
+        vec!["recording", "summary", s(&not)],
+        vec!["replay", s(&not)],
+    ] {
+        one_line_exit_1(&cmd, "not an MCAP file");
+    }
+
+    // A complete recording cut in half.
+    let whole = dir().join("whole.mcap");
+    let out = harvester(&[
+        "sim",
+        "--crop",
+        "goji",
+        "--targets",
+        "1",
+        "--seed",
+        "2",
+        "--no-detector",
+        "--record",
+        s(&whole),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bytes = std::fs::read(&whole).unwrap();
+    let half = dir().join("half.mcap");
+    std::fs::write(&half, &bytes[..bytes.len() / 2]).unwrap();
+    one_line_exit_1(&["recording", "check", s(&half)], "--repair OUT");
+    one_line_exit_1(&["replay", s(&half)], "--repair OUT");
+
+    // A recording with no camera topic, written by the Python MCAP writer.
+    let logs = dir().join("logs.mcap");
+    let script = "import sys, json\n\
+                  from mcap.writer import Writer\n\
+                  w = Writer(open(sys.argv[1], 'wb'))\n\
+                  w.start()\n\
+                  s = w.register_schema(name='x', encoding='jsonschema', data=b'{}')\n\
+                  c = w.register_channel(topic='/log', message_encoding='json', schema_id=s)\n\
+                  w.add_message(channel_id=c, log_time=1, publish_time=1, data=json.dumps({}).encode())\n\
+                  w.finish()\n";
+    let out = Command::new("python3")
+        .args(["-c", script, s(&logs)])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    one_line_exit_1(&["replay", s(&logs)], "no camera topic");
+
+    // A full disk, a folder that cannot be: the run does not start unrecorded.
+    let quick = ["sim", "--targets", "1", "--no-detector", "--record"];
+    let mut args = quick.to_vec();
+    args.push("/dev/full");
+    one_line_exit_1(&args, "No space left on device");
+    let mut args = quick.to_vec();
+    args.push("/dev/null/run.mcap");
+    one_line_exit_1(&args, "/dev/null/run.mcap");
+}
