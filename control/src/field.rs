@@ -320,7 +320,9 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
                 run.insert("model".to_string(), m.display().to_string());
             }
             let cal = drivers::camera::StereoCamera::calibration(&camera);
-            let setup = Setup::for_run(path, origin_ns, cfg, arm.inner().model(), cal, run);
+            let period = 1.0 / f64::from(arm.inner().state_hz().max(1));
+            let model = (arm.inner().model(), period);
+            let setup = Setup::for_run(path, origin_ns, cfg, model, (cal, &rectification), run);
             Some(Recording::start(setup)?)
         }
     };

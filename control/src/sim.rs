@@ -209,7 +209,15 @@ pub fn run(cfg: &Config, options: &SimOptions) -> Result<SimRun, SimError> {
             if let Some(m) = &cfg.detect.model {
                 run.insert("model".to_string(), m.display().to_string());
             }
-            let mut setup = Setup::for_run(path, 0, cfg, &model, &rig_cal_for_recording, run);
+            let period = 1.0 / f64::from(STATE_HZ);
+            let mut setup = Setup::for_run(
+                path,
+                0,
+                cfg,
+                (&model, period),
+                (&rig_cal_for_recording, &rectification),
+                run,
+            );
             setup.truth = truth.iter().map(|(_, p, _)| p.coords().into()).collect();
             Some(Recording::start(setup)?)
         }

@@ -8,6 +8,7 @@
 //! The cell runs motion 4x faster than real time (`--time-scale 4`) to keep the tests short; the
 //! emulated cameras ray-trace each pair, so a capture takes about a second.
 
+mod recording;
 mod stub;
 
 use serde_json::Value;
@@ -143,6 +144,7 @@ impl Cell {
         Command::new(harvester_binary())
             .args(["run", "--config", config.to_str().unwrap(), "--crop", crop])
             .args(["--report", self.dir.join("report.json").to_str().unwrap()])
+            .args(["--record", self.dir.join("run.mcap").to_str().unwrap()])
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -223,6 +225,20 @@ fn every_crop_is_harvested_over_real_links_with_no_unsafe_motion() {
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
+        if crop == "tomato" {
+            // The run's recording, read back by the Python MCAP reader: every message decodes,
+            // one image pair a capture, one target entity a target of the report.
+            let py = recording::python_read(&cell.dir.join("run.mcap"), false);
+            recording::assert_decodes(&py);
+            recording::assert_one_pair_a_capture(&py);
+            let entities = py["target_entities"].as_object().unwrap();
+            assert_eq!(entities.len() as u64, n(&report["targets"]), "{entities:?}");
+            let picked = entities
+                .values()
+                .filter(|e| e["outcome"] == "picked")
+                .count();
+            assert_eq!(picked as u64, n(&report["picked"]));
+        }
         let verdict = cell.verdict();
         eprintln!(
             "{crop}: picked {} of {}, {:.2} s a target {}, unsafe {}",

@@ -6,8 +6,10 @@
 //! every message but the last second's; `harvester replay` gives the recorded targets again; bad
 //! input is one line and exit 1.
 
+mod recording;
 mod stub;
 
+use recording::{assert_decodes, assert_one_pair_a_capture, count, python_read};
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -44,35 +46,6 @@ fn dir() -> PathBuf {
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
-}
-
-/// The Python reader's account of `file`.
-fn python_read(file: &Path, digests: bool) -> Value {
-    let mut cmd = Command::new("python3");
-    cmd.arg(repo().join("scripts/read_recording.py")).arg(file);
-    if digests {
-        cmd.arg("--digests");
-    }
-    let out = cmd.output().expect("run python3");
-    assert!(
-        out.status.success(),
-        "the Python reader refused {}: {}",
-        file.display(),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
-}
-
-/// What every readable recording must show the Python reader.
-fn assert_decodes(py: &Value) {
-    assert_eq!(py["failures"], Value::Array(vec![]), "decode failures");
-    for (topic, t) in py["topics"].as_object().unwrap() {
-        assert_eq!(t["monotonic"], true, "{topic}: log times go back");
-    }
-}
-
-fn count(py: &Value, topic: &str) -> u64 {
-    py["topics"][topic]["messages"].as_u64().unwrap_or(0)
 }
 
 const SIM: [&str; 7] = ["sim", "--crop", "tomato", "--targets", "3", "--seed", "5"];
@@ -113,17 +86,7 @@ fn a_sim_recording_decodes_in_python_and_its_counts_match_the_report() {
         assert!(channels.contains(&topic), "{topic}: no channel");
     }
     assert!(channels.contains(&"/supervisor"));
-    // One image pair a capture, each with its calibration, boxes and perception record.
-    let captures = count(&py, "/perception");
-    assert_eq!(py["image_pairs"].as_u64().unwrap(), captures);
-    for topic in [
-        "/camera/left/image",
-        "/camera/right/image",
-        "/camera/left/calibration",
-        "/detections",
-    ] {
-        assert_eq!(count(&py, topic), captures, "{topic}");
-    }
+    assert_one_pair_a_capture(&py);
     assert_eq!(py["image_sizes"], serde_json::json!([[1280, 720]]));
     // One target entity a target the run measured: the report's found and false detections.
     let entities = py["target_entities"].as_object().unwrap();

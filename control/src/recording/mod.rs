@@ -19,13 +19,13 @@
 //! messages is worse than a loop that waits a few milliseconds, and the queue holds
 //! [`QUEUE_LEN`] messages (a dozen captures) before it does.
 //!
-//! **Durability.** The thread closes the open chunk and flushes the file
-//! ([`mcap::Writer::flush`], then `fsync`) once its oldest unflushed message is [`FLUSH_AFTER`]
-//! old, and at once after every target's story ends ([`Recorder::flush`]), so `kill -9` loses less
-//! than a second; [`read::scan`] reads such a file without its footer and
-//! [`read::repair`] writes a complete copy. A write that fails (disk full, the folder gone) stops
-//! the thread and is reported by [`Recorder::failure`], which the runner turns into a stop: the
-//! run never goes on unrecorded.
+//! **Durability.** The thread closes the open chunk and hands it to the OS
+//! ([`mcap::Writer::flush`]; `fdatasync` follows on a thread of its own, so that a slow disk does
+//! not stall the queue) once its oldest unflushed message is [`FLUSH_AFTER`] old, and at once after
+//! every target's story ends ([`Recorder::flush`]), so `kill -9` loses less than a second;
+//! [`read::scan`] reads such a file without its footer and [`read::repair`] writes a complete
+//! copy. A write that fails (disk full, the folder gone) stops the thread and is reported by
+//! [`Recorder::failure`], which the runner turns into a stop: the run never goes on unrecorded.
 //!
 //! **Images are PNG, not JPEG** (`CompressedImage.format = "png"`, which Foxglove shows like a
 //! JPEG). The recording is also the input of `harvester replay`, which must give the recorded
@@ -50,6 +50,7 @@ use nalgebra::{Isometry3, Matrix3};
 use perception::Target3d;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -119,7 +120,8 @@ pub struct Setup {
     pub path: PathBuf,
     /// UNIX nanoseconds of the runner clock's zero: 0 for simulated time.
     pub origin_ns: u64,
-    pub calibration: StereoCalibration,
+    /// The rectified left camera the images are of.
+    pub camera: RectifiedCamera,
     /// Files written into the recording: name, media type, bytes (the configuration, the arm
     /// model, the calibration).
     pub attachments: Vec<(String, String, Vec<u8>)>,
@@ -127,6 +129,9 @@ pub struct Setup {
     pub run: BTreeMap<String, String>,
     /// True target centres, base frame, metres, where they are known (the simulator).
     pub truth: Vec<[f64; 3]>,
+    /// The arm's state is recorded at most once this often (the controller's state period: a loop
+    /// that reads faster than the controller streams records no more than it streams).
+    pub arm_period_s: f64,
 }
 
 impl Setup {
@@ -136,8 +141,8 @@ impl Setup {
         path: PathBuf,
         origin_ns: u64,
         cfg: &crate::config::Config,
-        model: &drivers::arm::ArmModel,
-        calibration: &StereoCalibration,
+        (model, arm_period_s): (&drivers::arm::ArmModel, f64),
+        (calibration, rectification): (&StereoCalibration, &perception::Rectification),
         run: BTreeMap<String, String>,
     ) -> Self {
         let toml = "application/toml".to_string();
@@ -163,10 +168,30 @@ impl Setup {
         Self {
             path,
             origin_ns,
-            calibration: calibration.clone(),
+            camera: RectifiedCamera::of(rectification),
             attachments,
             run,
             truth: Vec::new(),
+            arm_period_s,
+        }
+    }
+}
+
+/// The rectified left camera (OpenCV's P1 and the image size): what `/camera/left/calibration`
+/// says of each left image.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RectifiedCamera {
+    pub p: nalgebra::Matrix3x4<f64>,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl RectifiedCamera {
+    pub fn of(r: &perception::Rectification) -> Self {
+        Self {
+            p: r.p1,
+            width: r.width,
+            height: r.height,
         }
     }
 }
@@ -202,6 +227,9 @@ pub struct Recorder {
     tx: SyncSender<Entry>,
     failure: Arc<Mutex<Option<String>>>,
     origin_ns: u64,
+    arm_period_ns: u64,
+    /// The stamp of the last arm state recorded, plus one (0: none yet).
+    last_arm_ns: Arc<AtomicU64>,
 }
 
 impl std::fmt::Debug for Recorder {
@@ -256,17 +284,21 @@ impl Recorder {
             tx,
             failure: failure.clone(),
             origin_ns: 0,
+            arm_period_ns: 0,
+            last_arm_ns: Arc::new(AtomicU64::new(0)),
         };
         (recorder, failure)
     }
 
-    /// An arm state read by the loop at `t`.
+    /// An arm state read by the loop at `t`, if a state period has passed since the last one.
     pub fn arm(&self, t: f64, state: &ArmState) {
-        self.send(Entry::Arm(
-            self.stamp(t),
-            wall_ns(),
-            Box::new(state.clone()),
-        ));
+        let ns = self.stamp(t);
+        let last = self.last_arm_ns.load(Ordering::Relaxed);
+        if last != 0 && ns < (last - 1).saturating_add(self.arm_period_ns) {
+            return;
+        }
+        self.last_arm_ns.store(ns + 1, Ordering::Relaxed);
+        self.send(Entry::Arm(ns, wall_ns(), Box::new(state.clone())));
     }
 
     pub fn log(&self, t: f64, topic: LogTopic, level: Level, text: impl Into<String>) {
@@ -337,6 +369,7 @@ impl Recording {
             why,
         };
         let origin_ns = setup.origin_ns;
+        let arm_period_ns = (setup.arm_period_s.max(0.0) * 1e9) as u64;
         let file = writer::FileWriter::create(setup).map_err(err)?;
         let failure = Arc::new(Mutex::new(None));
         let (tx, rx) = sync_channel(QUEUE_LEN);
@@ -352,6 +385,8 @@ impl Recording {
                 tx,
                 failure,
                 origin_ns,
+                arm_period_ns,
+                last_arm_ns: Arc::new(AtomicU64::new(0)),
             },
             thread: Some(thread),
             path,

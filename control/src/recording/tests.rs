@@ -27,10 +27,13 @@ fn setup(path: &Path) -> Setup {
     Setup {
         path: path.to_path_buf(),
         origin_ns: 0,
-        calibration: StereoCalibration::zed2_hd(),
+        camera: RectifiedCamera::of(&perception::Rectification::new(
+            &StereoCalibration::zed2_hd(),
+        )),
         attachments: vec![("a.txt".into(), "text/plain".into(), b"hello".to_vec())],
         run: BTreeMap::from([("crop".into(), "tomato".into())]),
         truth: vec![[0.5, 0.0, 0.4]],
+        arm_period_s: 0.0,
     }
 }
 

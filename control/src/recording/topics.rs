@@ -25,7 +25,7 @@ use foxglove::schemas::{
     SpherePrimitive, TextAnnotation, Timestamp, Vector3 as FgVector3, log, points_annotation,
 };
 use nalgebra::{Isometry3, Matrix3, SymmetricEigen, UnitQuaternion};
-use perception::{Rectification, Target3d};
+use perception::Target3d;
 use serde::{Deserialize, Serialize};
 
 pub const LEFT_IMAGE: &str = "/camera/left/image";
@@ -245,8 +245,8 @@ pub fn log(ns: u64, level: Level, name: &str, text: &str) -> Log {
 }
 
 /// The rectified left camera: what its images are, so Foxglove projects the 3D scene onto them.
-pub fn rectified_calibration(ns: u64, rect: &Rectification) -> CameraCalibration {
-    let p = &rect.p1;
+pub fn rectified_calibration(ns: u64, rect: &super::RectifiedCamera) -> CameraCalibration {
+    let p = &rect.p;
     CameraCalibration {
         timestamp: timestamp(ns),
         frame_id: CAMERA.to_string(),

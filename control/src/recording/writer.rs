@@ -8,12 +8,11 @@ use image::ImageEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, Compression, WriteOptions, Writer};
-use perception::Rectification;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::PathBuf;
-use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
@@ -45,23 +44,60 @@ struct Channels {
     log: Channel,
 }
 
-/// The file under the MCAP writer: buffered, and put on disk by each flush (`fsync` of the data),
-/// so a flush of the writer ([`Writer::flush`], which closes the chunk) survives a power cut too.
-struct Durable(BufWriter<File>);
+/// The file under the MCAP writer: buffered; each flush of the writer ([`Writer::flush`], which
+/// closes the chunk) hands the bytes to the OS, which is what survives `kill -9`, and asks a thread
+/// of its own to put them on disk (`fdatasync`, for a power cut). The sync runs beside the writer:
+/// under I/O load it can take seconds, and the recording's thread must not stall the loop's queue
+/// meanwhile. A sync that fails fails the next flush.
+struct Durable {
+    file: BufWriter<File>,
+    sync: SyncSender<()>,
+    sync_failed: Arc<Mutex<Option<String>>>,
+}
+
+impl Durable {
+    fn new(file: File) -> std::io::Result<Self> {
+        let syncing = file.try_clone()?;
+        let (sync, asked) = sync_channel::<()>(1);
+        let sync_failed = Arc::new(Mutex::new(None));
+        let failed = sync_failed.clone();
+        std::thread::Builder::new()
+            .name("recording-sync".into())
+            .spawn(move || {
+                while asked.recv().is_ok() {
+                    if let Err(e) = syncing.sync_data()
+                        && let Ok(mut f) = failed.lock()
+                    {
+                        f.get_or_insert(e.to_string());
+                    }
+                }
+            })?;
+        Ok(Self {
+            file: BufWriter::new(file),
+            sync,
+            sync_failed,
+        })
+    }
+}
 
 impl Write for Durable {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        self.0.write(buf)
+        self.file.write(buf)
     }
     fn flush(&mut self) -> std::io::Result<()> {
-        self.0.flush()?;
-        self.0.get_ref().sync_data()
+        if let Some(why) = self.sync_failed.lock().ok().and_then(|f| f.clone()) {
+            return Err(std::io::Error::other(why));
+        }
+        self.file.flush()?;
+        // A sync already asked for and not begun covers these bytes too.
+        let _ = self.sync.try_send(());
+        Ok(())
     }
 }
 
 impl Seek for Durable {
     fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
-        self.0.seek(pos)
+        self.file.seek(pos)
     }
 }
 
@@ -69,7 +105,7 @@ pub(super) struct FileWriter {
     mcap: Writer<Durable>,
     path: PathBuf,
     channels: Channels,
-    rectification: Rectification,
+    camera: super::RectifiedCamera,
     truth: Vec<[f64; 3]>,
     captures: u64,
     messages: u64,
@@ -102,7 +138,8 @@ impl FileWriter {
             .chunk_size(Some(CHUNK_BYTES))
             .library(format!("harvester {}", env!("CARGO_PKG_VERSION")));
         let mut mcap =
-            Writer::with_options(Durable(BufWriter::new(file)), options).map_err(mcap_err)?;
+            Writer::with_options(Durable::new(file).map_err(|e| e.to_string())?, options)
+                .map_err(mcap_err)?;
         let no_meta = BTreeMap::new();
         let channel = |mcap: &mut Writer<_>, schema: u16, topic: &str, encoding: &str| {
             mcap.add_channel(schema, topic, encoding, &no_meta)
@@ -155,7 +192,7 @@ impl FileWriter {
             mcap,
             path: setup.path.clone(),
             channels,
-            rectification: Rectification::new(&setup.calibration),
+            camera: setup.camera,
             truth: setup.truth,
             captures: 0,
             messages: 0,
@@ -245,7 +282,7 @@ impl FileWriter {
             };
             self.proto(pick, ns, wall, &msg)?;
         }
-        let cal = t::rectified_calibration(ns, &self.rectification);
+        let cal = t::rectified_calibration(ns, &self.camera);
         self.proto(|c| &mut c.calibration, ns, wall, &cal)?;
         let targets = c.found.as_deref().unwrap_or(&[]);
         let boxes = t::detections(ns, c.crop.name(), targets);
@@ -351,7 +388,8 @@ impl FileWriter {
                 })
                 .map_err(mcap_err)?;
         }
-        // The summary section and the footer, then the file's own flush (with its fsync).
+        // The summary section and the footer, then the file's own flush (its sync is not waited
+        // for: the bytes are the OS's, which is what outlives this process).
         self.mcap.finish().map_err(mcap_err)?;
         Ok(Written {
             path: self.path.clone(),
