@@ -317,6 +317,8 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
                 ("arm".to_string(), port_name.clone()),
             ]);
             if let Some(m) = &cfg.detect.model {
+                // Absolute, so that a replay finds it from anywhere.
+                let m = m.canonicalize().unwrap_or_else(|_| m.clone());
                 run.insert("model".to_string(), m.display().to_string());
             }
             let cal = drivers::camera::StereoCamera::calibration(&camera);

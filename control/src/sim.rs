@@ -207,6 +207,8 @@ pub fn run(cfg: &Config, options: &SimOptions) -> Result<SimRun, SimError> {
                 ("localizer".to_string(), localizer.clone()),
             ]);
             if let Some(m) = &cfg.detect.model {
+                // Absolute, so that a replay finds it from anywhere.
+                let m = m.canonicalize().unwrap_or_else(|_| m.clone());
                 run.insert("model".to_string(), m.display().to_string());
             }
             let period = 1.0 / f64::from(STATE_HZ);

@@ -142,7 +142,7 @@ fn summary_table(file: &std::path::Path, s: &Summary) -> String {
     let opt = |v: &Option<String>| v.clone().unwrap_or_else(|| "?".into());
     let _ = writeln!(
         out,
-        "{}: {} {} run, {:.1} s on its clock{}",
+        "{}: {}, harvester {}, {:.1} s on its clock{}",
         file.display(),
         opt(&s.crop),
         opt(&s.mode),
