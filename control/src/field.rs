@@ -21,6 +21,7 @@ use crate::config::{
     ArmHardware, CameraHardware, Config, ConfigError, HardwareConfig, ToolHardware,
 };
 use crate::finder::Finder;
+use crate::recording::{Destination, Recording, RecordingError, Setup};
 use crate::report::{
     ArmLinkReport, Breakdown, RemeasureRow, RemeasureSummary, RunReport, RunRow, SupervisorReport,
 };
@@ -29,9 +30,9 @@ use crate::runner::{
 };
 use crate::sequencer::Outcome;
 use crate::supervisor::SupervisedArm;
-use drivers::arm::ArmModel;
 use drivers::arm::link::{HEARTBEAT_PERIOD, Heartbeat, LinkConfig};
 use drivers::arm::serial::SerialArm;
+use drivers::arm::{Arm, ArmModel};
 use drivers::camera::files;
 use drivers::camera::gige::{self, GigeStereo, Setting};
 use drivers::clock::{Clock, SystemClock};
@@ -39,6 +40,7 @@ use drivers::crop::Crop;
 use drivers::effector::{EndEffector, ToolAction, ToolError, ToolStatus};
 use handeye::{Base, Camera, Flange, Mode, Mount, transform_file};
 use perception::Rectification;
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Duration;
 
@@ -55,6 +57,8 @@ pub enum FieldError {
     File(String),
     #[error(transparent)]
     Run(#[from] RunError),
+    #[error(transparent)]
+    Recording(#[from] RecordingError),
 }
 
 /// Operator requests from SIGINT and SIGTERM, once the run has begun.
@@ -91,6 +95,61 @@ pub struct FieldOptions {
     pub crop: Option<String>,
     /// ISO 10218-1's reduced speed (250 mm/s at the TCP) whatever `[safety]` says.
     pub reduced_speed: bool,
+    /// The run's recording ([`crate::recording`]).
+    pub record: Destination,
+    /// The JSON report, rewritten (atomically) after each target; the caller writes the last one.
+    pub report: Option<std::path::PathBuf>,
+}
+
+/// Rewrites the report after each target's story, so a run that dies leaves its targets so far.
+struct IncrementalReport<'a> {
+    path: std::path::PathBuf,
+    crop: Crop,
+    cfg: &'a Config,
+    localizer: &'a str,
+    clock: &'a SystemClock,
+    started: f64,
+    attempts: Vec<runner::Attempt>,
+    failed: Option<String>,
+}
+
+impl runner::Observer for IncrementalReport<'_> {
+    fn attempt(&mut self, attempt: &runner::Attempt) {
+        self.attempts.push(attempt.clone());
+        let so_far = runner::RunOutcome {
+            attempts: self.attempts.clone(),
+            ended: format!("running: {} attempts so far", self.attempts.len()),
+            ended_at_s: self.clock.now(),
+            split: Split::default(),
+            notes: Vec::new(),
+        };
+        let zero_link = ArmLinkReport {
+            transport: "counted at the end".to_string(),
+            commands: 0,
+            retries: 0,
+            timeouts: 0,
+            crc_rejected: 0,
+        };
+        let zero_supervisor = SupervisorReport {
+            forwarded: 0,
+            capped: 0,
+            refused: 0,
+            reduced_speed: false,
+        };
+        let seconds = self.clock.now() - self.started;
+        let partial = report(
+            self.crop,
+            self.cfg,
+            &so_far,
+            seconds,
+            self.localizer,
+            zero_link,
+            zero_supervisor,
+        );
+        if let Err(e) = crate::report::write_atomic(&self.path, &partial) {
+            self.failed.get_or_insert(e);
+        }
+    }
 }
 
 /// A probe or no tool at all (`tool = { kind = "none" }`): touching is the action, so each action
@@ -245,6 +304,30 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
     let mut serial_tool = serial.tool_handle();
     let mut arm = SupervisedArm::new(serial, supervisor);
     let clock = SystemClock::default();
+    // The recording's clock is the loop's, offset to UNIX time.
+    let origin_ns = crate::recording::wall_ns();
+    let recording = match opts.record.resolve(crop.name())? {
+        None => None,
+        Some(path) => {
+            let mut run = BTreeMap::from([
+                ("mode".to_string(), "run".to_string()),
+                ("crop".to_string(), crop.name().to_string()),
+                ("config".to_string(), cfg.source.clone()),
+                ("localizer".to_string(), localizer.clone()),
+                ("arm".to_string(), port_name.clone()),
+            ]);
+            if let Some(m) = &cfg.detect.model {
+                // Absolute, so that a replay finds it from anywhere.
+                let m = m.canonicalize().unwrap_or_else(|_| m.clone());
+                run.insert("model".to_string(), m.display().to_string());
+            }
+            let cal = drivers::camera::StereoCamera::calibration(&camera);
+            let period = 1.0 / f64::from(arm.inner().state_hz().max(1));
+            let model = (arm.inner().model(), period);
+            let setup = Setup::for_run(path, origin_ns, cfg, model, (cal, &rectification), run);
+            Some(Recording::start(setup)?)
+        }
+    };
     let period = cfg.sequence.control_period_s;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
@@ -262,6 +345,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
         interrupts: Some(&INTERRUPTS),
         state_period_s: 1.0 / f64::from(arm.inner().state_hz().max(1)),
         arm_reads: ArmReads::Stream,
+        recorder: recording.as_ref().map(Recording::recorder),
     };
     let started = clock.now();
     let mut capture = Background::new(
@@ -270,22 +354,37 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
         finder,
         std::sync::Arc::new(rectification),
     );
+    let mut partial = opts.report.clone().map(|path| IncrementalReport {
+        path,
+        crop,
+        cfg,
+        localizer: &localizer,
+        clock: &clock,
+        started,
+        attempts: Vec::new(),
+        failed: None,
+    });
+    let observer: &mut dyn runner::Observer = match &mut partial {
+        Some(p) => p,
+        None => &mut (),
+    };
     let outcome = match hw.tool {
         ToolHardware::Serial => runtime.block_on(runner::run(
             &ctx,
             hardware(&mut arm, &mut serial_tool, &mut capture),
             &clock,
             &run_opts,
-            &mut (),
+            observer,
         )),
         ToolHardware::None => runtime.block_on(runner::run(
             &ctx,
             hardware(&mut arm, &mut NoTool(None), &mut capture),
             &clock,
             &run_opts,
-            &mut (),
+            observer,
         )),
     };
+    let partial_failed = partial.and_then(|p| p.failed);
     // A capture job stuck in its driver (the run ended on it) is not waited for.
     drop(capture);
     runtime.shutdown_background();
@@ -314,6 +413,19 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
                 || cfg.safety.as_ref().is_some_and(|s| s.reduced_speed),
         },
     );
+    if let Some(why) = partial_failed {
+        return Err(FieldError::File(why));
+    }
+    if let Some(r) = recording {
+        let failed = r.recorder().failure();
+        let path = r.path().display().to_string();
+        let json = serde_json::to_string(&report).map_err(|e| FieldError::File(e.to_string()))?;
+        let written = r.finish(Some(json));
+        if let Some(why) = failed {
+            return Err(RecordingError::Write { path, why }.into());
+        }
+        written?;
+    }
     Ok(FieldRun {
         report,
         signal: INTERRUPTS.signal(),

@@ -13,7 +13,8 @@ fn tmp(name: &str) -> PathBuf {
 
 fn report(args: &[&str], name: &str) -> serde_json::Value {
     let path = tmp(name);
-    let mut all = vec!["sim"];
+    // Recording has its own tests (tests/tests/recording_mcap.rs): these leave no files behind.
+    let mut all = vec!["sim", "--no-record"];
     all.extend_from_slice(args);
     all.extend_from_slice(&["--report", path.to_str().unwrap()]);
     let out = harvester(&all);
