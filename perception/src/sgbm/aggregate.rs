@@ -36,8 +36,11 @@ pub struct Paths {
     along: Vec<u16>,
     along_next: Vec<u16>,
     along_min: u16,
-    /// `S(x, d)`, the sum over paths, `[x * d + k]`.
+    /// `S(x, d)` of the two forward paths, `[x * d + k]`.
     sum: Vec<u16>,
+    /// `S(x, .)` of the three paths at the pixel the backward pass is at: a vector that stays in
+    /// the L1 cache rather than a write back into `sum`, which is not read again.
+    total: Vec<u16>,
 }
 
 /// A vector of the state "no predecessor": zero costs, padded.
@@ -74,6 +77,7 @@ impl Paths {
             along_next: fresh(1),
             along_min: 0,
             sum: vec![0; width * d],
+            total: vec![0; d],
         }
     }
 
@@ -121,7 +125,7 @@ impl Paths {
     #[inline(always)]
     pub fn backward(&mut self, x: usize, c: &[u16], n: usize) -> (&[u16], Minimum) {
         let d = self.d;
-        let sx = &mut self.sum[x * d..][..d];
+        let sx = &self.sum[x * d..][..d];
         let (m, best) = backward_step(
             c,
             &self.along,
@@ -130,11 +134,12 @@ impl Paths {
             self.p2,
             &mut self.along_next,
             sx,
+            &mut self.total,
             n,
         );
         std::mem::swap(&mut self.along, &mut self.along_next);
         self.along_min = m;
-        (&self.sum[x * d..][..d], best)
+        (&self.total, best)
     }
 }
 
@@ -180,8 +185,8 @@ fn forward_step(
     [na, nb]
 }
 
-/// One path at one pixel, added to `s`; returns the path's new minimum and the first minimum of
-/// `s[..m]`.
+/// One path at one pixel, added to the forward paths' `s` in `total`; returns the path's new
+/// minimum and the first minimum of `total[..m]`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn backward_step(
@@ -191,11 +196,12 @@ fn backward_step(
     p1: u16,
     p2: u16,
     out: &mut [u16],
-    s: &mut [u16],
+    s: &[u16],
+    total: &mut [u16],
     m: usize,
 ) -> (u16, Minimum) {
     let n = c.len();
-    let s = &mut s[..n];
+    let (s, total) = (&s[..n], &mut total[..n]);
     let (lo, at, hi) = (&prev[..n], &prev[1..n + 1], &prev[2..n + 2]);
     let o = &mut out[1..n + 1];
     let jump = prev_min.saturating_add(p2);
@@ -204,9 +210,9 @@ fn backward_step(
         let v = lr(c[k], lo[k], at[k], hi[k], prev_min, jump, p1);
         o[k] = v;
         path_min = path_min.min(v);
-        s[k] = s[k].saturating_add(v);
+        total[k] = s[k].saturating_add(v);
     }
-    (path_min, first_min(&s[..m]))
+    (path_min, first_min(&total[..m]))
 }
 
 /// The least value of `s` and its first index, by lanes: lane `l` keeps the least of `s[l],
@@ -229,18 +235,21 @@ fn first_min(s: &[u16]) -> Minimum {
             at[l] += LANES as u16;
         }
     }
-    // Plain loops: an iterator's closures here would not be inlined into the AVX builds.
-    let mut cost = u16::MAX;
-    for &v in &val {
-        cost = cost.min(v);
-    }
-    let mut d = u16::MAX;
+    // The least value and, among the lanes that hold it, the least index: the least of the keys
+    // `value << 16 | index`, a vector reduction (a lane-by-lane scan with a branch or a select was
+    // 7 % of the whole matching time, perf on aloe at 128 disparities). Plain loops: an
+    // iterator's closures here would not be inlined into the AVX builds.
+    let mut key = [0u32; LANES];
     for l in 0..LANES {
-        d = d.min(if val[l] == cost { idx[l] } else { u16::MAX });
+        key[l] = (val[l] as u32) << 16 | idx[l] as u32;
+    }
+    let mut least = u32::MAX;
+    for &k in &key {
+        least = least.min(k);
     }
     let mut best = Minimum {
-        cost,
-        d: d as usize,
+        cost: (least >> 16) as u16,
+        d: (least & 0xffff) as usize,
     };
     let from = s.len() - tail.len();
     for (k, &v) in tail.iter().enumerate() {
