@@ -15,6 +15,8 @@
 //! Every per-pixel vector is `D + 2` entries long: disparity `k` at index `k + 1`, with padding at
 //! both ends that never wins a minimum, so `d - 1` and `d + 1` are plain offset slices.
 
+use super::cost::Step;
+
 /// The padding of the `d = -1` and `d = D` entries.
 const PAD: u16 = u16::MAX / 2;
 
@@ -81,22 +83,29 @@ impl Paths {
         }
     }
 
-    /// The left-to-right pass over one row of block costs `c` (`[x * d + k]`): updates the
-    /// downward path and sets `S` to the sum of the two forward paths.
+    /// The left-to-right pass over one row: applies the block sums' step to the row's block
+    /// costs `C` (`[x * d + k]`, left in `step.sum`) as it goes, updates the downward path and
+    /// sets `S` to the sum of the two forward paths.
     #[inline(always)]
-    pub fn forward(&mut self, c: &[u16]) {
+    pub fn forward(&mut self, step: Step) {
         let (d, dp) = (self.d, self.d + 2);
         let (p1, p2) = (self.p1, self.p2);
         outside(&mut self.along);
         let mut along_min = 0u16;
         let [old, new] = &mut self.down;
-        for ((((cx, sx), up), down), down_min) in c
-            .chunks_exact(d)
+        for (((((cx, (add, sub)), sx), up), down), down_min) in step
+            .sum
+            .chunks_exact_mut(d)
+            .zip(step.add.chunks_exact(d).zip(step.sub.chunks_exact(d)))
             .zip(self.sum.chunks_exact_mut(d))
             .zip(old.chunks_exact(dp))
             .zip(new.chunks_exact_mut(dp))
             .zip(&mut self.down_min)
         {
+            // Written out: a closure here would not be inlined into the AVX builds.
+            for ((c, &a), &b) in cx.iter_mut().zip(add).zip(sub) {
+                *c = c.wrapping_add(a).wrapping_sub(b);
+            }
             let [ma, mb] = forward_step(
                 cx,
                 [&self.along, up],
@@ -305,12 +314,23 @@ mod tests {
         out
     }
 
+    /// The forward pass over a row of block costs `c`, given as a step from a row of zeros.
+    fn forward(paths: &mut Paths, c: &[u16]) {
+        let (mut sum, zero) = (vec![0; c.len()], vec![0; c.len()]);
+        paths.forward(Step {
+            sum: &mut sum,
+            add: c,
+            sub: &zero,
+        });
+        assert_eq!(sum, c, "the step applied");
+    }
+
     #[test]
     fn one_row_sums_the_row_paths_and_a_fresh_downward_path() {
         let (w, d, p1, p2) = (12, 7, 5, 40);
         let c: Vec<u16> = (0..w * d).map(|i| ((i * 7919) % 97) as u16).collect();
         let mut paths = Paths::new(w, d, p1, p2);
-        paths.forward(&c);
+        forward(&mut paths, &c);
         let mut seen = vec![0u16; w * d];
         paths.start_backward();
         for x in (0..w).rev() {
@@ -339,7 +359,7 @@ mod tests {
             .collect();
         let mut paths = Paths::new(w, d, p1, p2);
         for r in &rows {
-            paths.forward(r);
+            forward(&mut paths, r);
         }
         // The straight-down path at column 1 is a one-dimensional SGM over the column's costs.
         let column: Vec<u16> = rows.iter().flat_map(|r| r[d..2 * d].to_vec()).collect();

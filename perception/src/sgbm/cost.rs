@@ -136,58 +136,115 @@ fn bt_planes(src: &[u8], w: usize, h: usize, stride: usize, pad: usize) -> [Vec<
     [val, lo, hi]
 }
 
-/// The BT cost of row `y` for every pixel and disparity: `out[x * d + k]`, `k < d`. Disparities whose
-/// right pixel lies left of the image get [`MatchPlanes::max_cost`].
-///
-/// Each pixel's costs are summed in u8 lanes, the Sobel planes' and the intensities' apart (each
-/// saturating at 255, which the default cap of 15 never reaches: 3 x 30 and 3 x 63), one channel
-/// group per loop, so that the inner loops run on 32 (AVX2) or 64 (AVX-512) lanes, and widened to
-/// u16 once. `scratch` holds `2 d` bytes.
-#[inline(always)]
-pub fn pixel_cost_row(
-    left: &MatchPlanes,
-    right: &MatchPlanes,
-    y: usize,
-    d: usize,
-    out: &mut [u16],
-    scratch: &mut [u8],
-) {
-    let w = left.width;
-    let cn = left.planes.len() / 2;
-    let out = &mut out[..w * d];
-    let (sobel, intensity) = scratch[..2 * d].split_at_mut(d);
-    let lrows: Vec<[&[u8]; 3]> = left
-        .planes
-        .iter()
-        .map(|[v, lo, hi]| [&v[y * w..][..w], &lo[y * w..][..w], &hi[y * w..][..w]])
-        .collect();
-    let base = y * right.stride;
-    for (x, cost) in out.chunks_exact_mut(d).enumerate() {
-        let b = base + w - 1 - x;
-        let (l, r) = (&lrows[..], &right.planes[..]);
+/// The rows of the matching planes a cost row reads: row `y` of each left plane (value, BT min,
+/// BT max) and where row `y` of the reversed right planes starts.
+struct RowPlanes<'a> {
+    left: Vec<[&'a [u8]; 3]>,
+    right: &'a [[Vec<u8>; 3]],
+    base: usize,
+    width: usize,
+    max_cost: u16,
+}
+
+impl<'a> RowPlanes<'a> {
+    fn new(left: &'a MatchPlanes, right: &'a MatchPlanes, y: usize) -> Self {
+        let w = left.width;
+        Self {
+            left: left
+                .planes
+                .iter()
+                .map(|[v, lo, hi]| [&v[y * w..][..w], &lo[y * w..][..w], &hi[y * w..][..w]])
+                .collect(),
+            right: &right.planes,
+            base: y * right.stride,
+            width: w,
+            max_cost: left.max_cost,
+        }
+    }
+
+    /// The BT cost of pixel `x` for every disparity, `cost[k]`, `k < d`. Disparities whose right
+    /// pixel lies left of the image get [`MatchPlanes::max_cost`].
+    ///
+    /// The costs are summed in u8 lanes, the Sobel planes' and the intensities' apart (each
+    /// saturating at 255, which the default cap of 15 never reaches: 3 x 30 and 3 x 63), one
+    /// channel group per loop, so that the inner loops run on 32 (AVX2) or 64 (AVX-512) lanes, and
+    /// widened to u16 once.
+    #[inline(always)]
+    fn pixel(&self, x: usize, d: usize, cost: &mut [u16]) {
+        let cost = &mut cost[..d];
+        let b = self.base + self.width - 1 - x;
+        let (l, r) = (&self.left[..], self.right);
         // Written out: closures here would not be inlined into the AVX builds of the sweep.
-        if cn == 3 {
+        if l.len() == 6 {
             let sob = [
                 pixel_planes(&l[0], &r[0], x, b, d),
                 pixel_planes(&l[1], &r[1], x, b, d),
                 pixel_planes(&l[2], &r[2], x, b, d),
             ];
-            group3::<0>(sob, sobel);
             let int = [
                 pixel_planes(&l[3], &r[3], x, b, d),
                 pixel_planes(&l[4], &r[4], x, b, d),
                 pixel_planes(&l[5], &r[5], x, b, d),
             ];
-            group3::<INTENSITY_SHIFT>(int, intensity);
+            pixel_cost::<3>(sob, int, cost);
         } else {
-            group1::<0>(pixel_planes(&l[0], &r[0], x, b, d), sobel);
-            group1::<INTENSITY_SHIFT>(pixel_planes(&l[1], &r[1], x, b, d), intensity);
-        }
-        for ((c, &a), &b) in cost.iter_mut().zip(&*sobel).zip(&*intensity) {
-            *c = a as u16 + b as u16;
+            let sob = [pixel_planes(&l[0], &r[0], x, b, d)];
+            let int = [pixel_planes(&l[1], &r[1], x, b, d)];
+            pixel_cost::<1>(sob, int, cost);
         }
         if x + 1 < d {
-            cost[x + 1..].fill(left.max_cost);
+            cost[x + 1..].fill(self.max_cost);
+        }
+    }
+}
+
+/// The BT cost of row `y` for every pixel and disparity: `out[x * d + k]`, `k < d`, as
+/// [`RowPlanes::pixel`] gives it (the tests' reference for the block sums).
+#[cfg(test)]
+fn pixel_cost_row(left: &MatchPlanes, right: &MatchPlanes, y: usize, d: usize, out: &mut [u16]) {
+    let row = RowPlanes::new(left, right, y);
+    for (x, cost) in out[..left.width * d].chunks_exact_mut(d).enumerate() {
+        row.pixel(x, d, cost);
+    }
+}
+
+/// The horizontal sums of row `y`'s pixel costs, `out[x] = sum of C(x + dx), |dx| <= r` (the
+/// columns beyond the borders replicated), each pixel's costs computed just before the sums need
+/// them into `ring`, `2 r + 2` vectors of `d` that stay in the L1 cache: no row of pixel costs is
+/// written out and read back.
+#[inline(always)]
+fn horizontal_sum_row(row: &RowPlanes, d: usize, r: usize, out: &mut [u16], ring: &mut [u16]) {
+    let w = row.width;
+    let n = 2 * r + 2;
+    // Column `c`'s costs live in slot `c % n`; at step `x` the ring holds columns
+    // `x - r - 1 ..= x + r`, clamped to the image. Written without closures: they would not be
+    // inlined into the AVX builds of the sweep.
+    for c in 0..=r.min(w - 1) {
+        row.pixel(c, d, &mut ring[c % n * d..][..d]);
+    }
+    let first = &mut out[..d];
+    first.fill(0);
+    for dx in -(r as isize)..=r as isize {
+        let c = dx.clamp(0, w as isize - 1) as usize;
+        for (o, &p) in first.iter_mut().zip(&ring[c % n * d..][..d]) {
+            *o += p;
+        }
+    }
+    // The slots of the columns added and dropped at step `x`, advanced without a division.
+    let (mut add_slot, mut sub_slot) = (r.min(w - 1) % n, 0);
+    for x in 1..w {
+        if x + r < w {
+            add_slot = if add_slot + 1 == n { 0 } else { add_slot + 1 };
+            row.pixel(x + r, d, &mut ring[add_slot * d..][..d]);
+        }
+        let (done, rest) = out.split_at_mut(x * d);
+        let prev = &done[(x - 1) * d..];
+        let (a, s) = (&ring[add_slot * d..][..d], &ring[sub_slot * d..][..d]);
+        for (((o, &p), &a), &s) in rest[..d].iter_mut().zip(prev).zip(a).zip(s) {
+            *o = p.wrapping_add(a).wrapping_sub(s);
+        }
+        if x > r {
+            sub_slot = if sub_slot + 1 == n { 0 } else { sub_slot + 1 };
         }
     }
 }
@@ -218,27 +275,51 @@ fn bt([u, u0, u1]: [u8; 3], v: u8, v0: u8, v1: u8) -> u8 {
     c0.min(c1)
 }
 
-/// `out[k] = BT(k) >> SHIFT` of one plane.
+/// The disparities a chunk of [`pixel_cost`] covers: a whole AVX2 register of u8, two of u16.
+const CHUNK: usize = 32;
+
+/// `sum of BT(k) >> SHIFT` over the planes `p`, saturating, for the `CHUNK` disparities from `k0`.
 #[inline(always)]
-fn group1<const SHIFT: u32>((u, [v, v0, v1]): PixelPlanes, out: &mut [u8]) {
-    let n = out.len();
-    let (v, v0, v1) = (&v[..n], &v0[..n], &v1[..n]);
-    for k in 0..n {
-        out[k] = bt(u, v[k], v0[k], v1[k]) >> SHIFT;
+fn chunk_sum<const N: usize, const SHIFT: u32>(p: &[PixelPlanes; N], k0: usize) -> [u8; CHUNK] {
+    let mut out = [0u8; CHUNK];
+    for (u, [v, v0, v1]) in p {
+        let v: &[u8; CHUNK] = v[k0..k0 + CHUNK].try_into().expect("a whole chunk");
+        let v0: &[u8; CHUNK] = v0[k0..k0 + CHUNK].try_into().expect("a whole chunk");
+        let v1: &[u8; CHUNK] = v1[k0..k0 + CHUNK].try_into().expect("a whole chunk");
+        for k in 0..CHUNK {
+            out[k] = out[k].saturating_add(bt(*u, v[k], v0[k], v1[k]) >> SHIFT);
+        }
     }
+    out
 }
 
-/// `out[k] = sum of BT(k) >> SHIFT` over three planes, saturating.
+/// `out[k]` = the Sobel planes' `sum of BT(k)` plus the intensities' `sum of BT(k) >> 2`, each
+/// summed in u8 lanes (saturating) and widened to u16 once, a chunk of 32 disparities at a time so
+/// that the sums stay in registers; the last `d mod 32` one at a time, the same arithmetic.
 #[inline(always)]
-fn group3<const SHIFT: u32>([(ua, a), (ub, b), (uc, c)]: [PixelPlanes; 3], out: &mut [u8]) {
+fn pixel_cost<const N: usize>(sob: [PixelPlanes; N], int: [PixelPlanes; N], out: &mut [u16]) {
     let n = out.len();
-    let (a, a0, a1) = (&a[0][..n], &a[1][..n], &a[2][..n]);
-    let (b, b0, b1) = (&b[0][..n], &b[1][..n], &b[2][..n]);
-    let (c, c0, c1) = (&c[0][..n], &c[1][..n], &c[2][..n]);
-    for k in 0..n {
-        out[k] = (bt(ua, a[k], a0[k], a1[k]) >> SHIFT)
-            .saturating_add(bt(ub, b[k], b0[k], b1[k]) >> SHIFT)
-            .saturating_add(bt(uc, c[k], c0[k], c1[k]) >> SHIFT);
+    let mut k0 = 0;
+    while k0 + CHUNK <= n {
+        let s = chunk_sum::<N, 0>(&sob, k0);
+        let i = chunk_sum::<N, INTENSITY_SHIFT>(&int, k0);
+        let o: &mut [u16; CHUNK] = (&mut out[k0..k0 + CHUNK])
+            .try_into()
+            .expect("a whole chunk");
+        for k in 0..CHUNK {
+            o[k] = s[k] as u16 + i[k] as u16;
+        }
+        k0 += CHUNK;
+    }
+    for k in k0..n {
+        let (mut s, mut i) = (0u8, 0u8);
+        for (u, [v, v0, v1]) in &sob {
+            s = s.saturating_add(bt(*u, v[k], v0[k], v1[k]));
+        }
+        for (u, [v, v0, v1]) in &int {
+            i = i.saturating_add(bt(*u, v[k], v0[k], v1[k]) >> INTENSITY_SHIFT);
+        }
+        out[k] = s as u16 + i as u16;
     }
 }
 
@@ -253,8 +334,8 @@ pub struct BlockCost<'a> {
     height: usize,
     ring: Vec<u16>,
     ring_rows: Vec<usize>,
+    /// The pixel costs of the last `2 r + 2` columns, for the horizontal sums.
     pix: Vec<u16>,
-    scratch: Vec<u8>,
     sum: Vec<u16>,
 }
 
@@ -277,8 +358,7 @@ impl<'a> BlockCost<'a> {
             height,
             ring: vec![0; n * wd],
             ring_rows: vec![usize::MAX; n],
-            pix: vec![0; wd],
-            scratch: vec![0; 2 * d],
+            pix: vec![0; n * d],
             sum: vec![0; wd],
         }
     }
@@ -288,16 +368,14 @@ impl<'a> BlockCost<'a> {
     fn hsum(&mut self, k: usize) -> usize {
         let slot = k % self.ring_rows.len();
         if self.ring_rows[slot] != k {
-            pixel_cost_row(
-                self.left,
-                self.right,
-                k,
+            let wd = self.sum.len();
+            horizontal_sum_row(
+                &RowPlanes::new(self.left, self.right, k),
                 self.d,
+                self.r,
+                &mut self.ring[slot * wd..][..wd],
                 &mut self.pix,
-                &mut self.scratch,
             );
-            let wd = self.pix.len();
-            horizontal_sum(&self.pix, &mut self.ring[slot * wd..][..wd], self.d, self.r);
             self.ring_rows[slot] = k;
         }
         slot
@@ -307,29 +385,33 @@ impl<'a> BlockCost<'a> {
         k.clamp(0, self.height as isize - 1) as usize
     }
 
-    /// Starts at row `y`: the sum over rows `y - r ..= y + r`.
+    /// Starts before row `y`: the sum over rows `y - r - 1 ..= y + r - 1` (clamped to the image,
+    /// as every row is), which [`BlockCost::step`] to row `y` turns into row `y`'s.
     #[inline(always)]
     pub fn start(&mut self, y: usize) {
         self.sum.fill(0);
         let wd = self.sum.len();
-        for k in y as isize - self.r as isize..=(y + self.r) as isize {
+        for k in y as isize - self.r as isize - 1..=(y + self.r) as isize - 1 {
             let slot = self.hsum(self.row_of(k));
             let add = &self.ring[slot * wd..][..wd];
             for (s, &a) in self.sum.iter_mut().zip(add) {
-                *s += a;
+                *s = s.wrapping_add(a);
             }
         }
     }
 
-    /// Moves from row `y - 1` to row `y`.
+    /// The step from row `y - 1` to row `y`: the running sum and the horizontal sums of the row
+    /// that enters the block and of the row that leaves it, for the caller to apply
+    /// ([`Step::apply`]) in its own pass over the row, so that the sum is not a pass of its own.
     #[inline(always)]
-    pub fn advance(&mut self, y: usize) {
+    pub fn step(&mut self, y: usize) -> Step<'_> {
         let wd = self.sum.len();
         let new = self.hsum(self.row_of((y + self.r) as isize));
         let old = self.hsum(self.row_of(y as isize - self.r as isize - 1));
-        let (add, sub) = (&self.ring[new * wd..][..wd], &self.ring[old * wd..][..wd]);
-        for ((s, &a), &b) in self.sum.iter_mut().zip(add).zip(sub) {
-            *s = s.wrapping_add(a).wrapping_sub(b);
+        Step {
+            sum: &mut self.sum,
+            add: &self.ring[new * wd..][..wd],
+            sub: &self.ring[old * wd..][..wd],
         }
     }
 
@@ -339,26 +421,20 @@ impl<'a> BlockCost<'a> {
     }
 }
 
-/// `out[x] = sum of pix[x + dx], |dx| <= r`, the columns beyond the borders replicated, one
-/// disparity vector at a time.
-#[inline(always)]
-fn horizontal_sum(pix: &[u16], out: &mut [u16], d: usize, r: usize) {
-    let w = pix.len() / d;
-    let col = |x: isize| x.clamp(0, w as isize - 1) as usize * d;
-    let first = &mut out[..d];
-    first.fill(0);
-    for dx in -(r as isize)..=r as isize {
-        for (o, &p) in first.iter_mut().zip(&pix[col(dx)..][..d]) {
-            *o += p;
-        }
-    }
-    for x in 1..w {
-        let (done, rest) = out.split_at_mut(x * d);
-        let prev = &done[(x - 1) * d..];
-        let add = &pix[col((x + r) as isize)..][..d];
-        let sub = &pix[col(x as isize - r as isize - 1)..][..d];
-        for (((o, &p), &a), &s) in rest[..d].iter_mut().zip(prev).zip(add).zip(sub) {
-            *o = p.wrapping_add(a).wrapping_sub(s);
+/// The block sums' step to the next row: `C(x, y, d) = sum + add - sub`, element by element
+/// (wrapping: the sum itself never exceeds u16).
+pub struct Step<'a> {
+    pub sum: &'a mut [u16],
+    pub add: &'a [u16],
+    pub sub: &'a [u16],
+}
+
+impl Step<'_> {
+    /// Applies the step in a pass of its own.
+    #[cfg(test)]
+    pub fn apply(self) {
+        for ((s, &a), &b) in self.sum.iter_mut().zip(self.add).zip(self.sub) {
+            *s = s.wrapping_add(a).wrapping_sub(b);
         }
     }
 }
@@ -379,7 +455,7 @@ mod tests {
         let r = planes(40, 6, |x, y| tex(x + 3, y));
         let (lm, rm) = (MatchPlanes::new(&l, 15, 0), MatchPlanes::new(&r, 15, 8));
         let mut out = vec![0; 40 * 8];
-        pixel_cost_row(&lm, &rm, 3, 8, &mut out, &mut [0; 16]);
+        pixel_cost_row(&lm, &rm, 3, 8, &mut out);
         for x in 4..38 {
             assert_eq!(out[x * 8 + 3], 0, "x {x}");
         }
@@ -396,16 +472,14 @@ mod tests {
         let rows: Vec<Vec<u16>> = (0..h)
             .map(|y| {
                 let mut out = vec![0; w * d];
-                pixel_cost_row(&lm, &rm, y, d, &mut out, &mut [0; 8]);
+                pixel_cost_row(&lm, &rm, y, d, &mut out);
                 out
             })
             .collect();
         let mut block = BlockCost::new(&lm, &rm, h, d, b);
         block.start(2);
         for y in 2..h {
-            if y > 2 {
-                block.advance(y);
-            }
+            block.step(y).apply();
             for x in 0..w {
                 for k in 0..d {
                     let mut s = 0u16;

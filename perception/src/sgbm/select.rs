@@ -22,6 +22,34 @@ pub struct Winner {
     pub cost: u16,
 }
 
+/// OpenCV's uniqueness test `S * (100 - ratio) < min * 100`, which is `S < bound` for integers,
+/// `bound = ceil(min * 100 / (100 - ratio))`, in u16 lanes. The division, once a pixel, is a
+/// multiplication by a reciprocal: a division's latency was a visible share of the selection.
+pub struct Uniqueness {
+    k: u64,
+    /// `floor(2^40 / k) + 1`: `floor(x / k) = (x * magic) >> 40` exactly for `x < 2^23` (the
+    /// error `x / 2^40 < 2^-17` never carries past a fraction of `1 / k >= 1 / 100`).
+    magic: u64,
+}
+
+impl Uniqueness {
+    /// For a ratio below 100 (%).
+    pub fn new(ratio: u8) -> Self {
+        let k = 100 - ratio.min(99) as u64;
+        Self {
+            k,
+            magic: (1 << 40) / k + 1,
+        }
+    }
+
+    /// `ceil(min * 100 / k)`, or None where it does not fit u16 (the costs saturate).
+    #[inline(always)]
+    pub fn bound(&self, min: u16) -> Option<u16> {
+        let x = min as u64 * 100 + self.k - 1;
+        u16::try_from((x * self.magic) >> 40).ok()
+    }
+}
+
 /// Picks the disparity among `s` (`s[k]` = cost of disparity `k`, its first minimum `min`, found by
 /// [`super::aggregate::Paths::backward`]). None when some disparity more than 1 px from the winner
 /// costs less than `min * 100 / (100 - uniqueness)` (OpenCV's `uniquenessRatio`), or when the
@@ -30,19 +58,28 @@ pub struct Winner {
 /// `16 d + floor(((S(d-1) - S(d+1)) * 16 + den) / (2 den))`, `den = max(S(d-1), S(d+1)) - S(d)`
 /// (at least 1), within half a pixel of `d`.
 #[inline(always)]
-pub fn winner(s: &[u16], min: Minimum, uniqueness: u8) -> Option<Winner> {
+pub fn winner(s: &[u16], min: Minimum, uniqueness: &Uniqueness) -> Option<Winner> {
     let n = s.len();
     let (best, min) = (min.d, min.cost);
-    // `S * (100 - ratio) < min * 100` is `S < bound` for integers, in u16 lanes.
-    let k = 100 - uniqueness as u32;
-    let Ok(bound) = u16::try_from((min as u32 * 100).div_ceil(k)) else {
-        return None;
-    };
-    // Counted in u16 lanes too (at most 1024 disparities).
-    let close = |s: &[u16]| s.iter().map(|&v| (v < bound) as u16).sum::<u16>();
-    let rivals = close(s);
-    let near = close(&s[best.saturating_sub(1)..(best + 2).min(n)]);
-    if rivals > near {
+    let bound = uniqueness.bound(min)?;
+    // Some disparity more than 1 px away is below the bound exactly when the least of them is:
+    // one min reduction in u16 lanes, the window around the winner masked (counting the
+    // disparities below the bound, all and near the winner, was 7 % of the matching time).
+    // The window `best - 1 ..= best + 1` is where `k - (best - 1)`, wrapping in u16 as the lanes
+    // do, is at most 2 (at `best == 0` it starts at `u16::MAX`: 0 and 1). A plain loop with a u16
+    // counter: a closure here would not be inlined into the AVX builds, and a usize index would
+    // be compared in 64-bit lanes.
+    let from = (best as u16).wrapping_sub(1);
+    let (mut far, mut k) = (u16::MAX, 0u16);
+    for &v in s {
+        far = far.min(if k.wrapping_sub(from) > 2 {
+            v
+        } else {
+            u16::MAX
+        });
+        k = k.wrapping_add(1);
+    }
+    if far < bound {
         return None;
     }
     let scale = SCALE as i32;
@@ -67,7 +104,7 @@ mod tests {
     fn pick(s: &[u16]) -> Option<Winner> {
         let cost = *s.iter().min().unwrap();
         let d = s.iter().position(|&v| v == cost).unwrap();
-        winner(s, Minimum { cost, d }, 10)
+        winner(s, Minimum { cost, d }, &Uniqueness::new(10))
     }
 
     #[test]
@@ -94,6 +131,18 @@ mod tests {
         assert!(pick(&s).is_none(), "within the ratio");
         s[35] = 112;
         assert_eq!(pick(&s).unwrap().d, 20, "beyond the ratio");
+    }
+
+    #[test]
+    fn the_bound_by_reciprocal_is_the_exact_ceiling() {
+        for ratio in 0..100u8 {
+            let u = Uniqueness::new(ratio);
+            let k = 100 - ratio as u32;
+            for min in 0..=u16::MAX {
+                let want = u16::try_from((min as u32 * 100).div_ceil(k)).ok();
+                assert_eq!(u.bound(min), want, "ratio {ratio} min {min}");
+            }
+        }
     }
 
     #[test]

@@ -6,7 +6,7 @@ use super::aggregate::Paths;
 use super::cost::{BlockCost, MatchPlanes};
 use super::disparity::INVALID;
 use super::lrcheck::RightWinners;
-use super::select::winner;
+use super::select::{Uniqueness, winner};
 use super::{Sgbm, SgbmError};
 use std::sync::OnceLock;
 
@@ -154,12 +154,10 @@ fn sweep(p: &Sgbm, left: &MatchPlanes, right: &MatchPlanes, y0: usize, out: &mut
     // The right image's winners as the full-range columns claim them, which decide for those
     // columns, and as every column claims them, which decide for the border.
     let (mut right_full, mut right_all) = (RightWinners::new(w), RightWinners::new(w));
+    let uniqueness = Uniqueness::new(p.uniqueness_ratio);
     block.start(start);
     for y in start..y0 + rows {
-        if y > start {
-            block.advance(y);
-        }
-        paths.forward(block.row());
+        paths.forward(block.step(y));
         if y < y0 {
             continue;
         }
@@ -171,7 +169,7 @@ fn sweep(p: &Sgbm, left: &MatchPlanes, right: &MatchPlanes, y0: usize, out: &mut
             // Left of column D only the disparities whose right pixel is in the image count.
             let n = (x + 1).min(d);
             let (s, min) = paths.backward(x, &block.row()[x * d..][..d], n);
-            row[x] = match winner(&s[..n], min, p.uniqueness_ratio) {
+            row[x] = match winner(&s[..n], min, &uniqueness) {
                 // Near the border: a winner at either end of the shortened range may really lie
                 // beyond it, and over fewer than BORDER_RANGE disparities the uniqueness ratio
                 // means little.
