@@ -168,10 +168,11 @@ impl<'a> RowPlanes<'a> {
     /// The costs are summed in u8 lanes, the Sobel planes' and the intensities' apart (each
     /// saturating at 255, which the default cap of 15 never reaches: 3 x 30 and 3 x 63), one
     /// channel group per loop, so that the inner loops run on 32 (AVX2) or 64 (AVX-512) lanes, and
-    /// widened to u16 once.
+    /// widened to u16 once. `scratch` holds `2 d` bytes.
     #[inline(always)]
-    fn pixel(&self, x: usize, d: usize, cost: &mut [u16]) {
+    fn pixel(&self, x: usize, d: usize, cost: &mut [u16], scratch: &mut [u8]) {
         let cost = &mut cost[..d];
+        let (sobel, intensity) = scratch[..2 * d].split_at_mut(d);
         let b = self.base + self.width - 1 - x;
         let (l, r) = (&self.left[..], self.right);
         // Written out: closures here would not be inlined into the AVX builds of the sweep.
@@ -181,16 +182,19 @@ impl<'a> RowPlanes<'a> {
                 pixel_planes(&l[1], &r[1], x, b, d),
                 pixel_planes(&l[2], &r[2], x, b, d),
             ];
+            group3::<0>(sob, sobel);
             let int = [
                 pixel_planes(&l[3], &r[3], x, b, d),
                 pixel_planes(&l[4], &r[4], x, b, d),
                 pixel_planes(&l[5], &r[5], x, b, d),
             ];
-            pixel_cost::<3>(sob, int, cost);
+            group3::<INTENSITY_SHIFT>(int, intensity);
         } else {
-            let sob = [pixel_planes(&l[0], &r[0], x, b, d)];
-            let int = [pixel_planes(&l[1], &r[1], x, b, d)];
-            pixel_cost::<1>(sob, int, cost);
+            group1::<0>(pixel_planes(&l[0], &r[0], x, b, d), sobel);
+            group1::<INTENSITY_SHIFT>(pixel_planes(&l[1], &r[1], x, b, d), intensity);
+        }
+        for ((c, &a), &b) in cost.iter_mut().zip(&*sobel).zip(&*intensity) {
+            *c = a as u16 + b as u16;
         }
         if x + 1 < d {
             cost[x + 1..].fill(self.max_cost);
@@ -204,7 +208,7 @@ impl<'a> RowPlanes<'a> {
 fn pixel_cost_row(left: &MatchPlanes, right: &MatchPlanes, y: usize, d: usize, out: &mut [u16]) {
     let row = RowPlanes::new(left, right, y);
     for (x, cost) in out[..left.width * d].chunks_exact_mut(d).enumerate() {
-        row.pixel(x, d, cost);
+        row.pixel(x, d, cost, scratch);
     }
 }
 
@@ -213,14 +217,21 @@ fn pixel_cost_row(left: &MatchPlanes, right: &MatchPlanes, y: usize, d: usize, o
 /// them into `ring`, `2 r + 2` vectors of `d` that stay in the L1 cache: no row of pixel costs is
 /// written out and read back.
 #[inline(always)]
-fn horizontal_sum_row(row: &RowPlanes, d: usize, r: usize, out: &mut [u16], ring: &mut [u16]) {
+fn horizontal_sum_row(
+    row: &RowPlanes,
+    d: usize,
+    r: usize,
+    out: &mut [u16],
+    ring: &mut [u16],
+    scratch: &mut [u8],
+) {
     let w = row.width;
     let n = 2 * r + 2;
     // Column `c`'s costs live in slot `c % n`; at step `x` the ring holds columns
     // `x - r - 1 ..= x + r`, clamped to the image. Written without closures: they would not be
     // inlined into the AVX builds of the sweep.
     for c in 0..=r.min(w - 1) {
-        row.pixel(c, d, &mut ring[c % n * d..][..d]);
+        row.pixel(c, d, &mut ring[c % n * d..][..d], scratch);
     }
     let first = &mut out[..d];
     first.fill(0);
@@ -235,7 +246,7 @@ fn horizontal_sum_row(row: &RowPlanes, d: usize, r: usize, out: &mut [u16], ring
     for x in 1..w {
         if x + r < w {
             add_slot = if add_slot + 1 == n { 0 } else { add_slot + 1 };
-            row.pixel(x + r, d, &mut ring[add_slot * d..][..d]);
+            row.pixel(x + r, d, &mut ring[add_slot * d..][..d], scratch);
         }
         let (done, rest) = out.split_at_mut(x * d);
         let prev = &done[(x - 1) * d..];
@@ -275,51 +286,27 @@ fn bt([u, u0, u1]: [u8; 3], v: u8, v0: u8, v1: u8) -> u8 {
     c0.min(c1)
 }
 
-/// The disparities a chunk of [`pixel_cost`] covers: a whole AVX2 register of u8, two of u16.
-const CHUNK: usize = 32;
-
-/// `sum of BT(k) >> SHIFT` over the planes `p`, saturating, for the `CHUNK` disparities from `k0`.
+/// `out[k] = BT(k) >> SHIFT` of one plane.
 #[inline(always)]
-fn chunk_sum<const N: usize, const SHIFT: u32>(p: &[PixelPlanes; N], k0: usize) -> [u8; CHUNK] {
-    let mut out = [0u8; CHUNK];
-    for (u, [v, v0, v1]) in p {
-        let v: &[u8; CHUNK] = v[k0..k0 + CHUNK].try_into().expect("a whole chunk");
-        let v0: &[u8; CHUNK] = v0[k0..k0 + CHUNK].try_into().expect("a whole chunk");
-        let v1: &[u8; CHUNK] = v1[k0..k0 + CHUNK].try_into().expect("a whole chunk");
-        for k in 0..CHUNK {
-            out[k] = out[k].saturating_add(bt(*u, v[k], v0[k], v1[k]) >> SHIFT);
-        }
+fn group1<const SHIFT: u32>((u, [v, v0, v1]): PixelPlanes, out: &mut [u8]) {
+    let n = out.len();
+    let (v, v0, v1) = (&v[..n], &v0[..n], &v1[..n]);
+    for k in 0..n {
+        out[k] = bt(u, v[k], v0[k], v1[k]) >> SHIFT;
     }
-    out
 }
 
-/// `out[k]` = the Sobel planes' `sum of BT(k)` plus the intensities' `sum of BT(k) >> 2`, each
-/// summed in u8 lanes (saturating) and widened to u16 once, a chunk of 32 disparities at a time so
-/// that the sums stay in registers; the last `d mod 32` one at a time, the same arithmetic.
+/// `out[k] = sum of BT(k) >> SHIFT` over three planes, saturating.
 #[inline(always)]
-fn pixel_cost<const N: usize>(sob: [PixelPlanes; N], int: [PixelPlanes; N], out: &mut [u16]) {
+fn group3<const SHIFT: u32>([(ua, a), (ub, b), (uc, c)]: [PixelPlanes; 3], out: &mut [u8]) {
     let n = out.len();
-    let mut k0 = 0;
-    while k0 + CHUNK <= n {
-        let s = chunk_sum::<N, 0>(&sob, k0);
-        let i = chunk_sum::<N, INTENSITY_SHIFT>(&int, k0);
-        let o: &mut [u16; CHUNK] = (&mut out[k0..k0 + CHUNK])
-            .try_into()
-            .expect("a whole chunk");
-        for k in 0..CHUNK {
-            o[k] = s[k] as u16 + i[k] as u16;
-        }
-        k0 += CHUNK;
-    }
-    for k in k0..n {
-        let (mut s, mut i) = (0u8, 0u8);
-        for (u, [v, v0, v1]) in &sob {
-            s = s.saturating_add(bt(*u, v[k], v0[k], v1[k]));
-        }
-        for (u, [v, v0, v1]) in &int {
-            i = i.saturating_add(bt(*u, v[k], v0[k], v1[k]) >> INTENSITY_SHIFT);
-        }
-        out[k] = s as u16 + i as u16;
+    let (a, a0, a1) = (&a[0][..n], &a[1][..n], &a[2][..n]);
+    let (b, b0, b1) = (&b[0][..n], &b[1][..n], &b[2][..n]);
+    let (c, c0, c1) = (&c[0][..n], &c[1][..n], &c[2][..n]);
+    for k in 0..n {
+        out[k] = (bt(ua, a[k], a0[k], a1[k]) >> SHIFT)
+            .saturating_add(bt(ub, b[k], b0[k], b1[k]) >> SHIFT)
+            .saturating_add(bt(uc, c[k], c0[k], c1[k]) >> SHIFT);
     }
 }
 
@@ -336,6 +323,7 @@ pub struct BlockCost<'a> {
     ring_rows: Vec<usize>,
     /// The pixel costs of the last `2 r + 2` columns, for the horizontal sums.
     pix: Vec<u16>,
+    scratch: Vec<u8>,
     sum: Vec<u16>,
 }
 
@@ -359,6 +347,7 @@ impl<'a> BlockCost<'a> {
             ring: vec![0; n * wd],
             ring_rows: vec![usize::MAX; n],
             pix: vec![0; n * d],
+            scratch: vec![0; 2 * d],
             sum: vec![0; wd],
         }
     }
@@ -375,6 +364,7 @@ impl<'a> BlockCost<'a> {
                 self.r,
                 &mut self.ring[slot * wd..][..wd],
                 &mut self.pix,
+                &mut self.scratch,
             );
             self.ring_rows[slot] = k;
         }
@@ -455,7 +445,7 @@ mod tests {
         let r = planes(40, 6, |x, y| tex(x + 3, y));
         let (lm, rm) = (MatchPlanes::new(&l, 15, 0), MatchPlanes::new(&r, 15, 8));
         let mut out = vec![0; 40 * 8];
-        pixel_cost_row(&lm, &rm, 3, 8, &mut out);
+        pixel_cost_row(&lm, &rm, 3, 8, &mut out, &mut [0; 16]);
         for x in 4..38 {
             assert_eq!(out[x * 8 + 3], 0, "x {x}");
         }
@@ -472,7 +462,7 @@ mod tests {
         let rows: Vec<Vec<u16>> = (0..h)
             .map(|y| {
                 let mut out = vec![0; w * d];
-                pixel_cost_row(&lm, &rm, y, d, &mut out);
+                pixel_cost_row(&lm, &rm, y, d, &mut out, &mut [0; 8]);
                 out
             })
             .collect();

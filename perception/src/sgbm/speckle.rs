@@ -5,7 +5,9 @@ use super::disparity::INVALID;
 
 /// Invalidates every blob of at most `max_size` pixels of the fixed-point map `data` (`w` x `h`).
 /// The flood fill stacks pixels as (x, y), not as an index to divide by the width: a division per
-/// pixel was most of the filter's time.
+/// pixel was most of the filter's time. A blob's pixels are kept only while it is small enough to
+/// be invalidated; past that it is only counted (most pixels lie in blobs far larger than the
+/// window).
 pub fn filter(data: &mut [i16], w: usize, h: usize, max_size: usize, max_diff: i16) {
     let mut seen = vec![false; w * h];
     let mut stack: Vec<(u32, u32)> = Vec::new();
@@ -17,10 +19,14 @@ pub fn filter(data: &mut [i16], w: usize, h: usize, max_size: usize, max_diff: i
         seen[start] = true;
         stack.push(((start % w) as u32, (start / w) as u32));
         blob.clear();
+        let mut size = 0;
         while let Some((x, y)) = stack.pop() {
             let (x, y) = (x as usize, y as usize);
             let p = y * w + x;
-            blob.push(p);
+            size += 1;
+            if size <= max_size {
+                blob.push(p);
+            }
             let v = data[p];
             let mut visit = |q: usize, at: (usize, usize)| {
                 if !seen[q] && data[q] >= 0 && (data[q] as i32 - v as i32).abs() <= max_diff as i32
@@ -42,7 +48,7 @@ pub fn filter(data: &mut [i16], w: usize, h: usize, max_size: usize, max_diff: i
                 visit(p + w, (x, y + 1));
             }
         }
-        if blob.len() <= max_size {
+        if size <= max_size {
             for &p in &blob {
                 data[p] = INVALID;
             }
