@@ -45,9 +45,9 @@ impl MatchPlanes {
             .into_par_iter()
             .map(|p| {
                 if p < cn {
-                    bt_planes(&sobel_x(img.plane(p), w, h, cap), w, h, stride, pad)
+                    bt_planes(img.plane(p), Some(cap), w, h, stride, pad)
                 } else {
-                    bt_planes(img.plane(p - cn), w, h, stride, pad)
+                    bt_planes(img.plane(p - cn), None, w, h, stride, pad)
                 }
             })
             .collect();
@@ -78,35 +78,49 @@ impl MatchPlanes {
 /// OpenCV's `prefilterXSobel`: `(I(x+1) - I(x-1)) * 2 + the same on the rows above and below`,
 /// clipped to `[-cap, cap]` and offset by `cap`; the first and last columns are `cap` (zero response),
 /// the first and last rows use themselves as their missing neighbour.
-fn sobel_x(src: &[u8], w: usize, h: usize, cap: u8) -> Vec<u8> {
-    let mut out = vec![cap; w * h];
+/// Row `y` of it into `row` (`w` bytes): one row at a time, so that no whole Sobel image is
+/// allocated, filled and read back (a fill of 12 such images a pair was most of the time the
+/// matcher spent in `memset`).
+fn sobel_x_row(src: &[u8], w: usize, h: usize, y: usize, cap: u8, row: &mut [u8]) {
+    let up = &src[y.saturating_sub(1) * w..][..w];
+    let mid = &src[y * w..][..w];
+    let down = &src[(y + 1).min(h - 1) * w..][..w];
+    row[0] = cap;
+    row[w - 1] = cap;
     let cap = cap as i32;
-    for y in 0..h {
-        let up = &src[y.saturating_sub(1) * w..][..w];
-        let mid = &src[y * w..][..w];
-        let down = &src[(y + 1).min(h - 1) * w..][..w];
-        let row = &mut out[y * w..][..w];
-        for x in 1..w.saturating_sub(1) {
-            let g = (mid[x + 1] as i32 - mid[x - 1] as i32) * 2 + up[x + 1] as i32
-                - up[x - 1] as i32
-                + down[x + 1] as i32
-                - down[x - 1] as i32;
-            row[x] = (g.clamp(-cap, cap) + cap) as u8;
-        }
+    for x in 1..w.saturating_sub(1) {
+        let g = (mid[x + 1] as i32 - mid[x - 1] as i32) * 2 + up[x + 1] as i32 - up[x - 1] as i32
+            + down[x + 1] as i32
+            - down[x - 1] as i32;
+        row[x] = (g.clamp(-cap, cap) + cap) as u8;
     }
-    out
 }
 
-/// The value and its BT half-pixel min and max (`(v + neighbour) / 2` on either side), row by row;
-/// with `pad > 0` each row is stored reversed in a row of `stride` bytes.
-fn bt_planes(src: &[u8], w: usize, h: usize, stride: usize, pad: usize) -> [Vec<u8>; 3] {
+/// The value and its BT half-pixel min and max (`(v + neighbour) / 2` on either side), row by row,
+/// of the image `src` or, with `sobel = Some(cap)`, of its clipped Sobel response
+/// ([`sobel_x_row`]); with `pad > 0` each row is stored reversed in a row of `stride` bytes.
+fn bt_planes(
+    src: &[u8],
+    sobel: Option<u8>,
+    w: usize,
+    h: usize,
+    stride: usize,
+    pad: usize,
+) -> [Vec<u8>; 3] {
     let mut val = vec![0u8; stride * h];
     let mut lo = vec![0u8; stride * h];
     let mut hi = vec![0u8; stride * h];
     let (mut row_lo, mut row_hi) = (vec![0u8; w], vec![0u8; w]);
+    let mut filtered = vec![0u8; if sobel.is_some() { w } else { 0 }];
     let half = |a: u8, b: u8| ((a as u16 + b as u16) / 2) as u8;
     for y in 0..h {
-        let row = &src[y * w..][..w];
+        let row = match sobel {
+            Some(cap) => {
+                sobel_x_row(src, w, h, y, cap, &mut filtered);
+                &filtered[..]
+            }
+            None => &src[y * w..][..w],
+        };
         // The ends have one neighbour; the inside is a vectorisable loop over windows.
         for (x, nx) in [(0, 1.min(w - 1)), (w - 1, w.saturating_sub(2))] {
             let (v, n) = (row[x], half(row[x], row[nx]));
@@ -205,7 +219,14 @@ impl<'a> RowPlanes<'a> {
 /// The BT cost of row `y` for every pixel and disparity: `out[x * d + k]`, `k < d`, as
 /// [`RowPlanes::pixel`] gives it (the tests' reference for the block sums).
 #[cfg(test)]
-fn pixel_cost_row(left: &MatchPlanes, right: &MatchPlanes, y: usize, d: usize, out: &mut [u16]) {
+fn pixel_cost_row(
+    left: &MatchPlanes,
+    right: &MatchPlanes,
+    y: usize,
+    d: usize,
+    out: &mut [u16],
+    scratch: &mut [u8],
+) {
     let row = RowPlanes::new(left, right, y);
     for (x, cost) in out[..left.width * d].chunks_exact_mut(d).enumerate() {
         row.pixel(x, d, cost, scratch);

@@ -44,7 +44,15 @@
 //! and again for AVX2 and AVX-512 ([`sweep::Simd`], with `multiversion::target`), the widest one
 //! the CPU has chosen once at run time; `HARVESTER_SGBM_SIMD=baseline|avx2|avx512`
 //! ([`sweep::SIMD_VAR`]) forces one, to time or check it. The loops are integer with no rounding
-//! that could differ, so every path gives the same bits (perception/tests/sgbm_simd.rs).
+//! that could differ, so every path gives the same bits (perception/tests/sgbm_simd.rs). A row's
+//! cost-volume buffers (`width * D` u16 each, larger than an L2 cache) are streamed as few times as
+//! we could make them: the pixel costs are computed as the horizontal sums need them, into a ring
+//! of `block + 1` vectors that stays in L1; the vertical block sum is applied inside the forward
+//! pass; the backward pass adds its path into one L1 vector rather than back into the row (on aloe
+//! at 128 disparities, the first two cut callgrind's simulated L1 data misses from 51.0 M to
+//! 42.1 M a map;
+//! with the first minimum reduced as a vector, the matching time fell by about 10 %, 202.8 to
+//! 181.7 ms of CPU on 1 thread on an AMD EPYC, Zen 3).
 //! Rows are split into horizontal strips, one per thread (`strip_rows`); each strip starts its
 //! top-down path [`sweep::OVERLAP`] rows above its first row, as OpenCV's 3-way mode does, so the
 //! result depends slightly on the number of threads near the strip seams.
