@@ -15,6 +15,8 @@
 //! Every per-pixel vector is `D + 2` entries long: disparity `k` at index `k + 1`, with padding at
 //! both ends that never wins a minimum, so `d - 1` and `d + 1` are plain offset slices.
 
+use super::cost::Step;
+
 /// The padding of the `d = -1` and `d = D` entries.
 const PAD: u16 = u16::MAX / 2;
 
@@ -36,8 +38,11 @@ pub struct Paths {
     along: Vec<u16>,
     along_next: Vec<u16>,
     along_min: u16,
-    /// `S(x, d)`, the sum over paths, `[x * d + k]`.
+    /// `S(x, d)` of the two forward paths, `[x * d + k]`.
     sum: Vec<u16>,
+    /// `S(x, .)` of the three paths at the pixel the backward pass is at: a vector that stays in
+    /// the L1 cache rather than a write back into `sum`, which is not read again.
+    total: Vec<u16>,
 }
 
 /// A vector of the state "no predecessor": zero costs, padded.
@@ -74,25 +79,33 @@ impl Paths {
             along_next: fresh(1),
             along_min: 0,
             sum: vec![0; width * d],
+            total: vec![0; d],
         }
     }
 
-    /// The left-to-right pass over one row of block costs `c` (`[x * d + k]`): updates the
-    /// downward path and sets `S` to the sum of the two forward paths.
+    /// The left-to-right pass over one row: applies the block sums' step to the row's block
+    /// costs `C` (`[x * d + k]`, left in `step.sum`) as it goes, updates the downward path and
+    /// sets `S` to the sum of the two forward paths.
     #[inline(always)]
-    pub fn forward(&mut self, c: &[u16]) {
+    pub fn forward(&mut self, step: Step) {
         let (d, dp) = (self.d, self.d + 2);
         let (p1, p2) = (self.p1, self.p2);
         outside(&mut self.along);
         let mut along_min = 0u16;
         let [old, new] = &mut self.down;
-        for ((((cx, sx), up), down), down_min) in c
-            .chunks_exact(d)
+        for (((((cx, (add, sub)), sx), up), down), down_min) in step
+            .sum
+            .chunks_exact_mut(d)
+            .zip(step.add.chunks_exact(d).zip(step.sub.chunks_exact(d)))
             .zip(self.sum.chunks_exact_mut(d))
             .zip(old.chunks_exact(dp))
             .zip(new.chunks_exact_mut(dp))
             .zip(&mut self.down_min)
         {
+            // Written out: a closure here would not be inlined into the AVX builds.
+            for ((c, &a), &b) in cx.iter_mut().zip(add).zip(sub) {
+                *c = c.wrapping_add(a).wrapping_sub(b);
+            }
             let [ma, mb] = forward_step(
                 cx,
                 [&self.along, up],
@@ -121,7 +134,7 @@ impl Paths {
     #[inline(always)]
     pub fn backward(&mut self, x: usize, c: &[u16], n: usize) -> (&[u16], Minimum) {
         let d = self.d;
-        let sx = &mut self.sum[x * d..][..d];
+        let sx = &self.sum[x * d..][..d];
         let (m, best) = backward_step(
             c,
             &self.along,
@@ -130,11 +143,12 @@ impl Paths {
             self.p2,
             &mut self.along_next,
             sx,
+            &mut self.total,
             n,
         );
         std::mem::swap(&mut self.along, &mut self.along_next);
         self.along_min = m;
-        (&self.sum[x * d..][..d], best)
+        (&self.total, best)
     }
 }
 
@@ -180,8 +194,8 @@ fn forward_step(
     [na, nb]
 }
 
-/// One path at one pixel, added to `s`; returns the path's new minimum and the first minimum of
-/// `s[..m]`.
+/// One path at one pixel, added to the forward paths' `s` in `total`; returns the path's new
+/// minimum and the first minimum of `total[..m]`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn backward_step(
@@ -191,11 +205,12 @@ fn backward_step(
     p1: u16,
     p2: u16,
     out: &mut [u16],
-    s: &mut [u16],
+    s: &[u16],
+    total: &mut [u16],
     m: usize,
 ) -> (u16, Minimum) {
     let n = c.len();
-    let s = &mut s[..n];
+    let (s, total) = (&s[..n], &mut total[..n]);
     let (lo, at, hi) = (&prev[..n], &prev[1..n + 1], &prev[2..n + 2]);
     let o = &mut out[1..n + 1];
     let jump = prev_min.saturating_add(p2);
@@ -204,9 +219,9 @@ fn backward_step(
         let v = lr(c[k], lo[k], at[k], hi[k], prev_min, jump, p1);
         o[k] = v;
         path_min = path_min.min(v);
-        s[k] = s[k].saturating_add(v);
+        total[k] = s[k].saturating_add(v);
     }
-    (path_min, first_min(&s[..m]))
+    (path_min, first_min(&total[..m]))
 }
 
 /// The least value of `s` and its first index, by lanes: lane `l` keeps the least of `s[l],
@@ -229,18 +244,21 @@ fn first_min(s: &[u16]) -> Minimum {
             at[l] += LANES as u16;
         }
     }
-    // Plain loops: an iterator's closures here would not be inlined into the AVX builds.
-    let mut cost = u16::MAX;
-    for &v in &val {
-        cost = cost.min(v);
-    }
-    let mut d = u16::MAX;
+    // The least value and, among the lanes that hold it, the least index: the least of the keys
+    // `value << 16 | index`, a vector reduction (a lane-by-lane scan with a branch or a select was
+    // 7 % of the whole matching time, perf on aloe at 128 disparities). Plain loops: an
+    // iterator's closures here would not be inlined into the AVX builds.
+    let mut key = [0u32; LANES];
     for l in 0..LANES {
-        d = d.min(if val[l] == cost { idx[l] } else { u16::MAX });
+        key[l] = (val[l] as u32) << 16 | idx[l] as u32;
+    }
+    let mut least = u32::MAX;
+    for &k in &key {
+        least = least.min(k);
     }
     let mut best = Minimum {
-        cost,
-        d: d as usize,
+        cost: (least >> 16) as u16,
+        d: (least & 0xffff) as usize,
     };
     let from = s.len() - tail.len();
     for (k, &v) in tail.iter().enumerate() {
@@ -296,12 +314,23 @@ mod tests {
         out
     }
 
+    /// The forward pass over a row of block costs `c`, given as a step from a row of zeros.
+    fn forward(paths: &mut Paths, c: &[u16]) {
+        let (mut sum, zero) = (vec![0; c.len()], vec![0; c.len()]);
+        paths.forward(Step {
+            sum: &mut sum,
+            add: c,
+            sub: &zero,
+        });
+        assert_eq!(sum, c, "the step applied");
+    }
+
     #[test]
     fn one_row_sums_the_row_paths_and_a_fresh_downward_path() {
         let (w, d, p1, p2) = (12, 7, 5, 40);
         let c: Vec<u16> = (0..w * d).map(|i| ((i * 7919) % 97) as u16).collect();
         let mut paths = Paths::new(w, d, p1, p2);
-        paths.forward(&c);
+        forward(&mut paths, &c);
         let mut seen = vec![0u16; w * d];
         paths.start_backward();
         for x in (0..w).rev() {
@@ -330,7 +359,7 @@ mod tests {
             .collect();
         let mut paths = Paths::new(w, d, p1, p2);
         for r in &rows {
-            paths.forward(r);
+            forward(&mut paths, r);
         }
         // The straight-down path at column 1 is a one-dimensional SGM over the column's costs.
         let column: Vec<u16> = rows.iter().flat_map(|r| r[d..2 * d].to_vec()).collect();

@@ -45,9 +45,9 @@ impl MatchPlanes {
             .into_par_iter()
             .map(|p| {
                 if p < cn {
-                    bt_planes(&sobel_x(img.plane(p), w, h, cap), w, h, stride, pad)
+                    bt_planes(img.plane(p), Some(cap), w, h, stride, pad)
                 } else {
-                    bt_planes(img.plane(p - cn), w, h, stride, pad)
+                    bt_planes(img.plane(p - cn), None, w, h, stride, pad)
                 }
             })
             .collect();
@@ -78,35 +78,49 @@ impl MatchPlanes {
 /// OpenCV's `prefilterXSobel`: `(I(x+1) - I(x-1)) * 2 + the same on the rows above and below`,
 /// clipped to `[-cap, cap]` and offset by `cap`; the first and last columns are `cap` (zero response),
 /// the first and last rows use themselves as their missing neighbour.
-fn sobel_x(src: &[u8], w: usize, h: usize, cap: u8) -> Vec<u8> {
-    let mut out = vec![cap; w * h];
+/// Row `y` of it into `row` (`w` bytes): one row at a time, so that no whole Sobel image is
+/// allocated, filled and read back (a fill of 12 such images a pair was most of the time the
+/// matcher spent in `memset`).
+fn sobel_x_row(src: &[u8], w: usize, h: usize, y: usize, cap: u8, row: &mut [u8]) {
+    let up = &src[y.saturating_sub(1) * w..][..w];
+    let mid = &src[y * w..][..w];
+    let down = &src[(y + 1).min(h - 1) * w..][..w];
+    row[0] = cap;
+    row[w - 1] = cap;
     let cap = cap as i32;
-    for y in 0..h {
-        let up = &src[y.saturating_sub(1) * w..][..w];
-        let mid = &src[y * w..][..w];
-        let down = &src[(y + 1).min(h - 1) * w..][..w];
-        let row = &mut out[y * w..][..w];
-        for x in 1..w.saturating_sub(1) {
-            let g = (mid[x + 1] as i32 - mid[x - 1] as i32) * 2 + up[x + 1] as i32
-                - up[x - 1] as i32
-                + down[x + 1] as i32
-                - down[x - 1] as i32;
-            row[x] = (g.clamp(-cap, cap) + cap) as u8;
-        }
+    for x in 1..w.saturating_sub(1) {
+        let g = (mid[x + 1] as i32 - mid[x - 1] as i32) * 2 + up[x + 1] as i32 - up[x - 1] as i32
+            + down[x + 1] as i32
+            - down[x - 1] as i32;
+        row[x] = (g.clamp(-cap, cap) + cap) as u8;
     }
-    out
 }
 
-/// The value and its BT half-pixel min and max (`(v + neighbour) / 2` on either side), row by row;
-/// with `pad > 0` each row is stored reversed in a row of `stride` bytes.
-fn bt_planes(src: &[u8], w: usize, h: usize, stride: usize, pad: usize) -> [Vec<u8>; 3] {
+/// The value and its BT half-pixel min and max (`(v + neighbour) / 2` on either side), row by row,
+/// of the image `src` or, with `sobel = Some(cap)`, of its clipped Sobel response
+/// ([`sobel_x_row`]); with `pad > 0` each row is stored reversed in a row of `stride` bytes.
+fn bt_planes(
+    src: &[u8],
+    sobel: Option<u8>,
+    w: usize,
+    h: usize,
+    stride: usize,
+    pad: usize,
+) -> [Vec<u8>; 3] {
     let mut val = vec![0u8; stride * h];
     let mut lo = vec![0u8; stride * h];
     let mut hi = vec![0u8; stride * h];
     let (mut row_lo, mut row_hi) = (vec![0u8; w], vec![0u8; w]);
+    let mut filtered = vec![0u8; if sobel.is_some() { w } else { 0 }];
     let half = |a: u8, b: u8| ((a as u16 + b as u16) / 2) as u8;
     for y in 0..h {
-        let row = &src[y * w..][..w];
+        let row = match sobel {
+            Some(cap) => {
+                sobel_x_row(src, w, h, y, cap, &mut filtered);
+                &filtered[..]
+            }
+            None => &src[y * w..][..w],
+        };
         // The ends have one neighbour; the inside is a vectorisable loop over windows.
         for (x, nx) in [(0, 1.min(w - 1)), (w - 1, w.saturating_sub(2))] {
             let (v, n) = (row[x], half(row[x], row[nx]));
@@ -136,37 +150,47 @@ fn bt_planes(src: &[u8], w: usize, h: usize, stride: usize, pad: usize) -> [Vec<
     [val, lo, hi]
 }
 
-/// The BT cost of row `y` for every pixel and disparity: `out[x * d + k]`, `k < d`. Disparities whose
-/// right pixel lies left of the image get [`MatchPlanes::max_cost`].
-///
-/// Each pixel's costs are summed in u8 lanes, the Sobel planes' and the intensities' apart (each
-/// saturating at 255, which the default cap of 15 never reaches: 3 x 30 and 3 x 63), one channel
-/// group per loop, so that the inner loops run on 32 (AVX2) or 64 (AVX-512) lanes, and widened to
-/// u16 once. `scratch` holds `2 d` bytes.
-#[inline(always)]
-pub fn pixel_cost_row(
-    left: &MatchPlanes,
-    right: &MatchPlanes,
-    y: usize,
-    d: usize,
-    out: &mut [u16],
-    scratch: &mut [u8],
-) {
-    let w = left.width;
-    let cn = left.planes.len() / 2;
-    let out = &mut out[..w * d];
-    let (sobel, intensity) = scratch[..2 * d].split_at_mut(d);
-    let lrows: Vec<[&[u8]; 3]> = left
-        .planes
-        .iter()
-        .map(|[v, lo, hi]| [&v[y * w..][..w], &lo[y * w..][..w], &hi[y * w..][..w]])
-        .collect();
-    let base = y * right.stride;
-    for (x, cost) in out.chunks_exact_mut(d).enumerate() {
-        let b = base + w - 1 - x;
-        let (l, r) = (&lrows[..], &right.planes[..]);
+/// The rows of the matching planes a cost row reads: row `y` of each left plane (value, BT min,
+/// BT max) and where row `y` of the reversed right planes starts.
+struct RowPlanes<'a> {
+    left: Vec<[&'a [u8]; 3]>,
+    right: &'a [[Vec<u8>; 3]],
+    base: usize,
+    width: usize,
+    max_cost: u16,
+}
+
+impl<'a> RowPlanes<'a> {
+    fn new(left: &'a MatchPlanes, right: &'a MatchPlanes, y: usize) -> Self {
+        let w = left.width;
+        Self {
+            left: left
+                .planes
+                .iter()
+                .map(|[v, lo, hi]| [&v[y * w..][..w], &lo[y * w..][..w], &hi[y * w..][..w]])
+                .collect(),
+            right: &right.planes,
+            base: y * right.stride,
+            width: w,
+            max_cost: left.max_cost,
+        }
+    }
+
+    /// The BT cost of pixel `x` for every disparity, `cost[k]`, `k < d`. Disparities whose right
+    /// pixel lies left of the image get [`MatchPlanes::max_cost`].
+    ///
+    /// The costs are summed in u8 lanes, the Sobel planes' and the intensities' apart (each
+    /// saturating at 255, which the default cap of 15 never reaches: 3 x 30 and 3 x 63), one
+    /// channel group per loop, so that the inner loops run on 32 (AVX2) or 64 (AVX-512) lanes, and
+    /// widened to u16 once. `scratch` holds `2 d` bytes.
+    #[inline(always)]
+    fn pixel(&self, x: usize, d: usize, cost: &mut [u16], scratch: &mut [u8]) {
+        let cost = &mut cost[..d];
+        let (sobel, intensity) = scratch[..2 * d].split_at_mut(d);
+        let b = self.base + self.width - 1 - x;
+        let (l, r) = (&self.left[..], self.right);
         // Written out: closures here would not be inlined into the AVX builds of the sweep.
-        if cn == 3 {
+        if l.len() == 6 {
             let sob = [
                 pixel_planes(&l[0], &r[0], x, b, d),
                 pixel_planes(&l[1], &r[1], x, b, d),
@@ -187,7 +211,72 @@ pub fn pixel_cost_row(
             *c = a as u16 + b as u16;
         }
         if x + 1 < d {
-            cost[x + 1..].fill(left.max_cost);
+            cost[x + 1..].fill(self.max_cost);
+        }
+    }
+}
+
+/// The BT cost of row `y` for every pixel and disparity: `out[x * d + k]`, `k < d`, as
+/// [`RowPlanes::pixel`] gives it (the tests' reference for the block sums).
+#[cfg(test)]
+fn pixel_cost_row(
+    left: &MatchPlanes,
+    right: &MatchPlanes,
+    y: usize,
+    d: usize,
+    out: &mut [u16],
+    scratch: &mut [u8],
+) {
+    let row = RowPlanes::new(left, right, y);
+    for (x, cost) in out[..left.width * d].chunks_exact_mut(d).enumerate() {
+        row.pixel(x, d, cost, scratch);
+    }
+}
+
+/// The horizontal sums of row `y`'s pixel costs, `out[x] = sum of C(x + dx), |dx| <= r` (the
+/// columns beyond the borders replicated), each pixel's costs computed just before the sums need
+/// them into `ring`, `2 r + 2` vectors of `d` that stay in the L1 cache: no row of pixel costs is
+/// written out and read back.
+#[inline(always)]
+fn horizontal_sum_row(
+    row: &RowPlanes,
+    d: usize,
+    r: usize,
+    out: &mut [u16],
+    ring: &mut [u16],
+    scratch: &mut [u8],
+) {
+    let w = row.width;
+    let n = 2 * r + 2;
+    // Column `c`'s costs live in slot `c % n`; at step `x` the ring holds columns
+    // `x - r - 1 ..= x + r`, clamped to the image. Written without closures: they would not be
+    // inlined into the AVX builds of the sweep.
+    for c in 0..=r.min(w - 1) {
+        row.pixel(c, d, &mut ring[c % n * d..][..d], scratch);
+    }
+    let first = &mut out[..d];
+    first.fill(0);
+    for dx in -(r as isize)..=r as isize {
+        let c = dx.clamp(0, w as isize - 1) as usize;
+        for (o, &p) in first.iter_mut().zip(&ring[c % n * d..][..d]) {
+            *o += p;
+        }
+    }
+    // The slots of the columns added and dropped at step `x`, advanced without a division.
+    let (mut add_slot, mut sub_slot) = (r.min(w - 1) % n, 0);
+    for x in 1..w {
+        if x + r < w {
+            add_slot = if add_slot + 1 == n { 0 } else { add_slot + 1 };
+            row.pixel(x + r, d, &mut ring[add_slot * d..][..d], scratch);
+        }
+        let (done, rest) = out.split_at_mut(x * d);
+        let prev = &done[(x - 1) * d..];
+        let (a, s) = (&ring[add_slot * d..][..d], &ring[sub_slot * d..][..d]);
+        for (((o, &p), &a), &s) in rest[..d].iter_mut().zip(prev).zip(a).zip(s) {
+            *o = p.wrapping_add(a).wrapping_sub(s);
+        }
+        if x > r {
+            sub_slot = if sub_slot + 1 == n { 0 } else { sub_slot + 1 };
         }
     }
 }
@@ -253,6 +342,7 @@ pub struct BlockCost<'a> {
     height: usize,
     ring: Vec<u16>,
     ring_rows: Vec<usize>,
+    /// The pixel costs of the last `2 r + 2` columns, for the horizontal sums.
     pix: Vec<u16>,
     scratch: Vec<u8>,
     sum: Vec<u16>,
@@ -277,7 +367,7 @@ impl<'a> BlockCost<'a> {
             height,
             ring: vec![0; n * wd],
             ring_rows: vec![usize::MAX; n],
-            pix: vec![0; wd],
+            pix: vec![0; n * d],
             scratch: vec![0; 2 * d],
             sum: vec![0; wd],
         }
@@ -288,16 +378,15 @@ impl<'a> BlockCost<'a> {
     fn hsum(&mut self, k: usize) -> usize {
         let slot = k % self.ring_rows.len();
         if self.ring_rows[slot] != k {
-            pixel_cost_row(
-                self.left,
-                self.right,
-                k,
+            let wd = self.sum.len();
+            horizontal_sum_row(
+                &RowPlanes::new(self.left, self.right, k),
                 self.d,
+                self.r,
+                &mut self.ring[slot * wd..][..wd],
                 &mut self.pix,
                 &mut self.scratch,
             );
-            let wd = self.pix.len();
-            horizontal_sum(&self.pix, &mut self.ring[slot * wd..][..wd], self.d, self.r);
             self.ring_rows[slot] = k;
         }
         slot
@@ -307,29 +396,33 @@ impl<'a> BlockCost<'a> {
         k.clamp(0, self.height as isize - 1) as usize
     }
 
-    /// Starts at row `y`: the sum over rows `y - r ..= y + r`.
+    /// Starts before row `y`: the sum over rows `y - r - 1 ..= y + r - 1` (clamped to the image,
+    /// as every row is), which [`BlockCost::step`] to row `y` turns into row `y`'s.
     #[inline(always)]
     pub fn start(&mut self, y: usize) {
         self.sum.fill(0);
         let wd = self.sum.len();
-        for k in y as isize - self.r as isize..=(y + self.r) as isize {
+        for k in y as isize - self.r as isize - 1..=(y + self.r) as isize - 1 {
             let slot = self.hsum(self.row_of(k));
             let add = &self.ring[slot * wd..][..wd];
             for (s, &a) in self.sum.iter_mut().zip(add) {
-                *s += a;
+                *s = s.wrapping_add(a);
             }
         }
     }
 
-    /// Moves from row `y - 1` to row `y`.
+    /// The step from row `y - 1` to row `y`: the running sum and the horizontal sums of the row
+    /// that enters the block and of the row that leaves it, for the caller to apply
+    /// ([`Step::apply`]) in its own pass over the row, so that the sum is not a pass of its own.
     #[inline(always)]
-    pub fn advance(&mut self, y: usize) {
+    pub fn step(&mut self, y: usize) -> Step<'_> {
         let wd = self.sum.len();
         let new = self.hsum(self.row_of((y + self.r) as isize));
         let old = self.hsum(self.row_of(y as isize - self.r as isize - 1));
-        let (add, sub) = (&self.ring[new * wd..][..wd], &self.ring[old * wd..][..wd]);
-        for ((s, &a), &b) in self.sum.iter_mut().zip(add).zip(sub) {
-            *s = s.wrapping_add(a).wrapping_sub(b);
+        Step {
+            sum: &mut self.sum,
+            add: &self.ring[new * wd..][..wd],
+            sub: &self.ring[old * wd..][..wd],
         }
     }
 
@@ -339,26 +432,20 @@ impl<'a> BlockCost<'a> {
     }
 }
 
-/// `out[x] = sum of pix[x + dx], |dx| <= r`, the columns beyond the borders replicated, one
-/// disparity vector at a time.
-#[inline(always)]
-fn horizontal_sum(pix: &[u16], out: &mut [u16], d: usize, r: usize) {
-    let w = pix.len() / d;
-    let col = |x: isize| x.clamp(0, w as isize - 1) as usize * d;
-    let first = &mut out[..d];
-    first.fill(0);
-    for dx in -(r as isize)..=r as isize {
-        for (o, &p) in first.iter_mut().zip(&pix[col(dx)..][..d]) {
-            *o += p;
-        }
-    }
-    for x in 1..w {
-        let (done, rest) = out.split_at_mut(x * d);
-        let prev = &done[(x - 1) * d..];
-        let add = &pix[col((x + r) as isize)..][..d];
-        let sub = &pix[col(x as isize - r as isize - 1)..][..d];
-        for (((o, &p), &a), &s) in rest[..d].iter_mut().zip(prev).zip(add).zip(sub) {
-            *o = p.wrapping_add(a).wrapping_sub(s);
+/// The block sums' step to the next row: `C(x, y, d) = sum + add - sub`, element by element
+/// (wrapping: the sum itself never exceeds u16).
+pub struct Step<'a> {
+    pub sum: &'a mut [u16],
+    pub add: &'a [u16],
+    pub sub: &'a [u16],
+}
+
+impl Step<'_> {
+    /// Applies the step in a pass of its own.
+    #[cfg(test)]
+    pub fn apply(self) {
+        for ((s, &a), &b) in self.sum.iter_mut().zip(self.add).zip(self.sub) {
+            *s = s.wrapping_add(a).wrapping_sub(b);
         }
     }
 }
@@ -403,9 +490,7 @@ mod tests {
         let mut block = BlockCost::new(&lm, &rm, h, d, b);
         block.start(2);
         for y in 2..h {
-            if y > 2 {
-                block.advance(y);
-            }
+            block.step(y).apply();
             for x in 0..w {
                 for k in 0..d {
                     let mut s = 0u16;
