@@ -203,7 +203,9 @@ impl Planner {
         let towards_middle = if p.coords().y > 0.0 { 1.0 } else { -1.0 };
         let mut why = String::new();
         let mut views = Vec::new();
-        for side in [towards_middle, -towards_middle] {
+        // No turn, one view: the other side would be the same pose.
+        let sides = if policy.view_turn == 0.0 { 1 } else { 2 };
+        for side in [towards_middle, -towards_middle].into_iter().take(sides) {
             let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), side * policy.view_turn);
             let orbited = Isometry3::rotation_wrt_point(turn, p.point()) * pre_pose;
             let camera = self.camera_to_base(&(orbited * self.model.tool.inverse()));
@@ -463,6 +465,28 @@ mod tests {
         let pose = p.tool_pose_at(&Vector3::new(0.3, 0.0, 0.56));
         let q = p.model.inverse(&pose, &p.model.home).unwrap();
         (q, p.model.forward_flange(&q))
+    }
+
+    #[test]
+    fn a_turned_view_has_a_mirror_on_the_far_side_and_an_unturned_one_none() {
+        let [x, y, z] = TRUE_MOUNT;
+        let p = eye_in_hand(Isometry3::translation(x, y, z));
+        let (q, flange) = scan(&p);
+        let truth = Vector3::new(0.55, -0.05, 0.45);
+        let (plan, _) = p.plan(&[measured_from(&flange, &truth)], &flange, &q);
+        let t = &plan[0];
+        let (first, other) = (t.view.unwrap(), t.other_view.unwrap());
+        let turn = |v: &View| (v.pose.rotation * t.pre_pose.rotation.inverse()).scaled_axis();
+        assert!((turn(&first) + turn(&other)).norm() < 1e-12);
+        assert!((turn(&first).norm() - POLICY.view_turn).abs() < 1e-12);
+        let straight = Policy {
+            view_turn: 0.0,
+            ..POLICY
+        };
+        let (_, none) = p
+            .views_for(&t.measured, &t.pre_pose, &t.q_pre, &straight)
+            .unwrap();
+        assert_eq!(none, None);
     }
 
     #[test]
