@@ -44,7 +44,7 @@ impl Stub {
             std::process::id(),
             N.fetch_add(1, Ordering::SeqCst)
         ));
-        let mut child = Command::new(stub::binary())
+        let mut child = Command::new(stub::built("firmware_stub"))
             .args(["arm", "--pty", "--link"])
             .arg(&link)
             .args(extra)

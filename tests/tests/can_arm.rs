@@ -35,7 +35,7 @@ impl Drives {
             std::process::id(),
             N.fetch_add(1, Ordering::SeqCst)
         ));
-        let mut child = Command::new(stub::binary())
+        let mut child = Command::new(stub::built("firmware_stub"))
             .args(["can-drives", "--nodes", "1-6", "--slcan"])
             .arg(&link)
             .args(extra)

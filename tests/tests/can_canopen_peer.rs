@@ -47,7 +47,7 @@ impl Drives {
         let links: Vec<PathBuf> = (0..adapters)
             .map(|i| std::env::temp_dir().join(format!("can-peer-{}-{k}-{i}", std::process::id())))
             .collect();
-        let mut cmd = Command::new(stub::binary());
+        let mut cmd = Command::new(stub::built("firmware_stub"));
         cmd.args(["can-drives", "--nodes", nodes]).args(extra);
         for l in &links {
             cmd.arg("--slcan").arg(l);

@@ -28,13 +28,7 @@ fn repo() -> PathBuf {
 }
 
 fn harvester_binary() -> PathBuf {
-    let bin = stub::binary().with_file_name("harvester");
-    assert!(
-        bin.exists(),
-        "{} not found: build it with `cargo build --release -p control` (scripts/test.sh does)",
-        bin.display()
-    );
-    bin
+    stub::built("harvester")
 }
 
 fn free_port() -> u16 {
@@ -80,7 +74,7 @@ impl Cell {
         let base =
             std::fs::read_to_string(repo().join("control/examples/cell_envelope.toml")).unwrap();
         std::fs::write(&env_file, envelope.map_or(base, str::to_string)).unwrap();
-        let mut child = Command::new(stub::binary())
+        let mut child = Command::new(stub::built("firmware_stub"))
             .arg("cell")
             .args(["--arm-pty", link.to_str().unwrap()])
             .args(["--cameras", &format!("{},{}", cameras[0], cameras[1])])

@@ -43,7 +43,7 @@ fn free_port() -> u16 {
 /// Starts the camera on `port` (3956 takes the lock) with `extra` options and waits for discovery.
 fn start(port: u16, extra: &[&str]) -> Emulated {
     let turn = (port == 3956).then(|| PORT_3956.lock().unwrap_or_else(|p| p.into_inner()));
-    let child = Command::new(stub::binary())
+    let child = Command::new(stub::built("firmware_stub"))
         .args([
             "gige-camera",
             "--addr",
@@ -595,7 +595,7 @@ fn a_stereo_pair_of_emulated_cameras_triggers_together_and_pairs_by_timestamp() 
 #[test]
 fn scene_streams_the_render_of_the_virtual_row_as_firmware_stub_render_writes_it() {
     let dir = std::env::temp_dir().join(format!("harvester-gige-scene-{}", std::process::id()));
-    let status = Command::new(stub::binary())
+    let status = Command::new(stub::built("firmware_stub"))
         .args(["render", "--crop", "tomato", "--seed", "7", "--out"])
         .arg(&dir)
         .stdout(Stdio::null())

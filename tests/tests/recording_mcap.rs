@@ -21,13 +21,7 @@ fn repo() -> PathBuf {
 }
 
 fn harvester_binary() -> PathBuf {
-    let bin = stub::binary().with_file_name("harvester");
-    assert!(
-        bin.exists(),
-        "{} not found: build it with `cargo build --release -p control` (scripts/test.sh does)",
-        bin.display()
-    );
-    bin
+    stub::built("harvester")
 }
 
 fn harvester(args: &[&str]) -> Output {

@@ -28,7 +28,7 @@ impl Drop for Emulated {
 
 /// `target/<profile>/harvester`, beside the stub (scripts/test.sh builds both).
 pub fn harvester() -> PathBuf {
-    let bin = stub::binary().with_file_name("harvester");
+    let bin = stub::built("firmware_stub").with_file_name("harvester");
     assert!(
         bin.exists(),
         "{} not found: build it first with `cargo build --release -p control --bin harvester`",
@@ -51,7 +51,7 @@ pub fn start(extra: &[&str]) -> Emulated {
         N.fetch_add(1, Ordering::Relaxed)
     ));
     let _ = std::fs::remove_dir_all(&root);
-    let mut child = Command::new(stub::binary())
+    let mut child = Command::new(stub::built("firmware_stub"))
         .arg("zed2")
         .arg("--root")
         .arg(&root)
