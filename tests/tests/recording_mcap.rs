@@ -193,6 +193,7 @@ fn a_run_killed_at_random_moments_is_recovered_but_its_last_second() {
     args.extend(["--record", s(&full)]);
     // The complete run, and when its recording began (the kills fall after that).
     let started = Instant::now();
+    let ref_spawned = wall_ns();
     let mut child = Command::new(harvester_binary())
         .args(&args)
         .current_dir(repo())
@@ -230,6 +231,7 @@ fn a_run_killed_at_random_moments_is_recovered_but_its_last_second() {
         let mut args = base.to_vec();
         args.extend(sim);
         args.extend(["--record", s(&file)]);
+        let spawned = wall_ns();
         let mut child = Command::new(harvester_binary())
             .args(&args)
             .current_dir(repo())
@@ -273,12 +275,20 @@ fn a_run_killed_at_random_moments_is_recovered_but_its_last_second() {
             );
         }
         let kept: usize = got.values().map(Vec::len).sum();
-        let last = publish.iter().copied().max().unwrap_or(0);
+        // Nothing kept: lost since the process began, against the complete run's wait for its first
+        // message (start-up: the renderer's tables, bring-up).
+        let last = publish.iter().copied().max().unwrap_or(spawned);
         let lost_s = killed_at.saturating_sub(last) as f64 * 1e-9;
-        let pause_s = pause_after
-            .get(kept.saturating_sub(1))
-            .copied()
-            .unwrap_or(0) as f64
+        let pause_s = if kept == 0 {
+            ref_publish
+                .first()
+                .map_or(0, |&t| t.saturating_sub(ref_spawned))
+        } else {
+            pause_after
+                .get(kept.saturating_sub(1))
+                .copied()
+                .unwrap_or(0)
+        } as f64
             * 1e-9;
         eprintln!(
             "try {attempt}: killed at {:.2} s, {kept} of {} messages kept, the last handed over \
