@@ -1,29 +1,29 @@
-//! Robust least-squares fit of an ellipsoid with one axis upright to the surface points and the
+//! Robust least-squares fit of an ellipsoid, at any orientation, to the surface points and the
 //! silhouette of a fruit.
 //!
-//! Fruit are not spheres: tomatoes are oblate or ribbed, and the virtual row renders each tomato as an
-//! ellipsoid whose three semi-axes are drawn independently from r * U(0.95, 1.05) and turned about the
-//! vertical by a random angle (`firmware_stub::world::crops::tomato`). A sphere fitted to the cap the
-//! camera sees measures the cap's curvature, b^2 / a for a depth semi-axis a and a lateral one b, not
-//! a, so its centre sits off along the viewing ray by about the mismatch: up to 4 mm on a 40 mm fruit.
+//! Fruit are not spheres: tomatoes are oblate, prolate or ribbed and hang tilted, Camellia fruit are
+//! rounder but not round. A sphere fitted to the cap the camera sees measures the cap's curvature,
+//! b^2 / a for a depth semi-axis a and a lateral one b, not a, so its centre sits off along the
+//! viewing ray by about the mismatch: up to 4 mm on a 40 mm fruit.
 //!
-//! Hanging fruit keep their stem axis near the vertical, so the model is a quadric with one principal
-//! axis along `up` and a free conic across it: (p - c)^T M (p - c) = 1 with, in a frame (e1, e2, up)
-//! where e1 is the horizontal part of the viewing ray, M = [[A, B, 0], [B, C, 0], [0, 0, 1 / c^2]].
-//! Seven parameters (centre, A, B, C, c) are fitted by Levenberg-Marquardt on the Sampson distance
+//! The model is a general quadric (p - c)^T M (p - c) = 1 with M symmetric positive definite: nine
+//! parameters (centre and M's six entries), fitted by Levenberg-Marquardt on the Sampson distance
 //! q(p) / |grad q(p)|, the first-order geometric distance (Hartley and Zisserman, Multiple View
 //! Geometry, 2nd ed., sec. 4.2.6), trimmed at three robust sigmas as the sphere fit
-//! ([`crate::sphere_fit`]).
+//! ([`crate::sphere_fit`]). No axis is assumed upright: a fruit's stem axis can lean anywhere (an
+//! upright-axis model fitted to tilted, eccentric fruit gave 4.06 mm mean error against 2.83 mm for
+//! this one, tomato on the shifted row, seeds 101-110; 0.325 mm on the nominal row either way).
 //!
-//! The depth semi-axis shows only through the cap's curvature (b^2 / a) and the reach of the points
-//! towards the limb, where the matches are least trustworthy (windows on steep slopes and across the
+//! The depth semi-axis shows only through the cap's curvature and the reach of the points towards
+//! the limb, where the matches are least trustworthy (windows on steep slopes and across the
 //! silhouette). The image outline fixes the lateral extent instead: each ray from the camera centre
 //! through a point of the silhouette touches the surface, and its least radial coordinate
 //! min_t |L (t v - c)| (M = L^T L) is one; rays through a leaf's edge cut the surface and are trimmed
-//! ([`Outline`]). A [`ShapePrior`] holds the horizontal semi-axes near the vertical one: with semi-axes
-//! r (1 + e_i), e_i independent with standard deviation s, the difference of two is sd s sqrt(2), and
-//! for M's entries (about (1 - 2 e_i) / r^2) the prior on A - 1/c^2 and C - 1/c^2 has sd 2 sqrt(2) s and
-//! on B (a difference of two times sin(phi) cos(phi), rms 1 / (2 sqrt(2))) sd s, all relative to 1/c^2.
+//! ([`Outline`]). A [`ShapePrior`] holds the shape near a sphere, rotation-invariantly: with semi-axes
+//! r (1 + e_i), e_i independent with standard deviation s, M's eigenvalues are about (1 - 2 e_i) / r^2,
+//! and its deviatoric part (M less a multiple of the identity) has five degrees of freedom whose
+//! squared Frobenius norm has mean 8 s^2 / r^4 (relative to 1 / r^2: each of the five has variance
+//! 8 s^2 / 5).
 
 use crate::sphere_fit::SphereFit;
 use nalgebra::{Matrix3, Point3, SMatrix, SVector, Vector3};
@@ -31,18 +31,18 @@ use nalgebra::{Matrix3, Point3, SMatrix, SVector, Vector3};
 /// How close the semi-axes are expected to be to each other.
 #[derive(Clone, Copy, Debug)]
 pub struct ShapePrior {
-    /// Standard deviation of a semi-axis relative to the common radius (0.029 for U(0.95, 1.05)).
+    /// Standard deviation of a semi-axis relative to the common radius.
     pub relative_sd: f64,
     /// Surface points counted as one independent measurement: neighbouring matches share most of
     /// their correlation window, so their errors are not independent.
     pub points_per_sample: f64,
 }
 
-/// A fitted upright ellipsoid.
+/// A fitted ellipsoid.
 #[derive(Clone, Debug)]
 pub struct EllipsoidFit {
     pub centre: Point3<f64>,
-    /// The two horizontal semi-axes (larger first), then the vertical one, metres.
+    /// The semi-axes, largest first, metres.
     pub semi_axes: [f64; 3],
     /// RMS of the Sampson distances of the kept points, metres.
     pub rms: f64,
@@ -74,21 +74,21 @@ impl From<EllipsoidFit> for SphereFit {
 /// Smallest robust sigma used for trimming and weighting, metres (as the sphere fit's).
 const MIN_SIGMA_M: f64 = 0.0004;
 
-type Params = SVector<f64, 7>;
-type Normal = SMatrix<f64, 7, 7>;
+type Params = SVector<f64, 9>;
+type Normal = SMatrix<f64, 9, 9>;
 
-/// The fit's frame and scale: rows e1 (horizontal part of the view), e2, up; `r0` scales the
-/// conic's entries to order one.
+/// The fit's frame and scale: rows e1, e2 across the view and e3 along it; `r0` scales the conic's
+/// entries to order one.
 struct Frame {
     rot: Matrix3<f64>,
     r0: f64,
 }
 
 impl Frame {
-    /// M in the frame, from the scaled entries (A, B, C, 1/c^2) * r0^2.
+    /// M in the frame, from its scaled entries (m11, m12, m13, m22, m23, m33) * r0^2.
     fn conic(&self, x: &Params) -> Matrix3<f64> {
         let s = 1.0 / (self.r0 * self.r0);
-        Matrix3::new(x[3], x[4], 0.0, x[4], x[5], 0.0, 0.0, 0.0, x[6]) * s
+        Matrix3::new(x[3], x[4], x[5], x[4], x[6], x[7], x[5], x[7], x[8]) * s
     }
 
     /// Sampson distance of `p` and its gradient in the parameters.
@@ -106,33 +106,61 @@ impl Frame {
         // dg/dx and dn/dx.
         let dg_c = -2.0 * self.rot.transpose() * w;
         let dn_c = -(self.rot.transpose() * (m * w)) / n;
-        let dg_m = [d.x * d.x, 2.0 * d.x * d.y, d.y * d.y, d.z * d.z].map(|v| v * s);
-        let dn_m = [w.x * d.x, w.x * d.y + w.y * d.x, w.y * d.y, w.z * d.z].map(|v| v * s / n);
+        let dg_m = [
+            d.x * d.x,
+            2.0 * d.x * d.y,
+            2.0 * d.x * d.z,
+            d.y * d.y,
+            2.0 * d.y * d.z,
+            d.z * d.z,
+        ]
+        .map(|v| v * s);
+        let dn_m = [
+            w.x * d.x,
+            w.x * d.y + w.y * d.x,
+            w.x * d.z + w.z * d.x,
+            w.y * d.y,
+            w.y * d.z + w.z * d.y,
+            w.z * d.z,
+        ]
+        .map(|v| v * s / n);
         let mut j = Params::zeros();
         for k in 0..3 {
             j[k] = dg_c[k] / (2.0 * n) - g * dn_c[k] / (2.0 * n * n);
         }
-        for k in 0..4 {
+        for k in 0..6 {
             j[3 + k] = dg_m[k] / (2.0 * n) - g * dn_m[k] / (2.0 * n * n);
         }
         Some((e, j))
     }
 }
 
-/// Prior rows: (A - 1/c^2), (C - 1/c^2), B, each over its standard deviation (module doc).
-fn prior_rows(x: &Params, sd: f64) -> [(f64, Params); 3] {
-    let row = |v: f64, k: &[(usize, f64)], sd: f64| {
+/// Prior rows: the deviatoric part of M (its departure from a sphere's multiple of the identity),
+/// whose five degrees of freedom each have variance 8 s^2 / 5 (module doc): the three diagonal
+/// entries less their mean and the three off-diagonal entries times sqrt 2, each over that sd.
+fn prior_rows(x: &Params, s: f64) -> [(f64, Params); 6] {
+    let sd = 2.0 * s * (2.0f64 / 5.0).sqrt();
+    let diag = [3usize, 6, 8];
+    let mean = (x[3] + x[6] + x[8]) / 3.0;
+    let diagonal = |i: usize| {
         let mut j = Params::zeros();
-        for &(i, a) in k {
-            j[i] = a / sd;
+        for &k in &diag {
+            j[k] = ((if k == i { 1.0 } else { 0.0 }) - 1.0 / 3.0) / sd;
         }
-        (v / sd, j)
+        ((x[i] - mean) / sd, j)
     };
-    let sd_diag = 2.0 * std::f64::consts::SQRT_2 * sd;
+    let off = |i: usize| {
+        let mut j = Params::zeros();
+        j[i] = std::f64::consts::SQRT_2 / sd;
+        (x[i] * std::f64::consts::SQRT_2 / sd, j)
+    };
     [
-        row(x[3] - x[6], &[(3, 1.0), (6, -1.0)], sd_diag),
-        row(x[5] - x[6], &[(5, 1.0), (6, -1.0)], sd_diag),
-        row(x[4], &[(4, 1.0)], sd),
+        diagonal(3),
+        diagonal(6),
+        diagonal(8),
+        off(4),
+        off(5),
+        off(7),
     ]
 }
 
@@ -161,7 +189,7 @@ impl Frame {
     /// The ray residual and its gradient by central differences.
     fn ray_row(&self, x: &Params, ray: &Vector3<f64>) -> (f64, Params) {
         let mut j = Params::zeros();
-        for k in 0..7 {
+        for k in 0..9 {
             let h = if k < 3 {
                 1e-6
             } else {
@@ -226,7 +254,7 @@ fn refine(frame: &Frame, mut x: Params, data: &Data<'_>) -> Option<(Params, Norm
     let mut lambda = 1e-4;
     for _ in 0..30 {
         let mut damped = jtj;
-        for k in 0..7 {
+        for k in 0..9 {
             damped[(k, k)] *= 1.0 + lambda;
         }
         let Some(step) = damped.lu().solve(&(-jtr)) else {
@@ -253,29 +281,31 @@ fn refine(frame: &Frame, mut x: Params, data: &Data<'_>) -> Option<(Params, Norm
     Some((x, jtj))
 }
 
-/// Fits an ellipsoid with one axis along `up` (unit, camera frame) to `points` and, where given,
-/// the `outline` rays, starting from the sphere `start` (a sphere fit of the same points) and
-/// trimming outliers among both; `None` with fewer than `min_points` kept or a fit that is no
-/// closed ellipsoid.
-pub fn fit_upright_ellipsoid(
+/// Fits an ellipsoid to `points` and, where given, the `outline` rays (camera frame), starting from
+/// the sphere `start` (a sphere fit of the same points) and trimming outliers among both; `None`
+/// with fewer than `min_points` kept or a fit that is no closed ellipsoid.
+pub fn fit_ellipsoid(
     points: &[Point3<f64>],
     outline: Option<&Outline>,
-    up: &Vector3<f64>,
     start: &SphereFit,
     min_points: usize,
     prior: Option<ShapePrior>,
 ) -> Option<EllipsoidFit> {
     let min_points = min_points.max(9);
-    let e3 = up.try_normalize(1e-9)?;
-    let view = start.centre.coords;
-    let e1 = (view - e3 * view.dot(&e3)).try_normalize(1e-9)?;
+    let e3 = start.centre.coords.try_normalize(1e-9)?;
+    let across = if e3.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let e1 = e3.cross(&across).normalize();
     let e2 = e3.cross(&e1);
     let frame = Frame {
         rot: Matrix3::from_rows(&[e1.transpose(), e2.transpose(), e3.transpose()]),
         r0: start.radius,
     };
     let c = start.centre;
-    let mut x = Params::from_column_slice(&[c.x, c.y, c.z, 1.0, 0.0, 1.0, 1.0]);
+    let mut x = Params::from_column_slice(&[c.x, c.y, c.z, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0]);
     let mut idx: Vec<usize> = start
         .inliers
         .iter()
@@ -330,23 +360,22 @@ pub fn fit_upright_ellipsoid(
         }
         (idx, rays) = (kept, kept_rays);
     }
-    let horizontal = nalgebra::Matrix2::new(x[3], x[4], x[4], x[5]).symmetric_eigen();
-    let (l0, l1) = (horizontal.eigenvalues[0], horizontal.eigenvalues[1]);
-    if l0.min(l1) <= 0.0 || x[6] <= 0.0 {
+    let eigen = (frame.conic(&x) * (frame.r0 * frame.r0)).symmetric_eigen();
+    if eigen.eigenvalues.min() <= 0.0 {
         return None;
     }
-    let semi = |l: f64| frame.r0 / l.sqrt();
-    let (a, b) = (semi(l0), semi(l1));
+    let mut semi_axes = eigen.eigenvalues.map(|l| frame.r0 / l.sqrt());
+    semi_axes.as_mut_slice().sort_by(|a, b| b.total_cmp(a));
     let ss: f64 = idx.iter().map(|&i| abs_residual(&x, i).powi(2)).sum();
     // The normal matrix is whitened by sigma; rescale where the residuals scatter more.
-    let var = ss / (idx.len() as f64 - 7.0).max(1.0) / (sigma * sigma);
+    let var = ss / (idx.len() as f64 - 9.0).max(1.0) / (sigma * sigma);
     let covariance = normal
         .try_inverse()
         .map(|inv| inv.fixed_view::<3, 3>(0, 0).into_owned() * var.max(1.0))
         .unwrap_or_else(|| Matrix3::from_element(f64::INFINITY));
     Some(EllipsoidFit {
         centre: Point3::new(x[0], x[1], x[2]),
-        semi_axes: [a.max(b), a.min(b), semi(x[6])],
+        semi_axes: [semi_axes[0], semi_axes[1], semi_axes[2]],
         rms: (ss / idx.len() as f64).sqrt(),
         inliers: idx,
         covariance,
@@ -364,17 +393,21 @@ mod tests {
         (i * 7919 % 1000) as f64 / 500.0 - 1.0
     }
 
-    /// An upright ellipsoid (semi-axes `semi` along its own x, y and z, y being the camera's
-    /// vertical) turned by `yaw` about the vertical, seen by a camera at the origin: surface points
-    /// whose normal faces the camera at more than `min_cos`, with `noise` along the normal, and rays
-    /// through its silhouette.
+    /// An ellipsoid (semi-axes `semi` along its own x, y and z) turned by `turn`, seen by a camera
+    /// at the origin: surface points whose normal faces the camera at more than `min_cos`, with
+    /// `noise` along the normal, and rays through its silhouette.
     struct Seen {
         points: Vec<Point3<f64>>,
         rays: Vec<Vector3<f64>>,
     }
 
-    fn seen(c: Point3<f64>, semi: Vector3<f64>, yaw: f64, min_cos: f64, noise: f64) -> Seen {
-        let turn = Rotation3::from_axis_angle(&Vector3::y_axis(), yaw);
+    fn seen(
+        c: Point3<f64>,
+        semi: Vector3<f64>,
+        turn: Rotation3<f64>,
+        min_cos: f64,
+        noise: f64,
+    ) -> Seen {
         let (mut points, mut rays) = (Vec::new(), Vec::new());
         let n_samples = 40_000;
         for i in 0..n_samples {
@@ -405,7 +438,8 @@ mod tests {
         let c = Point3::new(0.04, -0.03, 0.5);
         // Deep and narrow, as far apart as the virtual row's tomatoes get.
         let semi = Vector3::new(0.038, 0.040, 0.042);
-        let mut s = seen(c, semi, 0.3, 0.3, 0.0003);
+        let yaw = Rotation3::from_axis_angle(&Vector3::y_axis(), 0.3);
+        let mut s = seen(c, semi, yaw, 0.3, 0.0003);
         // A leaf in front: every 9th point 15 mm nearer; and its edge across the outline: the
         // rays on the left turned 10 % inwards.
         for p in s.points.iter_mut().step_by(9) {
@@ -420,15 +454,7 @@ mod tests {
             rays: s.rays.clone(),
             sigma: 0.0003,
         };
-        let fit = fit_upright_ellipsoid(
-            &s.points,
-            Some(&outline),
-            &-Vector3::y(),
-            &sphere,
-            30,
-            Some(PRIOR),
-        )
-        .unwrap();
+        let fit = fit_ellipsoid(&s.points, Some(&outline), &sphere, 30, Some(PRIOR)).unwrap();
         let (sphere_error, error) = ((sphere.centre - c).norm(), (fit.centre - c).norm());
         assert!(sphere_error > 0.002, "sphere error {sphere_error}");
         assert!(
@@ -436,11 +462,9 @@ mod tests {
             "ellipsoid error {error}: {:?}",
             fit.semi_axes
         );
-        assert!(
-            (fit.semi_axes[2] - 0.040).abs() < 0.0005,
-            "{:?}",
-            fit.semi_axes
-        );
+        for (a, b) in fit.semi_axes.iter().zip([0.042, 0.040, 0.038]) {
+            assert!((a - b).abs() < 0.0005, "{:?}", fit.semi_axes);
+        }
         assert!((fit.radius() - semi.sum() / 3.0).abs() < 0.0005);
         // The leaf points are trimmed.
         assert!(fit.inliers.len() < s.points.len() * 95 / 100);
@@ -450,12 +474,51 @@ mod tests {
     }
 
     #[test]
+    fn a_fruit_leaning_towards_the_camera_is_fitted_at_its_own_tilt() {
+        // A prolate fruit (polar semi-axis 20 % longer), its stem axis leaning 50 degrees towards the
+        // camera and 30 degrees sideways: no axis is upright, and the depth semi-axis differs from
+        // both lateral ones.
+        let c = Point3::new(0.03, 0.02, 0.48);
+        let semi = Vector3::new(0.036, 0.036, 0.0432);
+        let tilt = Rotation3::from_axis_angle(&Vector3::x_axis(), 50f64.to_radians())
+            * Rotation3::from_axis_angle(&Vector3::z_axis(), 30f64.to_radians());
+        let s = seen(c, semi, tilt, 0.3, 0.0002);
+        let sphere = fit_sphere(&s.points, 30, None, None).unwrap();
+        let outline = Outline {
+            rays: s.rays.clone(),
+            sigma: 0.0003,
+        };
+        let weak = ShapePrior {
+            relative_sd: 0.1,
+            ..PRIOR
+        };
+        let fit = fit_ellipsoid(&s.points, Some(&outline), &sphere, 30, Some(weak)).unwrap();
+        let (sphere_error, error) = ((sphere.centre - c).norm(), (fit.centre - c).norm());
+        assert!(sphere_error > 0.002, "sphere error {sphere_error}");
+        assert!(
+            error < 0.0005,
+            "ellipsoid error {error}: {:?}",
+            fit.semi_axes
+        );
+        assert!(
+            (fit.semi_axes[0] - 0.0432).abs() < 0.001,
+            "{:?}",
+            fit.semi_axes
+        );
+    }
+
+    #[test]
     fn without_the_outline_the_prior_holds_the_shape_near_a_sphere() {
         let c = Point3::new(-0.02, 0.01, 0.45);
-        let s = seen(c, Vector3::repeat(0.025), 0.0, 0.3, 0.0003);
+        let s = seen(
+            c,
+            Vector3::repeat(0.025),
+            Rotation3::identity(),
+            0.3,
+            0.0003,
+        );
         let sphere = fit_sphere(&s.points, 30, None, None).unwrap();
-        let fit = fit_upright_ellipsoid(&s.points, None, &-Vector3::y(), &sphere, 30, Some(PRIOR))
-            .unwrap();
+        let fit = fit_ellipsoid(&s.points, None, &sphere, 30, Some(PRIOR)).unwrap();
         assert!((fit.centre - c).norm() < 0.0003, "{:?}", fit.centre);
         for a in fit.semi_axes {
             assert!((a - 0.025).abs() < 0.0005, "{:?}", fit.semi_axes);
@@ -467,12 +530,12 @@ mod tests {
         let s = seen(
             Point3::new(0.0, 0.0, 0.5),
             Vector3::repeat(0.03),
-            0.0,
+            Rotation3::identity(),
             0.3,
             0.0,
         );
         let sphere = fit_sphere(&s.points, 30, None, None).unwrap();
         let few = &s.points[..5];
-        assert!(fit_upright_ellipsoid(few, None, &-Vector3::y(), &sphere, 30, None).is_none());
+        assert!(fit_ellipsoid(few, None, &sphere, 30, None).is_none());
     }
 }

@@ -2,11 +2,12 @@
 //! colour without a detector ([`SceneLocalizer`]); behind the detection seam it is `region-fit`
 //! ([`crate::locate::region`]).
 
-use crate::components::{Mask, Region, convex_hull};
-use crate::ellipsoid_fit::{Outline, ShapePrior, fit_upright_ellipsoid};
+use crate::box_segment::box_region;
+use crate::components::{Region, convex_hull};
+use crate::ellipsoid_fit::{Outline, ShapePrior, fit_ellipsoid};
 use crate::envelope::envelope_centre;
 use crate::rectify::Rectification;
-use crate::segment::target_regions;
+use crate::segment::{gap_closing_px, target_regions};
 use crate::sphere_fit::{RadiusPrior, Start, fit_circle, fit_cylinder, fit_sphere};
 use crate::target::{QualityFlag, Target3d};
 use crate::zncc::{Gray, MatchParams, match_pixel};
@@ -93,10 +94,10 @@ impl Default for RegionStereo {
 /// The surface a crop's target shows the camera, which decides how its centre is fitted.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Surface {
-    /// A fruit: a sphere fit starts an upright ellipsoid fit to the points and the silhouette
-    /// ([`crate::ellipsoid_fit`]), which gives centre and mean radius. Fruit are not spheres (the
-    /// virtual row's tomatoes are ellipsoids with semi-axes within +-5 %), and a sphere through the
-    /// cap the camera sees puts the centre off along the view by up to 4 mm.
+    /// A fruit: a sphere fit starts an ellipsoid fit, at any orientation, to the points and the
+    /// silhouette ([`crate::ellipsoid_fit`]), which gives centre and mean radius. Fruit are not
+    /// spheres, and a sphere through the cap the camera sees puts the centre off along the view by
+    /// up to 4 mm.
     Sphere,
     /// A cluster of berries on a shell: too bumpy and too gappy for a sphere fit, so the envelope's
     /// circle comes from the outline and its depth from the front of the points
@@ -118,10 +119,14 @@ impl Surface {
     }
 }
 
-/// How far a fruit's semi-axes stray from each other ([`crate::ellipsoid_fit`]): the virtual row
-/// draws each of a tomato's from r * U(0.95, 1.05), sd 0.1 / sqrt(12) = 0.029 of r. A 7x7 window
-/// matched at every second pixel shares most of itself with about ten neighbours, hence ten points
-/// a sample (3 and 30 gave mean errors of 0.27 and 0.32 mm against 0.28 mm, tomato seeds 101-120).
+/// How far a fruit's semi-axes stray from each other ([`crate::ellipsoid_fit`]), chosen by
+/// measurement on rows of both domains that no bench scores (region-fit, tomato, seeds 101-110,
+/// `harvester bench localize --domain nominal|shifted`): relative sd 0.029, 0.06 and 0.1 gave mean
+/// errors of 0.325, 0.334 and 0.350 mm on the nominal row and 2.83, 3.87 and 3.50 mm on the shifted
+/// one; the points alone do not pin the depth semi-axis, so a weaker prior does worse even on
+/// eccentric fruit. A 7x7 window matched at every second pixel shares most of itself with about
+/// ten neighbours, hence ten points a sample (3 and 30 gave mean errors of 0.27 and 0.32 mm against
+/// 0.28 mm, tomato seeds 101-120).
 const FRUIT_SHAPE: ShapePrior = ShapePrior {
     relative_sd: 0.029,
     points_per_sample: 10.0,
@@ -190,7 +195,7 @@ impl RegionStereo {
     fn region_points(
         &self,
         region: &Region,
-        inner: &Mask,
+        inner: &(impl Fn(u32, u32) -> bool + Sync),
         left: &Gray,
         right: &Gray,
         rect: &Rectification,
@@ -207,7 +212,7 @@ impl RegionStereo {
             .pixels
             .iter()
             .copied()
-            .filter(|&(x, y)| x % step == 0 && y % step == 0 && inner.get(x, y))
+            .filter(|&(x, y)| x % step == 0 && y % step == 0 && inner(x, y))
             .collect();
         if candidates.is_empty() {
             return None;
@@ -283,12 +288,10 @@ impl RegionStereo {
             Surface::Sphere => {
                 let start = start_behind(rp, silhouette_radius(rp, rect, Silhouette::MeanSide)?)?;
                 let sphere = fit_sphere(&rp.points, self.min_points, None, Some(start))?;
-                let up = rect.r1.inverse() * -Vector3::y();
                 let outline = outline_rays(rp, rect, sphere.centre.z);
-                match fit_upright_ellipsoid(
+                match fit_ellipsoid(
                     &rp.points,
                     outline.as_ref(),
-                    &up,
                     &sphere,
                     self.min_points,
                     Some(FRUIT_SHAPE),
@@ -476,6 +479,43 @@ fn radius_at_depth(rp: &RegionPoints, rect: &Rectification, r_px: f64) -> Option
     Some(r_px * z[z.len() / 2] / (rect.f - r_px))
 }
 
+impl RegionStereo {
+    /// Pixels this close to a region's edge are not matched ([`RegionStereo::edge_margin`]).
+    fn margin(&self, surface: Surface) -> u32 {
+        match surface {
+            Surface::UprightStalk => self.stalk_edge_margin,
+            _ => self.edge_margin,
+        }
+    }
+
+    /// The target in one detection box (left image, pixels): its region from the box's own colour
+    /// model ([`crate::box_segment`]), matched and fitted as a scene region is; `gray` is the pair
+    /// in grey, made once for all the boxes of a frame.
+    pub fn localize_box(
+        &self,
+        pair: &RectifiedPair<'_>,
+        gray: (&Gray, &Gray),
+        crop: Crop,
+        bbox: [f64; 4],
+    ) -> Option<Target3d> {
+        let rect = pair.rectification;
+        let surface = Surface::of(crop);
+        let margin = self.margin(surface);
+        let found = box_region(
+            pair.left,
+            bbox,
+            gap_closing_px(crop),
+            self.min_area / MIN_PIECE_FRACTION,
+        )?;
+        if found.region.area() < self.min_area {
+            return None;
+        }
+        let inner = found.inner(margin);
+        let rp = self.region_points(&found.region, &inner, gray.0, gray.1, rect)?;
+        self.fit(&rp, rect, surface, found.pieces > 1)
+    }
+}
+
 impl SceneLocalizer for RegionStereo {
     fn name(&self) -> &'static str {
         "region-stereo"
@@ -486,11 +526,9 @@ impl SceneLocalizer for RegionStereo {
         let surface = Surface::of(crop);
         // Pieces far smaller than a target are kept until merging decides whether they belong to one.
         let seg = target_regions(pair.left, crop, self.min_area / MIN_PIECE_FRACTION);
-        let margin = match surface {
-            Surface::UprightStalk => self.stalk_edge_margin,
-            _ => self.edge_margin,
-        };
-        let inner = seg.mask.erode(margin);
+        let margin = self.margin(surface);
+        let eroded = seg.mask.erode(margin);
+        let inner = |x, y| eroded.get(x, y);
         let (left, right) =
             rayon::join(|| Gray::from_rgb(pair.left), || Gray::from_rgb(pair.right));
         let parts: Vec<RegionPoints> = seg

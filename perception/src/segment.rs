@@ -89,6 +89,16 @@ pub fn target_mask(image: &RgbImage, rule: &ColourRule) -> Mask {
     m.open(1)
 }
 
+/// Gaps a crop's target regions bridge, pixels: goji berries sit apart on their cluster, so gaps of
+/// up to about 14 px (10 mm at 0.5 m) are bridged, less than the 15 mm that separates neighbouring
+/// clusters.
+pub fn gap_closing_px(crop: Crop) -> u32 {
+    match crop {
+        Crop::Goji => 7,
+        _ => 2,
+    }
+}
+
 /// A crop's target pixels and regions.
 pub struct Segmentation {
     /// Pixels of the target colour: the only ones worth matching.
@@ -101,14 +111,8 @@ pub struct Segmentation {
 
 /// Target regions of a crop in the rectified left image.
 pub fn target_regions(image: &RgbImage, crop: Crop, min_area: usize) -> Segmentation {
-    // Goji berries sit apart on their cluster: bridge gaps of up to about 14 px (10 mm at 0.5 m),
-    // less than the 15 mm that separates neighbouring clusters.
-    let close = match crop {
-        Crop::Goji => 7,
-        _ => 2,
-    };
     let mask = target_mask(image, &ColourRule::for_crop(crop));
-    let regions = mask.close(close).regions(min_area);
+    let regions = mask.close(gap_closing_px(crop)).regions(min_area);
     Segmentation { mask, regions }
 }
 
