@@ -7,6 +7,7 @@
 #     bash scripts/train_detector.sh                       # the shipped model's settings
 #     IMAGES=4000 HOURS= EPOCHS=60 bash scripts/train_detector.sh   # longer, e.g. on a GPU machine
 #     STEP=finish bash scripts/train_detector.sh           # only export's follow-up: copy, bench, README
+#     DOMAINS="nominal shifted" bash scripts/train_detector.sh     # images split evenly between domains
 #
 # Needs a Python with `pip install ultralytics onnx onnxslim` (PYTHON, default /work/venvs/yolo/bin/python
 # if there, else python3) and ONNX Runtime for the bench (scripts/get_onnxruntime.sh). Seeds: training
@@ -17,6 +18,7 @@ cd "$(dirname "$0")/.."
 ROOT="$PWD"
 
 IMAGES="${IMAGES:-1600}"         # training images, the four crops in turn
+DOMAINS="${DOMAINS:-nominal}"    # the virtual row's domains (firmware_stub::world), sharing IMAGES
 VAL_IMAGES="${VAL_IMAGES:-80}"
 TRAIN_SEED="${TRAIN_SEED:-100000}"
 VAL_SEED="${VAL_SEED:-200000}"
@@ -41,10 +43,18 @@ mkdir -p "$WORK" "$YOLO_CONFIG_DIR" models
 if [ "$STEP" = all ]; then
     cargo build --release -q -p firmware_stub
     rm -rf "$WORK/data"
-    "$TARGET/release/firmware_stub" dataset --crop all --images "$IMAGES" --seed "$TRAIN_SEED" \
-        --width "$WIDTH" --height "$HEIGHT" --split train --out "$WORK/data"
-    "$TARGET/release/firmware_stub" dataset --crop all --images "$VAL_IMAGES" --seed "$VAL_SEED" \
-        --width "$WIDTH" --height "$HEIGHT" --split val --out "$WORK/data"
+    # Each domain renders its share from its own seeds, so no scene is drawn twice.
+    n_domains=$(wc -w <<<"$DOMAINS")
+    i=0
+    for domain in $DOMAINS; do
+        "$TARGET/release/firmware_stub" dataset --crop all --domain "$domain" \
+            --images $((IMAGES / n_domains)) --seed $((TRAIN_SEED + i * IMAGES / n_domains)) \
+            --width "$WIDTH" --height "$HEIGHT" --split train --out "$WORK/data"
+        "$TARGET/release/firmware_stub" dataset --crop all --domain "$domain" \
+            --images $((VAL_IMAGES / n_domains)) --seed $((VAL_SEED + i * VAL_IMAGES / n_domains)) \
+            --width "$WIDTH" --height "$HEIGHT" --split val --out "$WORK/data"
+        i=$((i + 1))
+    done
     time_limit=()
     if [ -n "$HOURS" ]; then time_limit=(--hours "$HOURS"); fi
     nice -n 10 "$PYTHON" scripts/train_detector.py train --data "$WORK/data/data.yaml" --imgsz "$IMGSZ" \
@@ -59,8 +69,8 @@ if [ "$size" -gt $((12 * 1024 * 1024)) ]; then
     exit 1
 fi
 cp "$onnx" models/virtual_row.onnx
-printf '{"IMAGES": %s, "VAL_IMAGES": %s, "TRAIN_SEED": %s, "VAL_SEED": %s, "WIDTH": %s, "HEIGHT": %s}\n' \
-    "$IMAGES" "$VAL_IMAGES" "$TRAIN_SEED" "$VAL_SEED" "$WIDTH" "$HEIGHT" >"$WORK/env.json"
+printf '{"IMAGES": %s, "VAL_IMAGES": %s, "TRAIN_SEED": %s, "VAL_SEED": %s, "WIDTH": %s, "HEIGHT": %s, "DOMAINS": "%s"}\n' \
+    "$IMAGES" "$VAL_IMAGES" "$TRAIN_SEED" "$VAL_SEED" "$WIDTH" "$HEIGHT" "$DOMAINS" >"$WORK/env.json"
 
 bench=()
 bash scripts/get_onnxruntime.sh

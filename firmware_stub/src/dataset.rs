@@ -1,9 +1,11 @@
 //! A labelled detection data set of the virtual row: left-camera renders and YOLO labels.
 //!
 //! `firmware_stub dataset --crop C|all --images N --seed S --out DIR [--split train|val]
-//! [--width 640 --height 360]` writes `DIR/images/SPLIT/NNNNNN.png`, `DIR/labels/SPLIT/NNNNNN.txt`
-//! (one `class cx cy w h` line a target, normalised to the image, the layout of the ultralytics
-//! tools) and `DIR/data.yaml` naming the splits present and the classes, in [`CLASSES`] order.
+//! [--width 640 --height 360] [--domain nominal|shifted]` writes `DIR/images/SPLIT/DOMAIN-SEED.png`,
+//! `DIR/labels/SPLIT/DOMAIN-SEED.txt` (one `class cx cy w h` line a target, normalised to the image,
+//! the layout of the ultralytics tools) and `DIR/data.yaml` naming the splits present and the
+//! classes, in [`CLASSES`] order. Files are named by domain and scene seed, so runs of both domains
+//! (or of other seeds) into one folder make one data set.
 //!
 //! Image `k` shows the row of one crop (`--crop all` cycles through the four) generated with scene
 //! seed `S + k` in the nominal or the shifted domain (`--domain`, [`crate::world`]'s module doc),
@@ -316,7 +318,7 @@ pub fn run(args: DatasetArgs) -> anyhow::Result<()> {
         let crop = crops[k % crops.len()];
         let seed = args.seed + k as u64;
         let s = generator.sample(crop, seed)?;
-        let name = format!("{k:06}");
+        let name = format!("{}-{seed:06}", args.domain);
         let png = images.join(format!("{name}.png"));
         s.image
             .save(&png)
