@@ -96,7 +96,7 @@ def train(a):
 
 def readme(a):
     s = json.loads(Path(a.summary).read_text())
-    bench = json.loads(Path(a.bench).read_text()) if a.bench else None
+    benches = [json.loads(Path(b).read_text()) for b in a.bench or []]
     env = json.loads(Path(a.env).read_text()) if a.env else {}
     f = lambda v: f"{v:.3f}"  # noqa: E731
     gain = min(s["export_hw"][0] / 720, s["export_hw"][1] / 1280)
@@ -117,7 +117,7 @@ def readme(a):
         "",
         "| | |",
         "|---|---|",
-        f"| training images | {env.get('IMAGES', '?')} at {env.get('WIDTH', '?')}x{env.get('HEIGHT', '?')}, `--crop all`, scene seeds {env.get('TRAIN_SEED', '?')}-{int(env.get('TRAIN_SEED', 0)) + int(env.get('IMAGES', 1)) - 1} |",
+        f"| training images | {env.get('IMAGES', '?')} at {env.get('WIDTH', '?')}x{env.get('HEIGHT', '?')}, `--crop all`, domains {env.get('DOMAINS', 'nominal')} (the images split evenly), scene seeds {env.get('TRAIN_SEED', '?')}-{int(env.get('TRAIN_SEED', 0)) + int(env.get('IMAGES', 1)) - 1} |",
         f"| validation images | {env.get('VAL_IMAGES', '?')}, scene seeds {env.get('VAL_SEED', '?')}-{int(env.get('VAL_SEED', 0)) + int(env.get('VAL_IMAGES', 1)) - 1} |",
         "| held-out (bench) | scene seeds below 100000 (`firmware_stub::dataset::TRAINING_SEEDS`); `harvester bench detect` refuses others |",
         f"| training | imgsz {s['imgsz']}, batch {s['batch']}, {s['epochs_run']} epochs"
@@ -135,10 +135,10 @@ def readme(a):
     ]
     for name, c in s["val"]["per_class"].items():
         lines.append(f"| {name} | {f(c['map50'])} | {f(c['map50_95'])} | {f(c['precision'])} | {f(c['recall'])} |")
-    if bench:
+    for bench in benches:
         lines += [
             "",
-            f"Held-out renders at 1280x720 (`{bench.get('command', 'harvester bench detect --json')}`,"
+            f"Held-out renders of the {bench.get('domain', 'nominal')} row at 1280x720 (`{bench.get('command', 'harvester bench detect --json')}`,"
             " our detector through ONNX Runtime, conf 0.25 for precision and recall):",
             "",
             "| crop | images | targets | mAP50 | mAP50-95 | precision | recall |",
@@ -168,7 +168,7 @@ def main():
     t.add_argument("--summary", required=True)
     r = sub.add_parser("readme")
     r.add_argument("--summary", required=True)
-    r.add_argument("--bench")
+    r.add_argument("--bench", nargs="*", help="harvester bench detect --json outputs, one a domain")
     r.add_argument("--env")
     r.add_argument("--model", required=True)
     r.add_argument("--out", required=True)

@@ -75,9 +75,12 @@ printf '{"IMAGES": %s, "VAL_IMAGES": %s, "TRAIN_SEED": %s, "VAL_SEED": %s, "WIDT
 bench=()
 bash scripts/get_onnxruntime.sh
 if cargo build --release -q -p control; then
-    nice -n 10 "$TARGET/release/harvester" bench detect --model models/virtual_row.onnx \
-        --images "$BENCH_IMAGES" --json >"$WORK/bench.json"
-    bench=(--bench "$WORK/bench.json")
+    bench=(--bench)
+    for domain in $DOMAINS; do
+        nice -n 10 "$TARGET/release/harvester" bench detect --model models/virtual_row.onnx \
+            --domain "$domain" --images "$BENCH_IMAGES" --json >"$WORK/bench-$domain.json"
+        bench+=("$WORK/bench-$domain.json")
+    done
 else
     echo "train_detector.sh: harvester does not build; models/README.md goes without held-out figures" >&2
 fi

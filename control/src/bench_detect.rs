@@ -187,6 +187,7 @@ pub fn run(args: BenchDetectArgs) -> anyhow::Result<()> {
             "input_size": [w, h],
             "image_size": [args.width, args.height],
             "seeds": [args.seed, last],
+            "domain": args.domain.name(),
             "conf": args.conf,
             "iou_nms": operating.iou,
             "threads": args.threads,
@@ -196,12 +197,13 @@ pub fn run(args: BenchDetectArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&doc)?);
     } else {
         println!(
-            "{} ({}x{} input), {}x{} held-out renders, scene seeds {}-{last}, conf {}",
+            "{} ({}x{} input), {}x{} held-out renders of the {} row, scene seeds {}-{last}, conf {}",
             args.model.display(),
             w,
             h,
             args.width,
             args.height,
+            args.domain,
             args.seed,
             args.conf
         );
