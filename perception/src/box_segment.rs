@@ -16,8 +16,10 @@
 //!
 //! Its weakness is a colour found only inside the box: a leaf wholly within it is learnt as target
 //! with the fruit (seen on the nominal row: two tomatoes of 120 fitted 34-36 mm too near when every
-//! box went through this model). So it steps in only where the crop's fixed rule does not hold
-//! ([`rule_holds`]), and the fit's trimming of points off the surface does the rest.
+//! box went through this model), and so is a touching neighbour of the target's colour (one tomato
+//! 45 mm off on seeds 1-10 where it replaced a rule region that filled its box). So it steps in
+//! only where the crop's fixed rule gave no region for a box ([`crate::locate::region`]), and the
+//! fit's trimming of points off the surface does the rest.
 
 use crate::components::{Mask, Region};
 use image::RgbImage;
@@ -60,38 +62,6 @@ impl BoxRegion {
         }
     }
 }
-
-/// Whether a fixed colour rule tells this box's target from its surroundings: at least
-/// [`RULE_MIN_INSIDE`] of the seed ellipse's pixels pass it and at most [`RULE_MAX_RING`] of the
-/// ring's. Where it does, the rule's regions stand (they were measured on such rows); where it does
-/// not (a half-ripe fruit, a ground of the fruit's own hue, a shifted white balance), the box's own
-/// colour model decides.
-pub fn rule_holds(image: &RgbImage, bbox: [f64; 4], passes: impl Fn([u8; 3]) -> bool) -> bool {
-    let Some(w) = Window::of(image, bbox) else {
-        return false;
-    };
-    let (mut inside, mut inside_pass, mut ring, mut ring_pass) = (0usize, 0usize, 0usize, 0usize);
-    for y in w.y0..w.y1 {
-        for x in w.x0..w.x1 {
-            let pass = passes(image.get_pixel(x, y).0) as usize;
-            if !w.in_box(x, y) {
-                ring += 1;
-                ring_pass += pass;
-            } else if w.in_ellipse(x, y, SEED_ELLIPSE) {
-                inside += 1;
-                inside_pass += pass;
-            }
-        }
-    }
-    inside > 0
-        && ring > 0
-        && inside_pass as f64 >= RULE_MIN_INSIDE * inside as f64
-        && ring_pass as f64 <= RULE_MAX_RING * ring as f64
-}
-
-/// Least share of the seed ellipse, and largest share of the ring, that pass a rule that holds.
-const RULE_MIN_INSIDE: f64 = 0.5;
-const RULE_MAX_RING: f64 = 0.25;
 
 /// A box and the window of the image around it that holds its ring.
 struct Window {
@@ -301,18 +271,6 @@ mod tests {
         assert_eq!(r.pieces, 1);
         let inner = r.inner(2);
         assert!(inner(100, 80) && !inner(100, 41) && !inner(5, 5));
-    }
-
-    #[test]
-    fn the_rule_holds_for_a_ripe_fruit_over_leaves_and_not_over_a_ground_of_its_hue() {
-        let rule = crate::segment::ColourRule::for_crop(drivers::crop::Crop::Tomato);
-        let bbox = [60.0, 40.0, 141.0, 121.0];
-        let ripe_on_leaves = scene([200, 40, 30], [50, 120, 40], [40, 110, 30]);
-        assert!(rule_holds(&ripe_on_leaves, bbox, |c| rule.matches(c)));
-        let ripe_on_red_soil = scene([200, 40, 30], [180, 50, 40], [40, 110, 30]);
-        assert!(!rule_holds(&ripe_on_red_soil, bbox, |c| rule.matches(c)));
-        let half_ripe = scene([150, 160, 40], [50, 120, 40], [40, 110, 30]);
-        assert!(!rule_holds(&half_ripe, bbox, |c| rule.matches(c)));
     }
 
     #[test]

@@ -12,9 +12,7 @@
 //! as they were (mean, p95 and two-sigma share to three decimals).
 
 use super::{Detections, Localizer, LocateError};
-use crate::box_segment::rule_holds;
 use crate::localize::{RectifiedPair, RegionStereo, SceneLocalizer};
-use crate::segment::ColourRule;
 use crate::target::Target3d;
 use crate::zncc::Gray;
 use drivers::crop::Crop;
@@ -107,18 +105,24 @@ impl Localizer for RegionFit {
             t.covariance += nalgebra::Matrix3::identity() * (s * s);
             out[j] = Ok(t);
         }
-        // Where the crop's colour rule does not tell this box's target from its surroundings, or
-        // gave nothing, the box's own colour model finds the region.
+        // Where the crop's colour rule gave no region for a box (its target fails the rule, or its
+        // ground passes it and merges with it), the box's own colour model finds the region, which
+        // must fill the box as a rule region must. Boxes the rule served keep its region: where both
+        // were tried, the box model's was the worse on the nominal row (a touching neighbour of the
+        // same colour joins it; a goji cluster's gaps split it).
         let gray = std::sync::OnceLock::new();
         for (j, d) in dets.left.iter().enumerate() {
-            let b = [d.bbox.x1, d.bbox.y1, d.bbox.x2, d.bbox.y2];
-            let rule = ColourRule::for_crop(d.class);
-            if out[j].is_ok() && rule_holds(pair.left, b, |c| rule.matches(c)) {
+            if out[j].is_ok() {
                 continue;
             }
+            let b = [d.bbox.x1, d.bbox.y1, d.bbox.x2, d.bbox.y2];
             let (left, right) =
                 gray.get_or_init(|| (Gray::from_rgb(pair.left), Gray::from_rgb(pair.right)));
-            if let Some(mut t) = self.region.localize_box(pair, (left, right), d.class, b) {
+            let Some(mut t) = self.region.localize_box(pair, (left, right), d.class, b) else {
+                continue;
+            };
+            let tb = t.bbox.map(f64::from);
+            if iou(b, [tb[0], tb[1], tb[2] + 1.0, tb[3] + 1.0]) >= MIN_IOU {
                 t.method = "region-fit";
                 let s = model_sigma(d.class);
                 t.covariance += nalgebra::Matrix3::identity() * (s * s);
