@@ -7,8 +7,8 @@ the schema written into the file (protobuf channels) or as JSON (JSON channels),
 which must give the same message: the file's schemas are Foxglove's own. PNG images are decoded by
 their magic and IHDR (width, height). Prints one JSON object on stdout: per topic the count, the
 decode failures and whether log times are monotonic; the image pairs; the distinct `/targets`
-entity ids with their outcome; the metadata and attachments; with --digests, each message in file
-order (as written, not sorted by time: the monotonic check means something) as [topic, log time, SHA-1 of its data, publish time (wall ns)], for the durability test.
+entity ids with their outcome, sphere centres and the error to the true centre (where known); the metadata and attachments; with --digests, each message in file
+order (as written, not sorted by time: the monotonic check means something) as [topic, log time, SHA-1 of its data, publish time (wall ns), sequence], for the durability test.
 Exit 1 (one line on stderr) if the file cannot be read.
 
 Usage: read_recording.py FILE [--digests]
@@ -80,6 +80,7 @@ def main():
                         message.log_time,
                         hashlib.sha1(message.data).hexdigest(),
                         message.publish_time,
+                        message.sequence,
                     ]
                 )
                 try:
@@ -99,6 +100,11 @@ def main():
                             entities[e.id] = {
                                 "outcome": meta.get("outcome", ""),
                                 "spheres": len(e.spheres),
+                                "centres_m": [
+                                    [s.pose.position.x, s.pose.position.y, s.pose.position.z]
+                                    for s in e.spheres
+                                ],
+                                "error_mm": meta.get("error_mm"),
                             }
                 except Exception as e:  # noqa: BLE001 - every failure is reported
                     failures.append(f"{channel.topic} #{t['messages']}: {e}")

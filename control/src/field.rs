@@ -24,6 +24,7 @@ use crate::finder::Finder;
 use crate::recording::{Destination, Recording, RecordingError, Setup};
 use crate::report::{
     ArmLinkReport, Breakdown, RemeasureRow, RemeasureSummary, RunReport, RunRow, SupervisorReport,
+    TruthScore,
 };
 use crate::runner::{
     self, ArmReads, Hardware, Interrupts, RunError, RunOptions, Split, TargetFinder,
@@ -99,6 +100,27 @@ pub struct FieldOptions {
     pub record: Destination,
     /// The JSON report, rewritten (atomically) after each target; the caller writes the last one.
     pub report: Option<std::path::PathBuf>,
+    /// Serve the recording live on this address ([`crate::recording::view`]).
+    pub view: Option<std::net::SocketAddr>,
+    /// Surveyed true centres of the targets (a truth document, `firmware_stub::truth`: the
+    /// emulated cell's `--truth` file, or a test rig's survey in its layout): shown on
+    /// `/targets` beside each measurement and scored in the report.
+    pub truth: Option<std::path::PathBuf>,
+}
+
+/// The surveyed centres of `path` (base frame, metres), for a run of `crop`.
+fn surveyed(path: &Path, crop: Crop) -> Result<Vec<[f64; 3]>, FieldError> {
+    let fail = |why: String| FieldError::File(format!("--truth {}: {why}", path.display()));
+    let text = std::fs::read_to_string(path).map_err(|e| fail(e.to_string()))?;
+    let truth = firmware_stub::truth::parse(&text).map_err(fail)?;
+    if truth.crop != crop.name() {
+        return Err(fail(format!(
+            "crop: {} is not the run's crop, {}",
+            truth.crop,
+            crop.name()
+        )));
+    }
+    Ok(truth.targets.iter().map(|t| t.centre_base_m).collect())
 }
 
 /// Rewrites the report after each target's story, so a run that dies leaves its targets so far.
@@ -108,6 +130,7 @@ struct IncrementalReport<'a> {
     cfg: &'a Config,
     localizer: &'a str,
     clock: &'a SystemClock,
+    truth: Option<&'a Truth>,
     started: f64,
     attempts: Vec<runner::Attempt>,
     failed: Option<String>,
@@ -145,6 +168,7 @@ impl runner::Observer for IncrementalReport<'_> {
             self.localizer,
             zero_link,
             zero_supervisor,
+            self.truth,
         );
         if let Err(e) = crate::report::write_atomic(&self.path, &partial) {
             self.failed.get_or_insert(e);
@@ -265,6 +289,13 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
         )
     })?;
     let crop = crop_of(cfg, opts)?;
+    let truth = match &opts.truth {
+        Some(path) => Some(Truth {
+            file: path.display().to_string(),
+            centres: surveyed(path, crop)?,
+        }),
+        None => None,
+    };
     let crop_cfg = *cfg.crop_config(crop).expect("checked by crop_of");
     let ArmHardware::Serial { port, baud, model } = &hw.arm;
     let model = ArmModel::load(model).map_err(|e| FieldError::File(e.to_string()))?;
@@ -324,7 +355,9 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
             let cal = drivers::camera::StereoCamera::calibration(&camera);
             let period = 1.0 / f64::from(arm.inner().state_hz().max(1));
             let model = (arm.inner().model(), period);
-            let setup = Setup::for_run(path, origin_ns, cfg, model, (cal, &rectification), run);
+            let mut setup = Setup::for_run(path, origin_ns, cfg, model, (cal, &rectification), run);
+            setup.view = opts.view;
+            setup.truth = truth.as_ref().map_or_else(Vec::new, |t| t.centres.clone());
             Some(Recording::start(setup)?)
         }
     };
@@ -360,6 +393,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
         cfg,
         localizer: &localizer,
         clock: &clock,
+        truth: truth.as_ref(),
         started,
         attempts: Vec::new(),
         failed: None,
@@ -412,6 +446,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
             reduced_speed: opts.reduced_speed
                 || cfg.safety.as_ref().is_some_and(|s| s.reduced_speed),
         },
+        truth.as_ref(),
     );
     if let Some(why) = partial_failed {
         return Err(FieldError::File(why));
@@ -451,6 +486,13 @@ fn breakdown(s: Split, over: f64) -> Breakdown {
     }
 }
 
+/// The surveyed centres a run is scored against, and the file they came from.
+struct Truth {
+    file: String,
+    centres: Vec<[f64; 3]>,
+}
+
+#[allow(clippy::too_many_arguments)]
 fn report(
     crop: Crop,
     cfg: &Config,
@@ -459,22 +501,32 @@ fn report(
     localizer: &str,
     arm_link: ArmLinkReport,
     supervisor: SupervisorReport,
+    truth: Option<&Truth>,
 ) -> RunReport {
     let per_target: Vec<RunRow> = run
         .attempts
         .iter()
-        .map(|a| RunRow {
-            measured_base_mm: (a.measured.coords() * 1e3).into(),
-            measured_radius_mm: a.radius.map(|r| r * 1e3),
-            outcome: match &a.outcome {
-                Outcome::Picked => "picked".to_string(),
-                Outcome::Missed(why) => format!("missed: {why}"),
-                Outcome::Skipped(why) => format!("skipped: {why}"),
-            },
-            cycle_s: a.cycle_s,
-            motion_s: a.split.motion_s,
-            tool_s: a.split.tool_s,
-            remeasure: a.remeasured.as_ref().map(RemeasureRow::from),
+        .map(|a| {
+            let measured: [f64; 3] = a.measured.coords().into();
+            let true_centre =
+                truth.and_then(|t| crate::report::nearest_truth(&t.centres, measured));
+            RunRow {
+                truth_base_mm: true_centre.map(|t| t.map(|v| v * 1e3)),
+                truth_error_mm: true_centre.map(|t| {
+                    (nalgebra::Vector3::from(t) - nalgebra::Vector3::from(measured)).norm() * 1e3
+                }),
+                measured_base_mm: (a.measured.coords() * 1e3).into(),
+                measured_radius_mm: a.radius.map(|r| r * 1e3),
+                outcome: match &a.outcome {
+                    Outcome::Picked => "picked".to_string(),
+                    Outcome::Missed(why) => format!("missed: {why}"),
+                    Outcome::Skipped(why) => format!("skipped: {why}"),
+                },
+                cycle_s: a.cycle_s,
+                motion_s: a.split.motion_s,
+                tool_s: a.split.tool_s,
+                remeasure: a.remeasured.as_ref().map(RemeasureRow::from),
+            }
         })
         .collect();
     let count = |f: fn(&Outcome) -> bool| run.attempts.iter().filter(|a| f(&a.outcome)).count();
@@ -499,6 +551,7 @@ fn report(
         supervisor,
         remeasure: RemeasureSummary::of(per_target.iter().filter_map(|r| r.remeasure.as_ref())),
         notes: run.notes.clone(),
+        truth: truth.map(|t| TruthScore::of(&t.file, t.centres.len(), &per_target)),
         per_target,
     }
 }

@@ -15,6 +15,7 @@ fn main() -> ExitCode {
             nix::sys::signal::SigHandler::SigDfl,
         );
     }
+    init_log();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) => {
@@ -39,4 +40,19 @@ fn main() -> ExitCode {
             ExitCode::from(1)
         }
     }
+}
+
+/// Diagnostics on stderr: `HARVESTER_LOG` is an `EnvFilter` directive (e.g. `control=trace` shows
+/// every message the recording writes, `foxglove=info` the live view's server); by default
+/// warnings, and the controller's own notices (where the live view listens, what it served).
+fn init_log() {
+    let filter = tracing_subscriber::EnvFilter::try_from_env("HARVESTER_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,control=info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(false)
+        .without_time()
+        .with_target(false)
+        .try_init();
 }

@@ -18,6 +18,21 @@ pub fn write_atomic<R: Serialize>(path: &Path, report: &R) -> Result<(), String>
     std::fs::rename(&tmp, path).map_err(fail)
 }
 
+/// A measurement within this of a true centre is that target's (the simulator's scoring radius:
+/// about a fruit's radius, so that a neighbour is never taken for it).
+pub const TRUTH_MATCH_RADIUS_M: f64 = 0.03;
+
+/// The true centre nearest `at` within [`TRUTH_MATCH_RADIUS_M`], base frame, metres.
+pub fn nearest_truth(truth: &[[f64; 3]], at: [f64; 3]) -> Option<[f64; 3]> {
+    let at = nalgebra::Vector3::from(at);
+    truth
+        .iter()
+        .map(|t| (t, (nalgebra::Vector3::from(*t) - at).norm()))
+        .filter(|(_, d)| *d < TRUTH_MATCH_RADIUS_M)
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(t, _)| *t)
+}
+
 /// A target's second look from the standoff ([`crate::remeasure`]), millimetres.
 #[derive(Clone, Debug, Serialize)]
 pub struct RemeasureRow {
@@ -219,6 +234,36 @@ pub struct RunRow {
     pub tool_s: f64,
     /// The second look, where the run re-measures.
     pub remeasure: Option<RemeasureRow>,
+    /// With `--truth`: the surveyed centre this measurement is of (the nearest within
+    /// [`TRUTH_MATCH_RADIUS_M`]), and the distance between them.
+    pub truth_base_mm: Option<[f64; 3]>,
+    pub truth_error_mm: Option<f64>,
+}
+
+/// A run measured against surveyed true centres (`harvester run --truth FILE`).
+#[derive(Clone, Debug, Serialize)]
+pub struct TruthScore {
+    pub file: String,
+    /// Surveyed targets in the file.
+    pub surveyed: usize,
+    /// Measurements within [`TRUTH_MATCH_RADIUS_M`] of one of them.
+    pub matched: usize,
+    pub mean_error_mm: Option<f64>,
+    pub max_error_mm: Option<f64>,
+}
+
+impl TruthScore {
+    pub fn of(file: &str, surveyed: usize, rows: &[RunRow]) -> Self {
+        let errors: Vec<f64> = rows.iter().filter_map(|r| r.truth_error_mm).collect();
+        Self {
+            file: file.to_string(),
+            surveyed,
+            matched: errors.len(),
+            mean_error_mm: (!errors.is_empty())
+                .then(|| errors.iter().sum::<f64>() / errors.len() as f64),
+            max_error_mm: errors.iter().copied().reduce(f64::max),
+        }
+    }
 }
 
 /// The report of `harvester run`, in the layout of [`Report`] less what needs ground truth.
@@ -247,6 +292,8 @@ pub struct RunReport {
     pub remeasure: RemeasureSummary,
     /// Stops and how they were confirmed.
     pub notes: Vec<String>,
+    /// Against the surveyed true centres, with `--truth`.
+    pub truth: Option<TruthScore>,
     pub per_target: Vec<RunRow>,
 }
 
@@ -316,6 +363,22 @@ impl RunReport {
             self.arm_link.retries,
             self.ended
         );
+        if let Some(t) = &self.truth {
+            let errors = match (t.mean_error_mm, t.max_error_mm) {
+                (Some(mean), Some(max)) => format!("error mean {mean:.2} mm, max {max:.2} mm"),
+                _ => "no error".to_string(),
+            };
+            let _ = writeln!(
+                s,
+                "against {}: {} of {} measurements within {:.0} mm of the {} surveyed centres; \
+                 {errors}",
+                t.file,
+                t.matched,
+                self.targets,
+                TRUTH_MATCH_RADIUS_M * 1e3,
+                t.surveyed
+            );
+        }
         s
     }
 }

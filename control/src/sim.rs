@@ -47,7 +47,7 @@ const CAPTURE_SIM_S: f64 = 0.5;
 /// Simulated-time limit of a run: a sequence that has not finished by then is a defect.
 const MAX_SIM_S_PER_TARGET: f64 = 120.0;
 /// A measurement further than this from every true target is a false detection.
-const MATCH_RADIUS_M: f64 = 0.03;
+const MATCH_RADIUS_M: f64 = crate::report::TRUTH_MATCH_RADIUS_M;
 /// The embedded controller's state-stream rate, Hz (the protocol's default).
 const STATE_HZ: u16 = 125;
 
@@ -58,6 +58,8 @@ pub struct SimOptions {
     pub record: Destination,
     /// The JSON report, rewritten (atomically) after each target and at the end.
     pub report: Option<PathBuf>,
+    /// Serve the recording live on this address ([`crate::recording::view`]).
+    pub view: Option<std::net::SocketAddr>,
 }
 
 /// A simulated run: its report, and the recording it wrote.
@@ -222,6 +224,7 @@ pub fn run(cfg: &Config, options: &SimOptions) -> Result<SimRun, SimError> {
                 run,
             );
             setup.truth = truth.iter().map(|(_, p, _)| p.coords().into()).collect();
+            setup.view = options.view;
             Some(Recording::start(setup)?)
         }
     };

@@ -139,6 +139,7 @@ impl Cell {
             .args(["run", "--config", config.to_str().unwrap(), "--crop", crop])
             .args(["--report", self.dir.join("report.json").to_str().unwrap()])
             .args(["--record", self.dir.join("run.mcap").to_str().unwrap()])
+            .args(["--truth", self.dir.join("truth.json").to_str().unwrap()])
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -208,6 +209,70 @@ fn picks_11_of_12(report: &Value) {
     assert!(n(&report["picked"]) >= 11, "{report}");
 }
 
+/// The true centres on `/targets` and in the report agree with the cell's truth file.
+fn truth_is_drawn_and_scored(
+    cell: &Cell,
+    report: &Value,
+    entities: &serde_json::Map<String, Value>,
+) {
+    let truth: Value =
+        serde_json::from_str(&std::fs::read_to_string(cell.dir.join("truth.json")).unwrap())
+            .unwrap();
+    let surveyed: Vec<[f64; 3]> = truth["targets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| {
+            let c = t["centre_base_mm"].as_array().unwrap();
+            std::array::from_fn(|k| c[k].as_f64().unwrap())
+        })
+        .collect();
+    let score = &report["truth"];
+    assert_eq!(n(&score["surveyed"]) as usize, surveyed.len(), "{score}");
+    let rows = report["per_target"].as_array().unwrap();
+    let matched = rows
+        .iter()
+        .filter(|r| !r["truth_error_mm"].is_null())
+        .count();
+    assert_eq!(n(&score["matched"]) as usize, matched);
+    // Every pick was of a surveyed target, within a few millimetres.
+    for r in rows.iter().filter(|r| r["outcome"] == "picked") {
+        let e = r["truth_error_mm"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{r}"));
+        assert!(e < 10.0, "{r}");
+    }
+    let mut drawn = 0;
+    for (i, r) in rows.iter().enumerate() {
+        let e = &entities[&format!("target/{i}")];
+        let Some(error) = r["truth_error_mm"].as_f64() else {
+            assert!(e["error_mm"].is_null(), "{e}");
+            continue;
+        };
+        drawn += 1;
+        let centres = e["centres_m"].as_array().unwrap();
+        let true_sphere = centres.last().unwrap();
+        let truth_mm = r["truth_base_mm"].as_array().unwrap();
+        for k in 0..3 {
+            let mm = true_sphere[k].as_f64().unwrap() * 1e3;
+            assert!(
+                (mm - truth_mm[k].as_f64().unwrap()).abs() < 1e-6,
+                "{e} vs {r}"
+            );
+        }
+        assert!(
+            surveyed
+                .iter()
+                .any(|s| (0..3).all(|k| (s[k] - truth_mm[k].as_f64().unwrap()).abs() < 1e-9)),
+            "{r}: not a surveyed centre"
+        );
+        let recorded: f64 = e["error_mm"].as_str().unwrap().parse().unwrap();
+        assert!((recorded - error).abs() < 1e-3, "{e} vs {r}");
+    }
+    assert_eq!(drawn, matched);
+    assert!(matched >= n(&report["picked"]) as usize);
+}
+
 #[test]
 fn every_crop_is_harvested_over_real_links_with_no_unsafe_motion() {
     let _one = ONE_CELL.lock().unwrap_or_else(|p| p.into_inner());
@@ -232,6 +297,10 @@ fn every_crop_is_harvested_over_real_links_with_no_unsafe_motion() {
                 .filter(|e| e["outcome"] == "picked")
                 .count();
             assert_eq!(picked as u64, n(&report["picked"]));
+            // The cell's true centres (its --truth file, given to the run): each measurement
+            // within 30 mm of one carries it as a third sphere, at that centre, with the error the
+            // report gives it.
+            truth_is_drawn_and_scored(&cell, &report, entities);
         }
         let verdict = cell.verdict();
         eprintln!(

@@ -3,7 +3,7 @@
 //! (`scripts/read_recording.py`; `scripts/deps.d/mcap.sh` installs them). Every message of every
 //! topic decodes, the counts match the run's report, log times are monotonic per topic; a run
 //! killed with SIGKILL leaves a file that `harvester recording check --repair` makes whole, with
-//! every message but the last second's; `harvester replay` gives the recorded targets again; bad
+//! every message handed to its writer more than a second before the kill; `harvester replay` gives the recorded targets again; bad
 //! input is one line and exit 1.
 
 mod recording;
@@ -11,10 +11,11 @@ mod stub;
 
 use recording::{assert_decodes, assert_one_pair_a_capture, count, python_read};
 use serde_json::Value;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -152,38 +153,74 @@ fn a_sim_recording_decodes_in_python_and_its_counts_match_the_report() {
     assert_eq!(summary["ended"], report["ended"]);
 }
 
-/// Each topic's messages as (log time, data digest), and each message's publish time, in order.
-type Digests = (BTreeMap<String, Vec<(u64, String)>>, Vec<u64>);
+/// Each topic's messages as (log time, data digest), in order, and the (topic, sequence) of every
+/// message.
+type Digests = (
+    BTreeMap<String, Vec<(u64, String)>>,
+    BTreeSet<(String, u64)>,
+);
 
 fn digests(py: &Value) -> Digests {
     let mut by_topic: BTreeMap<String, Vec<(u64, String)>> = BTreeMap::new();
-    let mut publish = Vec::new();
+    let mut present = BTreeSet::new();
     for d in py["digests"].as_array().unwrap() {
         let topic = d[0].as_str().unwrap().to_string();
         by_topic
-            .entry(topic)
+            .entry(topic.clone())
             .or_default()
             .push((d[1].as_u64().unwrap(), d[2].as_str().unwrap().to_string()));
-        publish.push(d[3].as_u64().unwrap());
+        present.insert((topic, d[4].as_u64().unwrap()));
     }
-    (by_topic, publish)
+    (by_topic, present)
 }
 
-fn wall_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .unwrap()
-        .as_nanos() as u64
+/// A message the recording's writer said it was handed (`HARVESTER_LOG=control=trace`), and when
+/// that line reached this test.
+struct HandedOver {
+    at: Instant,
+    topic: String,
+    sequence: u64,
 }
 
-/// `kill -9` at ten seeded moments of a sim run. The run is deterministic, so each killed run's
-/// messages are a prefix, topic by topic, of a complete run's (same seed, same bytes but for the
-/// publish times); the repaired file holds such a prefix, and passes the Python reader. What it lost
-/// is bounded by time: its last message was handed over at most 1 s before the kill, plus twice the
-/// pause the complete run made after that message (rendering and perception hand nothing over
-/// while they run, and nothing that was not produced can be lost).
+/// The value of `key=` in a log line (quoted or not).
+fn field<'a>(line: &'a str, key: &str) -> Option<&'a str> {
+    let at = line.find(&format!(" {key}="))? + key.len() + 2;
+    let rest = &line[at..];
+    let value = rest.split(' ').next()?;
+    Some(value.trim_matches('"'))
+}
+
+/// Reads the writer's trace lines on a thread, each stamped when it arrives.
+fn handed_over(err: std::process::ChildStderr) -> std::thread::JoinHandle<Vec<HandedOver>> {
+    std::thread::spawn(move || {
+        let mut seen = Vec::new();
+        for line in BufReader::new(err).lines().map_while(Result::ok) {
+            let at = Instant::now();
+            if !line.contains("handed to the writer") {
+                continue;
+            }
+            let topic = field(&line, "topic").expect("topic=").to_string();
+            let sequence = field(&line, "sequence")
+                .expect("sequence=")
+                .parse()
+                .unwrap();
+            seen.push(HandedOver {
+                at,
+                topic,
+                sequence,
+            });
+        }
+        seen
+    })
+}
+
+/// `kill -9` at ten seeded moments of a sim run. The harvester says (at trace level) each message
+/// it hands to the file's writer; every message handed over more than one second before the kill
+/// is in the repaired file, which passes the Python reader. The run is deterministic, so each
+/// killed run's messages are also a prefix, topic by topic, of a complete run's (same seed, same
+/// bytes but for the publish times).
 #[test]
-fn a_run_killed_at_random_moments_is_recovered_but_its_last_second() {
+fn a_run_killed_at_random_moments_keeps_every_message_older_than_a_second() {
     let sim = ["--targets", "2", "--seed", "9", "--no-detector"];
     let base = ["sim", "--crop", "tomato"];
     let full = dir().join("full.mcap");
@@ -193,7 +230,6 @@ fn a_run_killed_at_random_moments_is_recovered_but_its_last_second() {
     args.extend(["--record", s(&full)]);
     // The complete run, and when its recording began (the kills fall after that).
     let started = Instant::now();
-    let ref_spawned = wall_ns();
     let mut child = Command::new(harvester_binary())
         .args(&args)
         .current_dir(repo())
@@ -213,15 +249,10 @@ fn a_run_killed_at_random_moments_is_recovered_but_its_last_second() {
     let wall = started.elapsed().as_secs_f64();
     let begun = begun.expect("the recording began");
     assert!(status.success());
-    let (reference, ref_publish) = digests(&python_read(&full, true));
-    // The pause after each reference message (to the next one handed over).
-    let pause_after: Vec<u64> = ref_publish
-        .windows(2)
-        .map(|w| w[1].saturating_sub(w[0]))
-        .chain([0])
-        .collect();
+    let (reference, all) = digests(&python_read(&full, true));
 
     let mut seed: u64 = 0x5eed_0017;
+    let mut judged = 0;
     for attempt in 0..10 {
         seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
         let u = (seed >> 11) as f64 / (1u64 << 53) as f64;
@@ -231,21 +262,24 @@ fn a_run_killed_at_random_moments_is_recovered_but_its_last_second() {
         let mut args = base.to_vec();
         args.extend(sim);
         args.extend(["--record", s(&file)]);
-        let spawned = wall_ns();
         let mut child = Command::new(harvester_binary())
             .args(&args)
             .current_dir(repo())
+            .env("HARVESTER_LOG", "warn,control::recording=trace")
             .stdout(Stdio::null())
-            .stderr(Stdio::null())
+            .stderr(Stdio::piped())
             .spawn()
             .unwrap();
+        let seen = handed_over(child.stderr.take().unwrap());
         std::thread::sleep(at);
-        let killed_at = wall_ns();
+        let killed = Instant::now();
         let finished = child.try_wait().unwrap().is_some();
         child.kill().unwrap(); // SIGKILL
         child.wait().unwrap();
+        let seen = seen.join().unwrap();
         if !file.exists() {
-            // Killed before the recording began: nothing was recorded, and nothing produced.
+            // Killed before the recording began: nothing was handed over.
+            assert!(seen.is_empty(), "try {attempt}: messages but no file");
             eprintln!("try {attempt}: killed at {at:?}, before the recording started");
             continue;
         }
@@ -266,7 +300,7 @@ fn a_run_killed_at_random_moments_is_recovered_but_its_last_second() {
         );
         let py = python_read(&fixed, true);
         assert_decodes(&py);
-        let (got, publish) = digests(&py);
+        let (got, present) = digests(&py);
         for (topic, msgs) in &got {
             let all = &reference[topic];
             assert!(
@@ -274,37 +308,38 @@ fn a_run_killed_at_random_moments_is_recovered_but_its_last_second() {
                 "try {attempt}: {topic} is not a prefix of the complete run's"
             );
         }
-        let kept: usize = got.values().map(Vec::len).sum();
-        // Nothing kept: lost since the process began, against the complete run's wait for its first
-        // message (start-up: the renderer's tables, bring-up).
-        let last = publish.iter().copied().max().unwrap_or(spawned);
-        let lost_s = killed_at.saturating_sub(last) as f64 * 1e-9;
-        let pause_s = if kept == 0 {
-            ref_publish
-                .first()
-                .map_or(0, |&t| t.saturating_sub(ref_spawned))
-        } else {
-            pause_after
-                .get(kept.saturating_sub(1))
-                .copied()
-                .unwrap_or(0)
-        } as f64
-            * 1e-9;
+        let old: Vec<&HandedOver> = seen
+            .iter()
+            .filter(|m| killed.duration_since(m.at) > Duration::from_secs(1))
+            .collect();
+        let lost: Vec<String> = old
+            .iter()
+            .filter(|m| !present.contains(&(m.topic.clone(), m.sequence)))
+            .map(|m| {
+                let age = killed.duration_since(m.at).as_secs_f64();
+                format!("{} #{} ({age:.2} s old)", m.topic, m.sequence)
+            })
+            .collect();
         eprintln!(
-            "try {attempt}: killed at {:.2} s, {kept} of {} messages kept, the last handed over \
-             {lost_s:.2} s before the kill (the complete run paused {pause_s:.2} s after it)",
+            "try {attempt}: killed at {:.2} s, {} of {} messages kept; {} handed over, {} of them \
+             more than 1 s before the kill, {} of those lost",
             at.as_secs_f64(),
-            ref_publish.len()
+            present.len(),
+            all.len(),
+            seen.len(),
+            old.len(),
+            lost.len()
         );
+        assert!(lost.is_empty(), "try {attempt}: lost {lost:?}");
         if finished {
-            assert_eq!(kept, ref_publish.len(), "a run that ended keeps everything");
-        } else {
-            assert!(
-                lost_s <= 1.0 + 2.0 * pause_s,
-                "try {attempt}: nothing handed over in the last {lost_s:.2} s before the kill"
-            );
+            assert_eq!(present, all, "a run that ended keeps everything");
         }
+        judged += usize::from(!old.is_empty());
     }
+    assert!(
+        judged >= 5,
+        "only {judged} tries had messages older than 1 s"
+    );
 }
 
 fn one_line_exit_1(args: &[&str], needle: &str) {

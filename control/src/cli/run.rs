@@ -29,6 +29,18 @@ pub struct RunArgs {
     /// Do not record the run.
     #[arg(long)]
     pub no_record: bool,
+    /// Serve the recording live to Foxglove (WebSocket, foxglove.sdk.v1) on 127.0.0.1:8765.
+    #[arg(long, conflicts_with = "no_record")]
+    pub view: bool,
+    /// Serve the live view on this address instead (implies --view; port 0: one the OS picks,
+    /// printed on stderr); beyond loopback, a warning.
+    #[arg(long, value_name = "ADDR", conflicts_with = "no_record")]
+    pub view_bind: Option<std::net::SocketAddr>,
+    /// Surveyed true centres of the targets (JSON: crop, targets with id, centre_base_mm and
+    /// radius_mm; `firmware_stub cell --truth` writes one): drawn on /targets in another colour
+    /// and scored in the report.
+    #[arg(long, value_name = "FILE")]
+    pub truth: Option<PathBuf>,
 }
 
 /// The exit status: 0, or 128 + the signal that stopped the run (130 for SIGINT, 143 for SIGTERM).
@@ -39,6 +51,8 @@ pub fn run(args: RunArgs) -> anyhow::Result<u8> {
         reduced_speed: args.reduced_speed,
         record: super::sim::destination(args.record, args.no_record),
         report: args.report.clone(),
+        view: super::sim::view(args.view, args.view_bind),
+        truth: args.truth,
     };
     let run = field::run(&cfg, &opts)?;
     super::emit_report(

@@ -43,6 +43,18 @@ pub struct SimArgs {
     /// Do not record the run.
     #[arg(long)]
     pub no_record: bool,
+    /// Serve the recording live to Foxglove (WebSocket, foxglove.sdk.v1) on 127.0.0.1:8765.
+    #[arg(long, conflicts_with = "no_record")]
+    pub view: bool,
+    /// Serve the live view on this address instead (implies --view; port 0: one the OS picks,
+    /// printed on stderr); beyond loopback, a warning.
+    #[arg(long, value_name = "ADDR", conflicts_with = "no_record")]
+    pub view_bind: Option<std::net::SocketAddr>,
+}
+
+/// The live view's address of `--view` / `--view-bind ADDR`.
+pub fn view(view: bool, bind: Option<std::net::SocketAddr>) -> Option<std::net::SocketAddr> {
+    bind.or(view.then_some(crate::recording::view::DEFAULT_BIND))
 }
 
 /// The recording's destination of `--record FILE` / `--no-record`.
@@ -83,6 +95,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     let opts = SimOptions {
         record: destination(args.record, args.no_record),
         report: args.report.clone(),
+        view: view(args.view, args.view_bind),
     };
     let run = crate::sim::run(&cfg, &opts)?;
     super::emit_report(

@@ -27,6 +27,11 @@
 //! copy. A write that fails (disk full, the folder gone) stops the thread and is reported by
 //! [`Recorder::failure`], which the runner turns into a stop: the run never goes on unrecorded.
 //!
+//! **Live.** With a view ([`Setup::view`], `--view`), the thread also offers each message it
+//! writes to a Foxglove WebSocket server on the same channels ([`view`]): one stream for the file
+//! and the viewer, and a viewer that falls behind loses its own messages, never the file's nor
+//! the loop's time.
+//!
 //! **Images are PNG, not JPEG** (`CompressedImage.format = "png"`, which Foxglove shows like a
 //! JPEG). The recording is also the input of `harvester replay`, which must give the recorded
 //! targets again to 1e-6 mm: perception on a JPEG-decoded frame differs from perception on the
@@ -39,6 +44,7 @@
 pub mod read;
 pub mod summary;
 pub mod topics;
+pub mod view;
 mod writer;
 
 use crate::remeasure::Expected;
@@ -132,6 +138,8 @@ pub struct Setup {
     /// The arm's state is recorded at most once this often (the controller's state period: a loop
     /// that reads faster than the controller streams records no more than it streams).
     pub arm_period_s: f64,
+    /// Serve the recording live on this address too ([`view`]).
+    pub view: Option<std::net::SocketAddr>,
 }
 
 impl Setup {
@@ -173,6 +181,7 @@ impl Setup {
             run,
             truth: Vec::new(),
             arm_period_s,
+            view: None,
         }
     }
 }
@@ -356,6 +365,7 @@ pub struct Recording {
     recorder: Recorder,
     thread: Option<std::thread::JoinHandle<Result<Written, String>>>,
     path: PathBuf,
+    view: Option<std::net::SocketAddr>,
 }
 
 impl Recording {
@@ -371,6 +381,7 @@ impl Recording {
         let origin_ns = setup.origin_ns;
         let arm_period_ns = (setup.arm_period_s.max(0.0) * 1e9) as u64;
         let file = writer::FileWriter::create(setup).map_err(err)?;
+        let view = file.view_addr();
         let failure = Arc::new(Mutex::new(None));
         let (tx, rx) = sync_channel(QUEUE_LEN);
         let thread = {
@@ -390,7 +401,13 @@ impl Recording {
             },
             thread: Some(thread),
             path,
+            view,
         })
+    }
+
+    /// Where the live view listens (the port the OS chose for a bind to port 0), if it does.
+    pub fn view_addr(&self) -> Option<std::net::SocketAddr> {
+        self.view
     }
 
     pub fn recorder(&self) -> Recorder {

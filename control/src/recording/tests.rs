@@ -34,7 +34,34 @@ fn setup(path: &Path) -> Setup {
         run: BTreeMap::from([("crop".into(), "tomato".into())]),
         truth: vec![[0.5, 0.0, 0.4]],
         arm_period_s: 0.0,
+        view: None,
     }
+}
+
+#[test]
+fn a_live_view_listens_where_asked_and_a_taken_port_is_the_recordings_error() {
+    let mut first = setup(&tmp("view-a.mcap"));
+    first.view = Some("127.0.0.1:0".parse().unwrap());
+    let a = Recording::start(first).unwrap();
+    let at = a.view_addr().expect("a view");
+    assert!(at.ip().is_loopback() && at.port() != 0, "{at}");
+    let mut second = setup(&tmp("view-b.mcap"));
+    second.view = Some(at);
+    let e = Recording::start(second)
+        .err()
+        .expect("the port is taken")
+        .to_string();
+    assert!(
+        e.contains(&format!("live view: cannot listen on {at}")),
+        "{e}"
+    );
+    a.finish(None).unwrap();
+    assert_eq!(
+        Recording::start(setup(&tmp("view-c.mcap")))
+            .unwrap()
+            .view_addr(),
+        None
+    );
 }
 
 fn tmp(name: &str) -> PathBuf {

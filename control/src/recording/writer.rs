@@ -2,8 +2,9 @@
 //! the flushing policy of [`super::FLUSH_AFTER`].
 
 use super::topics::{self as t};
+use super::view;
 use super::{CaptureRecord, Entry, LogTopic, Setup, Written};
-use foxglove::Encode;
+use foxglove::{Encode, Schema};
 use image::ImageEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use mcap::records::{MessageHeader, Metadata};
@@ -20,13 +21,11 @@ use std::time::Instant;
 const CHUNK_BYTES: u64 = 8 << 20;
 /// zstd's fastest level: most bytes are PNG already, so a higher level gains little.
 const ZSTD_LEVEL: u32 = 1;
-/// A true centre within this of an estimate is that estimate's target (the simulator's scoring
-/// radius, `sim::MATCH_RADIUS_M`).
-const TRUTH_RADIUS_M: f64 = 0.03;
 
 /// A channel and its next sequence number.
 struct Channel {
     id: u16,
+    topic: &'static str,
     sequence: u32,
 }
 
@@ -112,6 +111,8 @@ pub(super) struct FileWriter {
     /// When the oldest message not yet flushed was written.
     unflushed_since: Option<Instant>,
     buffer: Vec<u8>,
+    /// The live view, fed each message as it is written.
+    view: Option<view::View>,
 }
 
 /// The error's own words: an I/O error says what the OS said (no space left, ...).
@@ -122,14 +123,57 @@ pub(super) fn mcap_err(e: mcap::McapError) -> String {
     }
 }
 
-fn schema_of<T: Encode>(mcap: &mut Writer<Durable>) -> Result<u16, String> {
-    let s = T::get_schema().ok_or("a well-known type without its schema")?;
-    mcap.add_schema(&s.name, &s.encoding, &s.data)
-        .map_err(mcap_err)
+fn schema_of<T: Encode>() -> Result<Schema, String> {
+    T::get_schema().ok_or_else(|| "a well-known type without its schema".to_string())
+}
+
+/// The file's channels as they are created, and the same channels for the live view.
+struct ChannelTable<'w> {
+    mcap: &'w mut Writer<Durable>,
+    /// Schema ids in the file, by name.
+    schemas: BTreeMap<String, u16>,
+    specs: Vec<view::ChannelSpec>,
+}
+
+impl ChannelTable<'_> {
+    fn add(
+        &mut self,
+        schema: &Schema,
+        topic: &'static str,
+        message_encoding: &'static str,
+    ) -> Result<Channel, String> {
+        let schema_id = match self.schemas.get(&schema.name) {
+            Some(id) => *id,
+            None => {
+                let id = self
+                    .mcap
+                    .add_schema(&schema.name, &schema.encoding, &schema.data)
+                    .map_err(mcap_err)?;
+                self.schemas.insert(schema.name.clone(), id);
+                id
+            }
+        };
+        let id = self
+            .mcap
+            .add_channel(schema_id, topic, message_encoding, &BTreeMap::new())
+            .map_err(mcap_err)?;
+        self.specs.push(view::ChannelSpec {
+            id,
+            topic,
+            message_encoding,
+            schema: schema.clone(),
+        });
+        Ok(Channel {
+            id,
+            topic,
+            sequence: 0,
+        })
+    }
 }
 
 impl FileWriter {
-    /// Creates the file and writes everything known at the start, flushed to disk.
+    /// Creates the file and writes everything known at the start, flushed to disk; starts the
+    /// live view on the same channels if the setup asks for one.
     pub(super) fn create(setup: Setup) -> Result<Self, String> {
         let file = File::create(&setup.path).map_err(|e| format!("cannot create it: {e}"))?;
         let options = WriteOptions::new()
@@ -140,38 +184,36 @@ impl FileWriter {
         let mut mcap =
             Writer::with_options(Durable::new(file).map_err(|e| e.to_string())?, options)
                 .map_err(mcap_err)?;
-        let no_meta = BTreeMap::new();
-        let channel = |mcap: &mut Writer<_>, schema: u16, topic: &str, encoding: &str| {
-            mcap.add_channel(schema, topic, encoding, &no_meta)
-                .map(|id| Channel { id, sequence: 0 })
-                .map_err(mcap_err)
+        let image = schema_of::<foxglove::schemas::CompressedImage>()?;
+        let calibration = schema_of::<foxglove::schemas::CameraCalibration>()?;
+        let annotations = schema_of::<foxglove::schemas::ImageAnnotations>()?;
+        let scene = schema_of::<foxglove::schemas::SceneUpdate>()?;
+        let tf = schema_of::<foxglove::schemas::FrameTransforms>()?;
+        let pose = schema_of::<foxglove::schemas::PoseInFrame>()?;
+        let log = schema_of::<foxglove::schemas::Log>()?;
+        let json =
+            |name: &str, schema: &'static str| Schema::new(name, "jsonschema", schema.as_bytes());
+        let joints = json("harvester.JointState", t::JOINT_STATE_SCHEMA);
+        let perception = json("harvester.Perception", t::PERCEPTION_SCHEMA);
+        let mut table = ChannelTable {
+            mcap: &mut mcap,
+            schemas: BTreeMap::new(),
+            specs: Vec::new(),
         };
-        let image = schema_of::<foxglove::schemas::CompressedImage>(&mut mcap)?;
-        let calibration = schema_of::<foxglove::schemas::CameraCalibration>(&mut mcap)?;
-        let annotations = schema_of::<foxglove::schemas::ImageAnnotations>(&mut mcap)?;
-        let scene = schema_of::<foxglove::schemas::SceneUpdate>(&mut mcap)?;
-        let tf = schema_of::<foxglove::schemas::FrameTransforms>(&mut mcap)?;
-        let pose = schema_of::<foxglove::schemas::PoseInFrame>(&mut mcap)?;
-        let log = schema_of::<foxglove::schemas::Log>(&mut mcap)?;
-        let json = |mcap: &mut Writer<_>, name: &str, schema: &str| {
-            mcap.add_schema(name, "jsonschema", schema.as_bytes())
-                .map_err(mcap_err)
-        };
-        let joints = json(&mut mcap, "harvester.JointState", t::JOINT_STATE_SCHEMA)?;
-        let perception = json(&mut mcap, "harvester.Perception", t::PERCEPTION_SCHEMA)?;
         let channels = Channels {
-            left: channel(&mut mcap, image, t::LEFT_IMAGE, "protobuf")?,
-            right: channel(&mut mcap, image, t::RIGHT_IMAGE, "protobuf")?,
-            calibration: channel(&mut mcap, calibration, t::LEFT_CALIBRATION, "protobuf")?,
-            detections: channel(&mut mcap, annotations, t::DETECTIONS, "protobuf")?,
-            perception: channel(&mut mcap, perception, t::PERCEPTION, "json")?,
-            targets: channel(&mut mcap, scene, t::TARGETS, "protobuf")?,
-            tf: channel(&mut mcap, tf, t::TF, "protobuf")?,
-            joints: channel(&mut mcap, joints, t::JOINTS, "json")?,
-            tcp: channel(&mut mcap, pose, t::TCP, "protobuf")?,
-            supervisor: channel(&mut mcap, log, t::SUPERVISOR, "protobuf")?,
-            log: channel(&mut mcap, log, t::LOG, "protobuf")?,
+            left: table.add(&image, t::LEFT_IMAGE, "protobuf")?,
+            right: table.add(&image, t::RIGHT_IMAGE, "protobuf")?,
+            calibration: table.add(&calibration, t::LEFT_CALIBRATION, "protobuf")?,
+            detections: table.add(&annotations, t::DETECTIONS, "protobuf")?,
+            perception: table.add(&perception, t::PERCEPTION, "json")?,
+            targets: table.add(&scene, t::TARGETS, "protobuf")?,
+            tf: table.add(&tf, t::TF, "protobuf")?,
+            joints: table.add(&joints, t::JOINTS, "json")?,
+            tcp: table.add(&pose, t::TCP, "protobuf")?,
+            supervisor: table.add(&log, t::SUPERVISOR, "protobuf")?,
+            log: table.add(&log, t::LOG, "protobuf")?,
         };
+        let specs = table.specs;
         let now = super::wall_ns();
         for (name, media_type, data) in &setup.attachments {
             mcap.attach(&Attachment {
@@ -188,6 +230,10 @@ impl FileWriter {
             metadata: setup.run.clone(),
         })
         .map_err(mcap_err)?;
+        let view = match setup.view {
+            Some(bind) => Some(view::View::start(bind, specs)?),
+            None => None,
+        };
         let mut writer = Self {
             mcap,
             path: setup.path.clone(),
@@ -198,9 +244,15 @@ impl FileWriter {
             messages: 0,
             unflushed_since: None,
             buffer: Vec::new(),
+            view,
         };
         writer.flush()?;
         Ok(writer)
+    }
+
+    /// Where the live view listens, if there is one.
+    pub(super) fn view_addr(&self) -> Option<std::net::SocketAddr> {
+        self.view.as_ref().map(view::View::addr)
     }
 
     /// Closes the chunk, hands the bytes to the OS and asks it to put them on disk.
@@ -225,11 +277,23 @@ impl FileWriter {
             publish_time: wall,
         };
         channel.sequence = channel.sequence.wrapping_add(1);
+        let topic = channel.topic;
         self.mcap
             .write_to_known_channel(&header, data)
             .map_err(mcap_err)?;
+        // What the durability test holds the file to: every message handed over here more than
+        // a second before a kill is in the repaired file.
+        tracing::trace!(
+            topic,
+            sequence = header.sequence,
+            log_time = ns,
+            "handed to the writer"
+        );
         self.messages += 1;
         self.unflushed_since.get_or_insert_with(Instant::now);
+        if let Some(view) = &mut self.view {
+            view.offer(header.channel_id, ns, data);
+        }
         Ok(())
     }
 
@@ -274,6 +338,8 @@ impl FileWriter {
             ),
             (&c.right, |c: &mut Channels| &mut c.right),
         ] {
+            // Encoding an image is the longest work here: what waits for it is flushed first.
+            self.flush_if_due()?;
             let msg = foxglove::schemas::CompressedImage {
                 timestamp: t::timestamp(ns),
                 frame_id: t::CAMERA.to_string(),
@@ -289,16 +355,6 @@ impl FileWriter {
         self.proto(|c| &mut c.detections, ns, wall, &boxes)?;
         let perception = t::PerceptionMessage::of(index, c);
         self.json(|c| &mut c.perception, ns, wall, &perception)
-    }
-
-    fn nearest_truth(&self, at: [f64; 3]) -> Option<[f64; 3]> {
-        let at = nalgebra::Vector3::from(at);
-        self.truth
-            .iter()
-            .map(|t| (t, (nalgebra::Vector3::from(*t) - at).norm()))
-            .filter(|(_, d)| *d < TRUTH_RADIUS_M)
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-            .map(|(t, _)| *t)
     }
 
     fn entry(&mut self, entry: Entry) -> Result<(), String> {
@@ -326,7 +382,7 @@ impl FileWriter {
                 self.proto(|c| &mut c.tf, ns, wall, &tf)
             }
             Entry::Attempt(ns, wall, a) => {
-                let truth = self.nearest_truth(a.estimate);
+                let truth = crate::report::nearest_truth(&self.truth, a.estimate);
                 self.proto(|c| &mut c.targets, ns, wall, &t::target(ns, &a, truth))?;
                 self.proto(|c| &mut c.tf, ns, wall, &t::target_transform(ns, &a))
             }
@@ -370,16 +426,25 @@ impl FileWriter {
             if let Some(entry) = entry {
                 self.entry(entry)?;
             }
-            if self
-                .unflushed_since
-                .is_some_and(|s| s.elapsed() >= super::FLUSH_AFTER)
-            {
-                self.flush()?;
-            }
+            self.flush_if_due()?;
         }
     }
 
+    /// Flushes once the oldest message not flushed is [`super::FLUSH_AFTER`] old.
+    fn flush_if_due(&mut self) -> Result<(), String> {
+        if self
+            .unflushed_since
+            .is_some_and(|s| s.elapsed() >= super::FLUSH_AFTER)
+        {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
     fn finish(&mut self, report: Option<String>) -> Result<Written, String> {
+        if let Some(view) = &mut self.view {
+            view.stop();
+        }
         if let Some(json) = report {
             self.mcap
                 .write_metadata(&Metadata {
