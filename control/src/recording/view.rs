@@ -40,9 +40,11 @@ pub const DEFAULT_BIND: SocketAddr = SocketAddr::new(IpAddr::V4(Ipv4Addr::LOCALH
 /// second of a run's messages (the arm's state alone is 250 a second at 125 Hz, an image pair two
 /// messages of about 1.5 MB), so that a stalled client holds a few MB, and some hundreds at worst.
 pub const BACKLOG: usize = 128;
-/// How long the end of a run waits for the clients to be told goodbye (a stalled one never reads
-/// it).
-const SHUTDOWN_WAIT: Duration = Duration::from_secs(1);
+/// How long the end of a run waits for the clients to be told goodbye: a viewer that reads gets
+/// its close within milliseconds on loopback; a stalled one never reads it, and its connection is
+/// then aborted. Short, since the whole wait adds to a run with a stalled viewer (a second here
+/// was 16 % of a 7 s `sim`, `scripts/bench_view.sh`).
+const SHUTDOWN_WAIT: Duration = Duration::from_millis(100);
 
 /// One channel of the view: a topic of the recording, its encoding and schema.
 pub struct ChannelSpec {
@@ -131,7 +133,8 @@ impl View {
         }
     }
 
-    /// Closes the clients' connections and the server (waiting [`SHUTDOWN_WAIT`] at most).
+    /// Closes the clients' connections and the server: [`SHUTDOWN_WAIT`] at most for the goodbyes,
+    /// as long again at most for the runtime's aborted tasks.
     pub(super) fn stop(&mut self) {
         let Some(server) = self.server.take() else {
             return;
