@@ -129,6 +129,7 @@ impl runner::Observer for IncrementalReport<'_> {
             retries: 0,
             timeouts: 0,
             crc_rejected: 0,
+            stop_reason: None,
         };
         let zero_supervisor = SupervisorReport {
             forwarded: 0,
@@ -404,6 +405,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
             retries: link.retries,
             timeouts: link.timeouts,
             crc_rejected: link.crc_rejected,
+            stop_reason: None,
         },
         SupervisorReport {
             forwarded: refusals.forwarded,

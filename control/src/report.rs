@@ -151,6 +151,9 @@ pub struct ArmLinkReport {
     pub timeouts: u64,
     /// Received frames dropped for a bad checksum.
     pub crc_rejected: u64,
+    /// Why the arm stopped by itself, as it says (an arm of CAN drives: the node and the cause,
+    /// `node 3: heartbeat lost`); none where it did not, or where its link does not say.
+    pub stop_reason: Option<String>,
 }
 
 fn mm3(v: &Option<[f64; 3]>) -> String {

@@ -13,6 +13,14 @@
 //! taken after the clock has moved), which keeps the run reproducible while the state stream and the
 //! heartbeat watchdog run on wall time. Capture and processing cost a fixed simulated time, so the
 //! report depends only on the configuration and seed, not on the host.
+//!
+//! With `--arm can` ([`SimArm::Can`]) the arm is six CiA 402 drives instead: the CANopen master of
+//! [`drivers::arm::can::CanArm`] over the slcan line of [`drivers::can::slcan_port::SlcanBus`], to
+//! the drives of `firmware_stub can-drives` serving a pty from a thread of this process
+//! ([`firmware_stub::can_drives::embedded`]), whose positions place the virtual arm. The cycle runs
+//! in lock-step with the simulation's clock and the drives move on its SYNCs, so this run too is
+//! reproducible. The CAN bus carries no tool: the tool is its own device on the simulated clock
+//! ([`firmware_stub::effector::ClockedTool`]), with the firmware's timing.
 
 use crate::capture::Inline;
 use crate::config::{Config, LightSetting};
@@ -21,17 +29,23 @@ use crate::recording::{Destination, Recording, RecordingError, Setup, Written};
 use crate::remeasure::Remeasured;
 use crate::report::{ArmLinkReport, RemeasureRow, RemeasureSummary, Report, TargetRow};
 use crate::runner::{
-    self, ArmReads, Attempt, Hardware, Observer, RunError, RunOptions, TargetFinder,
+    self, ArmReads, Attempt, Hardware, Observer, RunError, RunOptions, RunOutcome, TargetFinder,
 };
-use crate::sequencer::Outcome;
+use crate::sequencer::{Context, Outcome};
 use crate::supervisor::{SupervisedArm, Supervisor};
-use drivers::arm::ArmModel;
-use drivers::arm::link::{LinkConfig, LinkStats};
+use drivers::arm::can::{CanArm, CanArmConfig, Lockstep};
+use drivers::arm::link::LinkConfig;
 use drivers::arm::serial::SerialArm;
+use drivers::arm::{Arm, ArmModel};
 use drivers::camera::StereoCalibration;
+use drivers::can::slcan_port::{SlcanBus, SlcanConfig};
+use drivers::canopen::NodeId;
 use drivers::crop::Crop;
+use drivers::effector::EndEffector;
+use firmware_stub::can_drives::Faults;
+use firmware_stub::can_drives::embedded::EmbeddedDrives;
 use firmware_stub::controller::embedded::EmbeddedController;
-use firmware_stub::effector::{WorldTool, capture_tolerance};
+use firmware_stub::effector::{ClockedTool, WorldTool, capture_tolerance};
 use firmware_stub::render::RenderOptions;
 use firmware_stub::rig::SimRig;
 use firmware_stub::world::{Light, RowConfig, World};
@@ -51,9 +65,24 @@ const MATCH_RADIUS_M: f64 = 0.03;
 /// The embedded controller's state-stream rate, Hz (the protocol's default).
 const STATE_HZ: u16 = 125;
 
+/// The arm of a simulated run.
+#[derive(Clone, Debug, Default)]
+pub enum SimArm {
+    /// The controller firmware over our serial protocol (the default).
+    #[default]
+    Serial,
+    /// Six CiA 402 drives (nodes 1 to 6) on CAN, with these faults on demand at simulated seconds.
+    Can(Faults),
+}
+
+/// The CAN arm's control rate, Hz: a SYNC every 4 ms.
+const CAN_RATE_HZ: f64 = 250.0;
+
 /// What a simulated run writes besides its report.
 #[derive(Clone, Debug)]
 pub struct SimOptions {
+    /// The arm it drives.
+    pub arm: SimArm,
     /// The recording ([`crate::recording`]).
     pub record: Destination,
     /// The JSON report, rewritten (atomically) after each target and at the end.
@@ -118,7 +147,14 @@ impl Observer for TakenLog<'_> {
         if let Some(p) = &self.partial {
             use drivers::clock::Clock;
             let report = score(
-                LinkStats::default(),
+                ArmLinkReport {
+                    transport: "counted at the end".to_string(),
+                    commands: 0,
+                    retries: 0,
+                    timeouts: 0,
+                    crc_rejected: 0,
+                    stop_reason: None,
+                },
                 p.cfg,
                 p.crop,
                 p.truth,
@@ -144,7 +180,6 @@ pub fn run(cfg: &Config, options: &SimOptions) -> Result<SimRun, SimError> {
         .crop_config(crop)
         .ok_or_else(|| SimError::World(format!("no [crops.{}] section", crop.name())))?;
     let model = ArmModel::default_700mm();
-    let seq = &cfg.sequence;
 
     let true_mount = cfg.camera.true_mount.isometry();
     let believed = cfg.camera.hand_eye.map_or(true_mount, |h| h.isometry());
@@ -212,7 +247,10 @@ pub fn run(cfg: &Config, options: &SimOptions) -> Result<SimRun, SimError> {
                 let m = m.canonicalize().unwrap_or_else(|_| m.clone());
                 run.insert("model".to_string(), m.display().to_string());
             }
-            let period = 1.0 / f64::from(STATE_HZ);
+            let period = match options.arm {
+                SimArm::Serial => 1.0 / f64::from(STATE_HZ),
+                SimArm::Can(_) => 1.0 / CAN_RATE_HZ,
+            };
             let mut setup = Setup::for_run(
                 path,
                 0,
@@ -224,35 +262,6 @@ pub fn run(cfg: &Config, options: &SimOptions) -> Result<SimRun, SimError> {
             setup.truth = truth.iter().map(|(_, p, _)| p.coords().into()).collect();
             Some(Recording::start(setup)?)
         }
-    };
-    let controller = EmbeddedController::start(
-        rig.arm.clone(),
-        std::sync::Arc::new(rig.clock.clone()),
-        STATE_HZ,
-        Some(Box::new(rig.tool.clone())),
-    )
-    .map_err(|e| SimError::Arm(format!("{e:#}")))?;
-    let path = controller.path().display().to_string();
-    let arm = SerialArm::connect(&path, model.clone(), LinkConfig::default())
-        .map_err(|e| SimError::Arm(format!("{path}: {e}")))?;
-    let mut tool = arm.tool_handle();
-    let mut arm = SupervisedArm::new(arm, supervisor);
-    let clock = rig.clock.clone();
-    // The loop's waits complete at once on the simulated clock: a runtime on this thread runs it.
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .build()
-        .map_err(|e| SimError::Arm(format!("async runtime: {e}")))?;
-    runtime.block_on(runner::bring_up(&mut arm, &clock, seq.control_period_s))?;
-
-    let opts = RunOptions {
-        crop,
-        period_s: seq.control_period_s,
-        capture_cost_s: Some(CAPTURE_SIM_S),
-        limit_s: MAX_SIM_S_PER_TARGET * cfg.sim.targets as f64 + 60.0,
-        interrupts: None,
-        state_period_s: 1.0 / f64::from(STATE_HZ),
-        arm_reads: ArmReads::Sample,
-        recorder: recording.as_ref().map(Recording::recorder),
     };
     let mut taken = TakenLog {
         tool: rig.tool.clone(),
@@ -269,24 +278,90 @@ pub fn run(cfg: &Config, options: &SimOptions) -> Result<SimRun, SimError> {
         }),
         failed: None,
     };
-    let mut capture = Inline::new(&mut rig.camera, &mut finder, &rectification, &clock);
-    let outcome = runtime.block_on(runner::run(
-        &ctx,
-        Hardware {
-            arm: &mut arm,
-            tool: &mut tool,
-            capture: &mut capture,
-        },
-        &clock,
-        &opts,
-        &mut taken,
-    ))?;
-    let link = arm.inner().stats();
-    drop(tool);
-    drop(arm);
-    controller
-        .shutdown()
-        .map_err(|e| SimError::Arm(format!("{e:#}")))?;
+    let mut looped = Loop {
+        ctx: &ctx,
+        cfg,
+        crop,
+        rig: &mut rig,
+        finder: &mut finder,
+        rectification: &rectification,
+        recording: recording.as_ref(),
+        taken: &mut taken,
+    };
+    let (outcome, link) = match &options.arm {
+        SimArm::Serial => {
+            let controller = EmbeddedController::start(
+                looped.rig.arm.clone(),
+                std::sync::Arc::new(looped.rig.clock.clone()),
+                STATE_HZ,
+                Some(Box::new(looped.rig.tool.clone())),
+            )
+            .map_err(|e| SimError::Arm(format!("{e:#}")))?;
+            let path = controller.path().display().to_string();
+            let arm = SerialArm::connect(&path, model.clone(), LinkConfig::default())
+                .map_err(|e| SimError::Arm(format!("{path}: {e}")))?;
+            let mut tool = arm.tool_handle();
+            let mut arm = SupervisedArm::new(arm, supervisor);
+            let outcome = looped.harvest(&mut arm, &mut tool, 1.0 / f64::from(STATE_HZ))?;
+            let link = arm.inner().stats();
+            drop(tool);
+            drop(arm);
+            controller
+                .shutdown()
+                .map_err(|e| SimError::Arm(format!("{e:#}")))?;
+            let link = ArmLinkReport {
+                transport: "serial protocol over a pseudo-terminal to the embedded controller \
+                            firmware"
+                    .to_string(),
+                commands: link.commands,
+                retries: link.retries,
+                timeouts: link.timeouts,
+                crc_rejected: link.crc_rejected,
+                stop_reason: None,
+            };
+            (outcome, link)
+        }
+        SimArm::Can(faults) => {
+            let nodes = [1, 2, 3, 4, 5, 6].map(|n| NodeId::new(n).expect("1..=6 are node ids"));
+            let drives = EmbeddedDrives::start(looped.rig.arm.clone(), nodes, faults.clone())
+                .map_err(|e| SimError::Arm(format!("{e:#}")))?;
+            let path = drives.path().to_path_buf();
+            let bus = SlcanBus::open(&path, SlcanConfig::default())
+                .map_err(|e| SimError::Arm(e.to_string()))?;
+            let mut config = CanArmConfig::new(nodes);
+            config.rate_hz = CAN_RATE_HZ;
+            let clock: std::sync::Arc<dyn drivers::clock::Clock> =
+                std::sync::Arc::new(looped.rig.clock.clone());
+            config.lockstep = Some(Lockstep(clock.clone()));
+            let arm = CanArm::connect(bus, model.clone(), config)
+                .map_err(|e| SimError::Arm(format!("{}: {e}", path.display())))?;
+            let mut tool =
+                ClockedTool::new(looped.rig.tool.clone(), looped.rig.arm.clone(), clock);
+            let mut arm = SupervisedArm::new(arm, supervisor);
+            let outcome = looped.harvest(&mut arm, &mut tool, 1.0 / CAN_RATE_HZ)?;
+            let stats = arm.inner().stats();
+            let stop_reason = arm.inner().stop_reason();
+            drop(arm);
+            drives
+                .shutdown()
+                .map_err(|e| SimError::Arm(format!("{e:#}")))?;
+            let m = &stats.master;
+            let link = ArmLinkReport {
+                transport: format!(
+                    "CANopen over slcan on a pseudo-terminal to six emulated CiA 402 drives \
+                     (commands: frames sent; timeouts: SYNCs a drive did not answer; \
+                     crc_rejected: bus and PDO errors; {} SYNCs)",
+                    m.syncs
+                ),
+                commands: m.frames_sent,
+                retries: 0,
+                timeouts: stats.missed_updates,
+                crc_rejected: m.bus_errors + m.pdo_errors,
+                stop_reason,
+            };
+            (outcome, link)
+        }
+    };
     let failed = recording.as_ref().and_then(|r| r.recorder().failure());
     let report = score(
         link,
@@ -323,9 +398,66 @@ pub fn run(cfg: &Config, options: &SimOptions) -> Result<SimRun, SimError> {
     })
 }
 
+/// What the harvest loop of a simulated run works with, whatever its arm.
+struct Loop<'r, 'c> {
+    ctx: &'r Context,
+    cfg: &'r Config,
+    crop: Crop,
+    rig: &'r mut SimRig,
+    finder: &'r mut Finder,
+    rectification: &'r Rectification,
+    recording: Option<&'r Recording>,
+    taken: &'r mut TakenLog<'c>,
+}
+
+impl Loop<'_, '_> {
+    /// Brings the arm up and runs the harvest, the loop's waits completing at once on the
+    /// simulated clock (a runtime on this thread runs it).
+    fn harvest<A: Arm, T: EndEffector>(
+        &mut self,
+        arm: &mut SupervisedArm<A>,
+        tool: &mut T,
+        state_period_s: f64,
+    ) -> Result<RunOutcome, SimError> {
+        let seq = &self.cfg.sequence;
+        let clock = self.rig.clock.clone();
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .build()
+            .map_err(|e| SimError::Arm(format!("async runtime: {e}")))?;
+        runtime.block_on(runner::bring_up(arm, &clock, seq.control_period_s))?;
+        let opts = RunOptions {
+            crop: self.crop,
+            period_s: seq.control_period_s,
+            capture_cost_s: Some(CAPTURE_SIM_S),
+            limit_s: MAX_SIM_S_PER_TARGET * self.cfg.sim.targets as f64 + 60.0,
+            interrupts: None,
+            state_period_s,
+            arm_reads: ArmReads::Sample,
+            recorder: self.recording.map(Recording::recorder),
+        };
+        let mut capture = Inline::new(
+            &mut self.rig.camera,
+            &mut *self.finder,
+            self.rectification,
+            &clock,
+        );
+        Ok(runtime.block_on(runner::run(
+            self.ctx,
+            Hardware {
+                arm,
+                tool,
+                capture: &mut capture,
+            },
+            &clock,
+            &opts,
+            &mut *self.taken,
+        ))?)
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 fn score(
-    link: LinkStats,
+    arm_link: ArmLinkReport,
     cfg: &Config,
     crop: Crop,
     truth: &[(usize, Point<Base>, f64)],
@@ -411,14 +543,7 @@ fn score(
         mount: cfg.camera.mount.to_string(),
         light: format!("{:?}", cfg.sim.light).to_lowercase(),
         ended,
-        arm_link: ArmLinkReport {
-            transport: "serial protocol over a pseudo-terminal to the embedded controller firmware"
-                .to_string(),
-            commands: link.commands,
-            retries: link.retries,
-            timeouts: link.timeouts,
-            crc_rejected: link.crc_rejected,
-        },
+        arm_link,
         remeasure: RemeasureSummary::of(per_target.iter().filter_map(|r| r.remeasure.as_ref())),
         per_target,
     }

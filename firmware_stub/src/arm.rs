@@ -213,6 +213,15 @@ impl VirtualArm {
         core.moves += 1;
     }
 
+    /// Puts the arm at `joints` at once, ending any move of its own: the arm is where an outside
+    /// model of its motion says (the simulator's CAN drives, `can_drives::embedded`), and the
+    /// camera renders from there and the tool acts there.
+    pub fn place(&self, joints: Joints) {
+        let mut core = self.lock();
+        core.joints = joints;
+        core.motion = None;
+    }
+
     /// The state now, with how many moves have started so far, read together: what an observer
     /// beside the firmware (the cell's referee) sees, so that two moves back to back, with no
     /// sample at rest between them, are still two.

@@ -6,10 +6,13 @@
 //! over the arm's link, as on a real cell: the controller firmware owns its timing and interlocks and
 //! asks this [`ToolEffect`] only whether the action took anything.
 
-use crate::controller::firmware::ToolEffect;
+use crate::arm::VirtualArm;
+use crate::controller::firmware::{ToolEffect, tool_duration};
 use crate::world::World;
+use drivers::arm::Arm;
+use drivers::clock::Clock;
 use drivers::crop::Crop;
-use drivers::effector::ToolAction;
+use drivers::effector::{EndEffector, ToolAction, ToolError, ToolStatus};
 use nalgebra::{Isometry3, Point3};
 use std::sync::{Arc, Mutex};
 
@@ -85,5 +88,56 @@ impl ToolEffect for WorldTool {
             }
             ToolAction::Release => Ok(()),
         }
+    }
+}
+
+/// The tool as a device of its own, for an arm whose link does not carry tool messages (the
+/// simulator's CAN drives): each action takes the controller firmware's time on the simulated
+/// clock and acts on the world at the virtual arm's TCP when it is commanded, as the firmware's
+/// tool does.
+pub struct ClockedTool {
+    effect: WorldTool,
+    arm: VirtualArm,
+    clock: Arc<dyn Clock>,
+    /// The action in progress or last ended: when it ends, and why it failed if it did.
+    last: Option<(ToolAction, f64, Option<String>)>,
+}
+
+impl ClockedTool {
+    pub fn new(effect: WorldTool, arm: VirtualArm, clock: Arc<dyn Clock>) -> Self {
+        Self {
+            effect,
+            arm,
+            clock,
+            last: None,
+        }
+    }
+}
+
+impl EndEffector for ClockedTool {
+    fn command(&mut self, action: ToolAction) -> Result<(), ToolError> {
+        let now = self.clock.now();
+        if let Some((busy, until, _)) = self.last
+            && now < until
+        {
+            return Err(ToolError::Busy(busy));
+        }
+        let tcp = self
+            .arm
+            .state()
+            .map_err(|e| ToolError::Disconnected(e.to_string()))?
+            .tcp;
+        let failed = self.effect.act(action, &tcp).err();
+        self.last = Some((action, now + tool_duration(action), failed));
+        Ok(())
+    }
+
+    fn status(&mut self) -> Result<ToolStatus, ToolError> {
+        Ok(match &self.last {
+            None => ToolStatus::Idle,
+            Some((a, until, _)) if self.clock.now() < *until => ToolStatus::Busy(*a),
+            Some((a, _, None)) => ToolStatus::Done(*a),
+            Some((a, _, Some(why))) => ToolStatus::Failed(*a, why.clone()),
+        })
     }
 }

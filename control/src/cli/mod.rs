@@ -80,7 +80,7 @@ pub enum Cmd {
 /// Runs a parsed command line; the exit status, or the error as one line for the user.
 pub fn run(cli: Cli) -> anyhow::Result<u8> {
     match cli.command {
-        Cmd::Sim(args) => sim::run(args).map(|()| 0),
+        Cmd::Sim(args) => sim::run(args),
         Cmd::Run(args) => run::run(args),
         Cmd::Bench(args) => crate::cli::bench::run(args).map(|()| 0),
         Cmd::Locate(args) => crate::cli::locate::run(args).map(|()| 0),

@@ -3,7 +3,8 @@
 use crate::config::Config;
 use crate::recording::Destination;
 use crate::report::Report;
-use crate::sim::SimOptions;
+use crate::sim::{SimArm, SimOptions};
+use firmware_stub::can_drives::Faults;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -43,6 +44,23 @@ pub struct SimArgs {
     /// Do not record the run.
     #[arg(long)]
     pub no_record: bool,
+    /// The arm: `serial` (the controller firmware over our serial protocol) or `can` (six CiA 402
+    /// drives over CANopen on an slcan line).
+    #[arg(long, value_enum, default_value = "serial")]
+    pub arm: ArmKind,
+    /// With `--arm can`: drive NODE falls silent from S simulated seconds on (NODE[@S]).
+    #[arg(long, value_parser = firmware_stub::can_drives::parse_silent)]
+    pub silent_node: Vec<(u8, f64)>,
+    /// With `--arm can`: a drive fault with EMCY code CODE at S simulated seconds (S:NODE:CODE).
+    #[arg(long, value_parser = firmware_stub::can_drives::parse_fault)]
+    pub fault_at: Vec<(f64, u8, u16)>,
+}
+
+/// `--arm`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ArmKind {
+    Serial,
+    Can,
 }
 
 /// The recording's destination of `--record FILE` / `--no-record`.
@@ -54,7 +72,12 @@ pub fn destination(record: Option<PathBuf>, no_record: bool) -> Destination {
     }
 }
 
-pub fn run(args: SimArgs) -> anyhow::Result<()> {
+/// Exit status of a run that ended because the arm stopped by itself (a CAN drive's fault or lost
+/// heartbeat, named in the report's `arm_link.stop_reason`): the report is written all the same.
+pub const ARM_STOPPED: u8 = 3;
+
+/// Runs the simulation; the exit status (0, or [`ARM_STOPPED`]).
+pub fn run(args: SimArgs) -> anyhow::Result<u8> {
     let mut cfg = match &args.config {
         Some(path) => Config::load(path)?,
         None => Config::embedded(),
@@ -80,7 +103,21 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         cfg.detect.model = None;
     }
     cfg.validate()?;
+    let arm = match args.arm {
+        ArmKind::Serial => {
+            if !(args.silent_node.is_empty() && args.fault_at.is_empty()) {
+                anyhow::bail!("--silent-node and --fault-at are faults of the CAN drives: add --arm can");
+            }
+            SimArm::Serial
+        }
+        ArmKind::Can => SimArm::Can(Faults {
+            fault_at: args.fault_at.clone(),
+            silent: args.silent_node.clone(),
+            bus_off_at: None,
+        }),
+    };
     let opts = SimOptions {
+        arm,
         record: destination(args.record, args.no_record),
         report: args.report.clone(),
     };
@@ -99,5 +136,9 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
             w.bytes as f64 / 1e6
         );
     }
-    Ok(())
+    if let Some(why) = &run.report.arm_link.stop_reason {
+        eprintln!("the arm stopped: {why}");
+        return Ok(ARM_STOPPED);
+    }
+    Ok(0)
 }

@@ -10,6 +10,12 @@
 //! cycle's set-points. The state machine of every drive is walked by the controlword in the RPDO,
 //! as a CANopen master does at run time.
 //!
+//! The cycle runs in a thread on the host's clock, as on a real bus, or in lock-step with an injected
+//! clock ([`CanArmConfig::lockstep`], the simulator's): one SYNC per period of that clock, each
+//! waiting for the drives' TPDOs, and every call first lets the cycle catch up with the clock, so
+//! that what a caller sees depends only on the clock and what it commanded. Drives driven by SYNC
+//! (the simulator's `firmware_stub::can_drives::embedded`) then make the whole run reproducible.
+//!
 //! Safety: the same host-side checks as the serial arm before anything is sent (limits, joint target
 //! in limits and workspace, every sample of a straight path), and in the cycle: a drive that reports a
 //! fault (statusword bit 3 or an EMCY) or whose heartbeat is overdue (1.5 producer periods, so that the
@@ -24,13 +30,15 @@ use crate::canopen::NodeId;
 use crate::canopen::cia402::{self, Mode, State, control, objects};
 use crate::canopen::drive as drive402;
 use crate::canopen::master::{Master, MasterConfig, MasterError, MasterStats};
-use crate::canopen::nmt::NmtCommand;
+use crate::canopen::nmt::{NmtCommand, NmtState};
 use crate::canopen::pdo::{COB_INVALID, Direction, Mapped, PdoConfig, PdoMapping};
-use crate::clock::{Clock, SystemClock};
+use crate::canopen::eds;
+use crate::clock::{Clock, SimClock, SystemClock};
 use nalgebra::Isometry3;
 use rsruckig::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::path::PathBuf;
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -42,6 +50,21 @@ const MAX_JOINT_STEP_RAD: f64 = 0.15;
 const JERK_PER_ACCELERATION: f64 = 10.0;
 /// Homing (the move to the home pose) runs at this share of each joint's speed and acceleration limit.
 const HOMING_SHARE: f64 = 0.25;
+/// In lock-step, how long (wall time) a cycle waits for a drive's TPDO before counting it missed:
+/// far beyond a loaded host's stalls, since a drive that is not lost always answers.
+const LOCKSTEP_ANSWER_WAIT: Duration = Duration::from_millis(250);
+/// In lock-step, how long (wall time) a caller waits for the cycle to catch up with the clock.
+const LOCKSTEP_CATCH_UP: Duration = Duration::from_secs(30);
+
+/// The clock a lock-step cycle follows.
+#[derive(Clone)]
+pub struct Lockstep(pub Arc<dyn Clock>);
+
+impl std::fmt::Debug for Lockstep {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Lockstep(now {:.6} s)", self.0.now())
+    }
+}
 
 /// How the arm's drives are reached.
 #[derive(Clone, Debug)]
@@ -54,6 +77,11 @@ pub struct CanArmConfig {
     pub heartbeat_ms: u16,
     /// How long bring-up waits for each drive's boot-up or heartbeat.
     pub boot_timeout: Duration,
+    /// The drives' electronic data sheet, if given: each PDO mapping is checked against it before
+    /// it is sent, and messages name objects by it.
+    pub eds: Option<PathBuf>,
+    /// Run the cycle in lock-step with this clock rather than on the host's.
+    pub lockstep: Option<Lockstep>,
 }
 
 impl CanArmConfig {
@@ -63,6 +91,8 @@ impl CanArmConfig {
             rate_hz: 250.0,
             heartbeat_ms: 100,
             boot_timeout: Duration::from_secs(5),
+            eds: None,
+            lockstep: None,
         }
     }
 }
@@ -188,6 +218,10 @@ struct Shared {
     stop_reason: Option<String>,
     protective_stop: bool,
     want_enabled: bool,
+    /// A homing move has ended at the home pose since the last protective stop.
+    homed: bool,
+    /// Cycles run so far.
+    cycles: u64,
     command: Option<Command>,
     stamp_s: f64,
     stats: CycleStats,
@@ -197,6 +231,8 @@ struct Shared {
 
 enum Command {
     Move(Motion),
+    /// The move to the home pose, from wherever the drives are once they are enabled.
+    Home,
     Stop,
     QuickStop,
     Reset,
@@ -207,7 +243,10 @@ pub struct CanArm {
     model: ArmModel,
     /// The control period, seconds: Ruckig's step.
     period_s: f64,
+    lockstep: Option<Lockstep>,
     shared: Arc<Mutex<Shared>>,
+    /// Signalled by the cycle after each cycle, and by callers that wait for one.
+    changed: Arc<Condvar>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
@@ -247,12 +286,25 @@ impl CanArm {
                 format!("control rate {} Hz: expected 10 to 1000", config.rate_hz),
             ));
         }
-        let clock: Arc<dyn Clock> = Arc::new(SystemClock::default());
+        // In lock-step the master's time (its heartbeat consumer's) is the cycle's: a period a cycle.
+        let cycle_clock = SimClock::new();
+        let clock: Arc<dyn Clock> = match &config.lockstep {
+            Some(_) => Arc::new(cycle_clock.clone()),
+            None => Arc::new(SystemClock::default()),
+        };
         let mc = MasterConfig {
             heartbeat_timeout_s: 1.5 * f64::from(config.heartbeat_ms) * 1e-3,
             ..MasterConfig::default()
         };
         let mut m = Master::new(bus, mc, clock);
+        if let Some(path) = &config.eds {
+            for &n in &config.nodes {
+                let od = eds::read(path, n).map_err(|e| {
+                    ArmError::rejected(RejectCode::InvalidArgument, format!("{n}: {e}"))
+                })?;
+                m.set_dictionary(n, od);
+            }
+        }
         let joints = bring_up(&mut m, &config, &scales).map_err(arm_err)?;
         for (i, q) in joints.iter().enumerate() {
             let (lo, hi) = model.joint_limits[i];
@@ -276,35 +328,72 @@ impl CanArm {
             stop_reason: None,
             protective_stop: false,
             want_enabled: false,
+            homed: false,
+            cycles: 0,
             command: None,
             stamp_s: 0.0,
             stats: CycleStats::default(),
             dead: None,
         }));
+        let changed = Arc::new(Condvar::new());
         let stop = Arc::new(AtomicBool::new(false));
+        let period_s = 1.0 / config.rate_hz;
         let cycle = Cycle {
             master: m,
             nodes: config.nodes,
             scales,
             model: model.clone(),
-            period: Duration::from_secs_f64(1.0 / config.rate_hz),
+            period: Duration::from_secs_f64(period_s),
             shared: shared.clone(),
+            changed: changed.clone(),
             stop: stop.clone(),
             command: joints,
             prev_cw: [0; 6],
             motion: Motion::Hold,
+            home_when_enabled: false,
+            homing: false,
         };
+        let lockstep = config.lockstep.clone();
+        let follow = lockstep.clone();
         let thread = std::thread::Builder::new()
             .name("can-arm-cycle".into())
-            .spawn(move || cycle.run())
+            .spawn(move || match follow {
+                None => cycle.run(),
+                Some(Lockstep(clock)) => cycle.run_lockstep(&*clock, &cycle_clock),
+            })
             .map_err(|e| ArmError::Disconnected(format!("cannot start the control cycle: {e}")))?;
         Ok(Self {
             model,
-            period_s: 1.0 / config.rate_hz,
+            period_s,
+            lockstep,
             shared,
+            changed,
             stop,
             thread: Some(thread),
         })
+    }
+
+    /// In lock-step, waits until the cycle has run every cycle the clock owes; at once otherwise.
+    fn catch_up(&self) -> Result<(), ArmError> {
+        let Some(Lockstep(clock)) = &self.lockstep else {
+            return Ok(());
+        };
+        let owed = cycles_owed(clock.now(), self.period_s);
+        let deadline = Instant::now() + LOCKSTEP_CATCH_UP;
+        let mut s = lock(&self.shared);
+        while s.cycles < owed && s.dead.is_none() {
+            self.changed.notify_all();
+            let now = Instant::now();
+            if now >= deadline {
+                return Err(ArmError::Timeout(LOCKSTEP_CATCH_UP.as_secs_f64()));
+            }
+            s = self
+                .changed
+                .wait_timeout(s, (deadline - now).min(Duration::from_millis(10)))
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+        Ok(())
     }
 
     /// The control cycle's figures so far.
@@ -353,7 +442,9 @@ impl CanArm {
         lock(&self.shared).stop_reason.clone()
     }
 
+    /// The shared state, once the cycle has caught up with the clock (in lock-step).
     fn shared(&self) -> Result<MutexGuard<'_, Shared>, ArmError> {
+        self.catch_up()?;
         let s = lock(&self.shared);
         if let Some(why) = &s.dead {
             return Err(ArmError::Disconnected(why.clone()));
@@ -386,35 +477,6 @@ impl CanArm {
             ));
         }
         Ok(())
-    }
-
-    fn joint_motion(
-        &self,
-        from: &Joints,
-        target: &Joints,
-        limits: MotionLimits,
-        share: f64,
-    ) -> Motion {
-        let mut input = Box::new(InputParameter::<6>::new(None));
-        for i in 0..6 {
-            input.current_position[i] = from[i];
-            input.target_position[i] = target[i];
-            let v = limits
-                .velocity
-                .min(self.model.max_joint_velocity[i] * share);
-            let a = limits
-                .acceleration
-                .min(self.model.max_joint_acceleration[i] * share);
-            input.max_velocity[i] = v;
-            input.max_acceleration[i] = a;
-            input.max_jerk[i] = a * JERK_PER_ACCELERATION;
-        }
-        let period = self.period_s;
-        Motion::Joint {
-            otg: Box::new(Ruckig::new(None, period)),
-            input,
-            out: Box::new(OutputParameter::new(None)),
-        }
     }
 
     fn send(&self, command: Command, moving: bool) -> Result<(), ArmError> {
@@ -458,9 +520,9 @@ impl Arm for CanArm {
                 .states
                 .iter()
                 .all(|st| *st == Some(State::OperationEnabled)),
-            // Absolute encoders: the drives know the joints' angles from power-up (bring-up
-            // read them), so the arm is always homed; `home` moves to the home pose.
-            homed: true,
+            // Absolute encoders: the drives know the joints' angles from power-up (bring-up read
+            // them); homed says the move to the home pose has ended, as a runner's bring-up asks.
+            homed: s.homed,
         })
     }
 
@@ -474,18 +536,17 @@ impl Arm for CanArm {
         Ok(())
     }
 
+    /// Starts the move to the home pose; drives being enabled ([`Arm::enable`]) start it once they
+    /// are, as a controller homes after power-up.
     fn home(&mut self) -> Result<(), ArmError> {
-        let from = {
+        {
             let s = self.shared()?;
-            self.ready_to_move(&s)?;
-            s.joints
-        };
-        let limits = MotionLimits {
-            velocity: f64::INFINITY,
-            acceleration: f64::INFINITY,
-        };
-        let motion = self.joint_motion(&from, &self.model.home, limits, HOMING_SHARE);
-        self.send(Command::Move(motion), true)
+            let enabling = s.want_enabled && !s.protective_stop && s.fault.is_none();
+            if !enabling {
+                self.ready_to_move(&s)?;
+            }
+        }
+        self.send(Command::Home, true)
     }
 
     fn move_joints(&mut self, target: &Joints, limits: MotionLimits) -> Result<(), ArmError> {
@@ -496,7 +557,7 @@ impl Arm for CanArm {
             self.ready_to_move(&s)?;
             s.joints
         };
-        let motion = self.joint_motion(&from, target, limits, 1.0);
+        let motion = joint_motion(&self.model, self.period_s, (&from, target), limits, 1.0);
         self.send(Command::Move(motion), true)
     }
 
@@ -556,25 +617,67 @@ impl Arm for CanArm {
     }
 }
 
+/// A jerk-limited joint move of `model` from `from` to `target`, each joint within `share` of its
+/// limits and within `limits`, in steps of `period` seconds.
+fn joint_motion(
+    model: &ArmModel,
+    period: f64,
+    (from, target): (&Joints, &Joints),
+    limits: MotionLimits,
+    share: f64,
+) -> Motion {
+    let mut input = Box::new(InputParameter::<6>::new(None));
+    for i in 0..6 {
+        input.current_position[i] = from[i];
+        input.target_position[i] = target[i];
+        let v = limits.velocity.min(model.max_joint_velocity[i] * share);
+        let a = limits
+            .acceleration
+            .min(model.max_joint_acceleration[i] * share);
+        input.max_velocity[i] = v;
+        input.max_acceleration[i] = a;
+        input.max_jerk[i] = a * JERK_PER_ACCELERATION;
+    }
+    Motion::Joint {
+        otg: Box::new(Ruckig::new(None, period)),
+        input,
+        out: Box::new(OutputParameter::new(None)),
+    }
+}
+
+/// Cycles a lock-step cycle owes at clock time `now`: one at every multiple of `period` up to it.
+fn cycles_owed(now: f64, period: f64) -> u64 {
+    (now / period + 1e-9).floor().max(0.0) as u64 + 1
+}
+
 /// Bring-up by SDO; the joints the drives report.
 fn bring_up<B: CanBus>(
     m: &mut Master<B>,
     config: &CanArmConfig,
     scales: &[DriveScale; 6],
 ) -> Result<Joints, MasterError> {
+    // Communication reset first (CiA 302-2's boot-up of a network): every drive answers with its
+    // boot-up message, and nothing an earlier session configured (PDOs, heartbeat, SDO state)
+    // remains; the drives' CiA 402 state is not touched.
+    m.nmt(NmtCommand::ResetCommunication, None)?;
     for &n in &config.nodes {
         m.watch_heartbeat(n);
     }
     let deadline = Instant::now() + config.boot_timeout;
-    for &n in &config.nodes {
-        while m.nmt_state(n).is_none() {
-            if Instant::now() >= deadline {
-                return Err(MasterError::Drive {
-                    node: n,
-                    message: format!("no boot-up or heartbeat within {:?}", config.boot_timeout),
-                });
-            }
-            m.poll(Duration::from_millis(10))?;
+    let mut booted = [false; 6];
+    while let Some(i) = booted.iter().position(|b| !b) {
+        if Instant::now() >= deadline {
+            return Err(MasterError::Drive {
+                node: config.nodes[i],
+                message: format!(
+                    "no boot-up within {:?} of the communication reset",
+                    config.boot_timeout
+                ),
+            });
+        }
+        m.poll(Duration::from_millis(10))?;
+        for (b, &n) in booted.iter_mut().zip(&config.nodes) {
+            *b |= m.nmt_state(n) == Some(NmtState::BootUp);
         }
     }
     let mut joints = [0.0; 6];
@@ -588,6 +691,9 @@ fn bring_up<B: CanBus>(
             });
         }
         m.write(n, 0x1017, 0, config.heartbeat_ms)?;
+        // The communication cycle period (CiA 301 §7.5.2.6): the SYNC interval the drives
+        // interpolate over.
+        m.write(n, 0x1006, 0, (1e6 / config.rate_hz).round() as u32)?;
         let rpdo = PdoConfig {
             direction: Direction::Rx,
             number: 1,
@@ -634,11 +740,16 @@ struct Cycle<B: CanBus> {
     model: ArmModel,
     period: Duration,
     shared: Arc<Mutex<Shared>>,
+    changed: Arc<Condvar>,
     stop: Arc<AtomicBool>,
     /// The joint set-point of this cycle.
     command: Joints,
     prev_cw: [u16; 6],
     motion: Motion,
+    /// A homing move waits for the drives to be enabled.
+    home_when_enabled: bool,
+    /// The motion is the homing move.
+    homing: bool,
 }
 
 /// At most this many SYNC periods are kept for the bench.
@@ -651,8 +762,9 @@ impl<B: CanBus> Cycle<B> {
         let mut last_sync: Option<Instant> = None;
         let mut seen = [0u64; 6];
         while !self.stop.load(Ordering::SeqCst) {
-            if let Err(e) = self.step(&mut last_sync, &mut seen, start) {
-                lock(&self.shared).dead = Some(e.to_string());
+            let stamp = start.elapsed().as_secs_f64();
+            if let Err(e) = self.step(&mut last_sync, &mut seen, stamp) {
+                self.die(e);
                 return;
             }
             next += self.period;
@@ -662,9 +774,72 @@ impl<B: CanBus> Cycle<B> {
                 next = now;
             }
             if let Err(e) = self.master.process_until(next) {
-                lock(&self.shared).dead = Some(e.to_string());
+                self.die(e);
                 return;
             }
+        }
+    }
+
+    fn die(&self, e: MasterError) {
+        lock(&self.shared).dead = Some(e.to_string());
+        self.changed.notify_all();
+    }
+
+    /// The cycle in lock-step with `clock`: cycle k runs once the clock has reached k periods, at
+    /// `cycle_clock` (the master's) k periods, and waits for every drive's TPDO of its SYNC.
+    fn run_lockstep(mut self, clock: &dyn Clock, cycle_clock: &SimClock) {
+        let period = self.period.as_secs_f64();
+        let mut last_sync: Option<Instant> = None;
+        let mut seen = [0u64; 6];
+        let mut k = 0u64;
+        while !self.stop.load(Ordering::SeqCst) {
+            if k >= cycles_owed(clock.now(), period) {
+                // Idle until a caller asks for a cycle (or a moment passes), taking what came.
+                let s = lock(&self.shared);
+                drop(
+                    self.changed
+                        .wait_timeout(s, Duration::from_millis(1))
+                        .unwrap_or_else(|p| p.into_inner()),
+                );
+                if let Err(e) = self.master.poll(Duration::ZERO) {
+                    self.die(e);
+                    return;
+                }
+                continue;
+            }
+            if k > 0 {
+                cycle_clock.advance(period);
+            }
+            let stamp = k as f64 * period;
+            let answered = self
+                .step(&mut last_sync, &mut seen, stamp)
+                .and_then(|()| self.await_tpdos(&seen));
+            if let Err(e) = answered {
+                self.die(e);
+                return;
+            }
+            k += 1;
+            lock(&self.shared).cycles = k;
+            self.changed.notify_all();
+        }
+    }
+
+    /// Waits (wall time, at most [`LOCKSTEP_ANSWER_WAIT`]) until every drive not lost has sent a
+    /// TPDO since `before`.
+    fn await_tpdos(&mut self, before: &[u64; 6]) -> Result<(), MasterError> {
+        let deadline = Instant::now() + LOCKSTEP_ANSWER_WAIT;
+        loop {
+            let lost = self.master.lost_nodes();
+            let answered = self
+                .nodes
+                .iter()
+                .zip(before)
+                .all(|(n, b)| lost.contains(n) || self.master.tpdos_received(*n) > *b);
+            let now = Instant::now();
+            if answered || now >= deadline {
+                return Ok(());
+            }
+            self.master.poll(deadline - now)?;
         }
     }
 
@@ -672,7 +847,7 @@ impl<B: CanBus> Cycle<B> {
         &mut self,
         last_sync: &mut Option<Instant>,
         seen: &mut [u64; 6],
-        start: Instant,
+        stamp: f64,
     ) -> Result<(), MasterError> {
         // What is already queued counts before any decision (a late cycle must not call a drive
         // silent whose heartbeat waits in the queue); bounded, since frames keep coming.
@@ -713,7 +888,7 @@ impl<B: CanBus> Cycle<B> {
         s.velocities = std::array::from_fn(|i| (joints[i] - previous[i]) / dt);
         s.joints = joints;
         s.states = states;
-        s.stamp_s = start.elapsed().as_secs_f64();
+        s.stamp_s = stamp;
         // Safety first: a faulted or silent drive stops every drive.
         let faulted = self
             .nodes
@@ -737,13 +912,21 @@ impl<B: CanBus> Cycle<B> {
             s.fault = Some(code);
             s.stop_reason = Some(why);
             s.motion_status = MotionStatus::Stopped;
+            s.homed = false;
             self.motion = Motion::Hold;
+            self.homing = false;
         }
+        let enabled = states.iter().all(|st| *st == Some(State::OperationEnabled));
         match s.command.take() {
-            Some(Command::Move(m)) => self.motion = m,
+            Some(Command::Move(m)) => {
+                self.motion = m;
+                self.homing = false;
+            }
+            Some(Command::Home) => self.home_when_enabled = true,
             Some(Command::Stop) => self.stop_motion(),
             Some(Command::QuickStop) => {
                 s.protective_stop = true;
+                s.homed = false;
                 s.stop_reason
                     .get_or_insert_with(|| "protective stop requested".into());
                 s.motion_status = MotionStatus::Stopped;
@@ -757,21 +940,35 @@ impl<B: CanBus> Cycle<B> {
             None => {}
         }
         // The set-points of this cycle.
-        let enabled = states.iter().all(|st| *st == Some(State::OperationEnabled));
         if !enabled || s.protective_stop {
             // Not following: the set-point is where the drives are.
             self.command = joints;
             self.motion = Motion::Hold;
+            self.homing = false;
+        }
+        if s.protective_stop {
+            self.home_when_enabled = false;
+        } else if enabled && std::mem::take(&mut self.home_when_enabled) {
+            let limits = MotionLimits {
+                velocity: f64::INFINITY,
+                acceleration: f64::INFINITY,
+            };
+            let period = self.period.as_secs_f64();
+            let (from, home) = (self.command, self.model.home);
+            self.motion = joint_motion(&self.model, period, (&from, &home), limits, HOMING_SHARE);
+            self.homing = true;
         }
         match self.advance() {
             Some(Ok(true)) => {
                 s.motion_status = MotionStatus::Settled;
+                s.homed |= std::mem::take(&mut self.homing);
                 self.motion = Motion::Hold;
             }
             Some(Err(why)) => {
                 s.motion_status = MotionStatus::Stopped;
                 s.stop_reason = Some(why);
                 self.motion = Motion::Hold;
+                self.homing = false;
             }
             Some(Ok(false)) | None => {}
         }
@@ -787,7 +984,7 @@ impl<B: CanBus> Cycle<B> {
         }
         s.stats.cycles += 1;
         s.stats.master = self.master.stats();
-        s.stats.elapsed_s = start.elapsed().as_secs_f64();
+        s.stats.elapsed_s = stamp;
         drop(s);
         for (i, state) in states.iter().enumerate() {
             let cw = if latched {

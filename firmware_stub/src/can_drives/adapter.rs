@@ -40,9 +40,9 @@ pub struct Adapter {
 }
 
 impl Adapter {
-    /// A new pty with a link at `link`.
-    pub fn open(link: PathBuf, corrupt: f64, seed: u64) -> anyhow::Result<Self> {
-        let line = Endpoint::Pty { link: Some(link) }.open()?;
+    /// A new pty, with a link at `link` where one is given.
+    pub fn open(link: Option<PathBuf>, corrupt: f64, seed: u64) -> anyhow::Result<Self> {
+        let line = Endpoint::Pty { link }.open()?;
         Ok(Self {
             line,
             decoder: Decoder::new(),

@@ -8,6 +8,10 @@
 //! [`LAG_S`]): the following error (0x60F4) is the demand minus the actual position, and beyond the
 //! following error window (0x6065) the drive faults with EMCY 0x8611, as CiA 402-2 §12 describes. A
 //! target outside the software position limits (0x607D) faults with 0x8612 (reference limit).
+//!
+//! The drive's time is the serving loop's clock ([`Timing::Wall`], the `can-drives` process) or its
+//! master's SYNCs ([`Timing::Sync`], the simulator's embedded drives): each SYNC then advances it by
+//! the communication cycle period (0x1006, CiA 301 §7.5.2.6), the interval its master promised.
 
 use drivers::can::{CanFrame, CanId};
 use drivers::canopen::NodeId;
@@ -28,6 +32,18 @@ pub const PDOS: u16 = 2;
 const EMCY_PDO_LENGTH: u16 = 0x8210;
 const EMCY_FOLLOWING_ERROR: u16 = 0x8611;
 const EMCY_REFERENCE_LIMIT: u16 = 0x8612;
+
+/// What a drive's time is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Timing {
+    /// The serving loop's clock: [`Drive::tick`] advances motion and heartbeats.
+    Wall,
+    /// Driven by SYNC: each SYNC first advances the drive by its communication cycle period
+    /// (0x1006, microseconds; no motion while it is 0), heartbeats included, then samples its
+    /// TPDOs. What the master sees then depends only on what it sent, never on the host's load,
+    /// which is what a reproducible simulation needs.
+    Sync,
+}
 
 /// Counters of one drive.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -164,6 +180,9 @@ pub struct Drive {
     tpdo_syncs: [u32; PDOS as usize],
     next_heartbeat: f64,
     booted: bool,
+    timing: Timing,
+    /// Seconds of SYNC-driven time ([`Timing::Sync`]).
+    sync_time: f64,
     /// Sends nothing at all (`--silent-node`): a drive whose CAN transceiver died.
     pub silent: bool,
     pub stats: DriveStats,
@@ -193,9 +212,22 @@ impl Drive {
             tpdo_syncs: [0; PDOS as usize],
             next_heartbeat: 0.0,
             booted: false,
+            timing: Timing::Wall,
+            sync_time: 0.0,
             silent: false,
             stats: DriveStats::default(),
         }
+    }
+
+    /// The drive with its time driven as `timing` says.
+    pub fn with_timing(mut self, timing: Timing) -> Self {
+        self.timing = timing;
+        self
+    }
+
+    /// The drive's time under [`Timing::Sync`]: the cycle periods of the SYNCs it has seen.
+    pub fn sync_time(&self) -> f64 {
+        self.sync_time
     }
 
     pub fn state(&self) -> State {
@@ -259,6 +291,10 @@ impl Drive {
 
     /// A frame from the bus.
     pub fn on_frame(&mut self, frame: &CanFrame, now: f64, out: &mut Vec<CanFrame>) {
+        let now = match self.timing {
+            Timing::Wall => now,
+            Timing::Sync => self.sync_time,
+        };
         let CanId::Standard(id) = frame.id() else {
             return;
         };
@@ -446,6 +482,14 @@ impl Drive {
 
     fn on_sync(&mut self, out: &mut Vec<CanFrame>) {
         self.stats.syncs += 1;
+        if self.timing == Timing::Sync {
+            // The period since the previous SYNC passes first: what the TPDOs sample is where the
+            // drive got to on the previous set-point.
+            let period = f64::from(u32_of(self.store.get(0x1006, 0).unwrap_or_default())) * 1e-6;
+            self.sync_time += period;
+            self.heartbeat(self.sync_time, out);
+            self.motion(period, out);
+        }
         // TPDOs sample the values at the SYNC (§7.2.2.2).
         for n in 0..PDOS {
             let cob = u32_of(self.store.get(0x1800 + n, 1).unwrap_or_default());
@@ -495,11 +539,25 @@ impl Drive {
     }
 
     /// Advances the drive by `dt` seconds at time `now`: boot, heartbeat, motion, following error.
+    /// Under [`Timing::Sync`] only the boot and the heartbeat due at the drive's own time: the
+    /// SYNCs move it.
     pub fn tick(&mut self, now: f64, dt: f64, out: &mut Vec<CanFrame>) {
+        let now = match self.timing {
+            Timing::Wall => now,
+            Timing::Sync => self.sync_time,
+        };
         if !self.booted {
             self.state = State::SwitchOnDisabled;
             self.boot(now, out);
         }
+        self.heartbeat(now, out);
+        if self.timing == Timing::Wall {
+            self.motion(dt, out);
+        }
+        self.publish();
+    }
+
+    fn heartbeat(&mut self, now: f64, out: &mut Vec<CanFrame>) {
         let hb_ms = self
             .store
             .get(0x1017, 0)
@@ -509,8 +567,6 @@ impl Drive {
             let period = f64::from(hb_ms) * 1e-3;
             self.next_heartbeat = (self.next_heartbeat + period).max(now);
         }
-        self.motion(dt, out);
-        self.publish();
     }
 
     fn motion(&mut self, dt: f64, out: &mut Vec<CanFrame>) {

@@ -13,10 +13,13 @@
 
 pub mod adapter;
 pub mod drive;
+pub mod embedded;
 
 use adapter::Adapter;
 use anyhow::{Context, bail};
-use drive::Drive;
+use drive::{Drive, Timing};
+use drivers::can::{CanFrame, CanId};
+use drivers::canopen::sync::SYNC_COB;
 use drivers::canopen::{NodeId, eds, parse_nodes};
 use std::io::Write;
 use std::path::PathBuf;
@@ -67,7 +70,7 @@ fn parse_u16(s: &str) -> Result<u16, String> {
     .map_err(|_| format!("{s:?}: expected a 16-bit code"))
 }
 
-fn parse_fault(s: &str) -> Result<(f64, u8, u16), String> {
+pub fn parse_fault(s: &str) -> Result<(f64, u8, u16), String> {
     let parts: Vec<&str> = s.split(':').collect();
     let [at, node, code] = parts[..] else {
         return Err(format!("{s:?}: expected S:NODE:CODE"));
@@ -84,7 +87,7 @@ fn parse_fault(s: &str) -> Result<(f64, u8, u16), String> {
     Ok((crate::controller::seconds(at)?, node, code))
 }
 
-fn parse_silent(s: &str) -> Result<(u8, f64), String> {
+pub fn parse_silent(s: &str) -> Result<(u8, f64), String> {
     let (node, at) = s.split_once('@').unwrap_or((s, "0"));
     let node: u8 = node
         .trim()
@@ -114,51 +117,110 @@ pub fn serve(args: CanDrivesArgs) -> anyhow::Result<()> {
         .eds
         .clone()
         .unwrap_or_else(|| PathBuf::from(DEFAULT_EDS));
-    let mut drives = Vec::new();
-    for &n in &nodes {
-        let od = eds::read(&eds_path, n)?;
-        drives.push(Drive::new(n, od));
-    }
-    for (_, node, _) in &args.fault_at {
-        if !nodes.iter().any(|n| n.get() == *node) {
-            bail!(
-                "--fault-at: node {node} is not among --nodes {}",
-                args.nodes
-            );
-        }
-    }
+    let faults = Faults {
+        fault_at: args.fault_at.clone(),
+        silent: args.silent_node.clone(),
+        bus_off_at: args.bus_off_at,
+    };
     let mut adapters = Vec::new();
     for (i, link) in args.slcan.iter().enumerate() {
-        let a = Adapter::open(link.clone(), args.corrupt, args.seed.wrapping_add(i as u64))
-            .with_context(|| format!("slcan adapter at {}", link.display()))?;
-        println!("slcan: {} -> {}", a.name().display(), link.display());
+        let a = Adapter::open(
+            Some(link.clone()),
+            args.corrupt,
+            args.seed.wrapping_add(i as u64),
+        )
+        .with_context(|| format!("slcan adapter at {}", link.display()))?;
         adapters.push(a);
+    }
+    let mut bus = Bus::new(&nodes, &eds_path, Timing::Wall, faults, adapters)?;
+    for (a, link) in bus.adapters.iter().zip(&args.slcan) {
+        println!("slcan: {} -> {}", a.name().display(), link.display());
     }
     std::io::stdout().flush()?;
     let start = Instant::now();
-    let mut faults = args.fault_at.clone();
-    let mut silent = args.silent_node.clone();
-    let mut bus_off = args.bus_off_at;
-    let mut last = 0.0;
     loop {
-        let mut from_hosts = Vec::new();
-        for (i, a) in adapters.iter_mut().enumerate() {
-            let wait = if i == 0 { TICK } else { Duration::ZERO };
-            for f in a.serve(wait)? {
-                from_hosts.push((i, f));
+        bus.step(|| start.elapsed().as_secs_f64())?;
+    }
+}
+
+/// Faults on demand, at seconds of the bus's time.
+#[derive(Clone, Debug, Default)]
+pub struct Faults {
+    /// (S, NODE, CODE): a drive fault with that EMCY code.
+    pub fault_at: Vec<(f64, u8, u16)>,
+    /// (NODE, S): the drive falls silent.
+    pub silent: Vec<(u8, f64)>,
+    /// Every adapter's controller goes bus-off.
+    pub bus_off_at: Option<f64>,
+}
+
+/// The drives and adapters on one bus, and the faults still to come.
+pub struct Bus {
+    adapters: Vec<Adapter>,
+    drives: Vec<Drive>,
+    faults: Faults,
+    timing: Timing,
+    last: f64,
+}
+
+impl Bus {
+    /// Drives `nodes` with the dictionary of `eds_path`, behind `adapters`.
+    pub fn new(
+        nodes: &[NodeId],
+        eds_path: &std::path::Path,
+        timing: Timing,
+        faults: Faults,
+        adapters: Vec<Adapter>,
+    ) -> anyhow::Result<Self> {
+        let mut drives = Vec::new();
+        for &n in nodes {
+            let od = eds::read(eds_path, n)?;
+            drives.push(Drive::new(n, od).with_timing(timing));
+        }
+        for node in faults
+            .fault_at
+            .iter()
+            .map(|f| f.1)
+            .chain(faults.silent.iter().map(|s| s.0))
+        {
+            if !nodes.iter().any(|n| n.get() == node) {
+                bail!("a fault on demand names node {node}, which is not on the bus");
             }
         }
-        let now = start.elapsed().as_secs_f64();
-        let mut out = Vec::new();
-        faults.retain(|&(at, node, code)| {
+        Ok(Self {
+            adapters,
+            drives,
+            faults,
+            timing,
+            last: 0.0,
+        })
+    }
+
+    /// The drives, in the order of their node ids as given.
+    pub fn drives(&self) -> &[Drive] {
+        &self.drives
+    }
+
+    /// The bus's time: the serving loop's clock, or the SYNC-driven time of the drives.
+    fn now(&self, wall: f64) -> f64 {
+        match self.timing {
+            Timing::Wall => wall,
+            Timing::Sync => self.drives.iter().map(Drive::sync_time).fold(0.0, f64::max),
+        }
+    }
+
+    /// Faults whose time has come.
+    fn due(&mut self, now: f64, out: &mut Vec<CanFrame>) {
+        let drives = &mut self.drives;
+        self.faults.fault_at.retain(|&(at, node, code)| {
             let due = now >= at;
             if due && let Some(d) = drives.iter_mut().find(|d| d.node.get() == node) {
                 eprintln!("node {node}: fault 0x{code:04X} latched");
-                d.fault(code, &mut out);
+                d.fault(code, out);
             }
             !due
         });
-        silent.retain(|&(node, at)| {
+        self.faults.silent.retain(|&(node, at)| {
             let due = now >= at;
             if due && let Some(d) = drives.iter_mut().find(|d| d.node.get() == node) {
                 eprintln!("node {node}: silenced");
@@ -166,31 +228,64 @@ pub fn serve(args: CanDrivesArgs) -> anyhow::Result<()> {
             }
             !due
         });
-        if bus_off.is_some_and(|at| now >= at) {
-            bus_off = None;
+        if self.faults.bus_off_at.is_some_and(|at| now >= at) {
+            self.faults.bus_off_at = None;
             eprintln!("bus-off");
-            adapters.iter_mut().for_each(Adapter::bus_off);
+            self.adapters.iter_mut().for_each(Adapter::bus_off);
         }
+    }
+
+    /// One turn of the loop: what the hosts sent (waiting up to [`TICK`] on the first adapter),
+    /// to the drives and the other adapters, the drives' time advanced, and what they sent, to
+    /// every adapter. `on_sync` sees the drives after each SYNC.
+    pub fn step(&mut self, wall: impl Fn() -> f64) -> anyhow::Result<()> {
+        self.step_with(wall, |_| {})
+    }
+
+    /// [`Bus::step`], with `on_sync` called with the drives after each SYNC they took.
+    pub fn step_with(
+        &mut self,
+        wall: impl Fn() -> f64,
+        mut on_sync: impl FnMut(&[Drive]),
+    ) -> anyhow::Result<()> {
+        let mut from_hosts = Vec::new();
+        for (i, a) in self.adapters.iter_mut().enumerate() {
+            let wait = if i == 0 { TICK } else { Duration::ZERO };
+            for f in a.serve(wait)? {
+                from_hosts.push((i, f));
+            }
+        }
+        let wall_now = wall();
+        let mut out = Vec::new();
         for (src, frame) in &from_hosts {
-            for (j, a) in adapters.iter_mut().enumerate() {
+            // Faults come between frames: one due at a SYNC acts before the next.
+            let now = self.now(wall_now);
+            self.due(now, &mut out);
+            for (j, a) in self.adapters.iter_mut().enumerate() {
                 if j != *src {
                     a.deliver(frame)?;
                 }
             }
-            for d in drives.iter_mut() {
+            for d in self.drives.iter_mut() {
                 d.on_frame(frame, now, &mut out);
             }
+            if frame.id() == CanId::Standard(SYNC_COB) {
+                on_sync(&self.drives);
+            }
         }
-        let dt = now - last;
-        last = now;
-        for d in drives.iter_mut() {
-            d.tick(now, dt, &mut out);
+        let now = self.now(wall_now);
+        self.due(now, &mut out);
+        let dt = wall_now - self.last;
+        self.last = wall_now;
+        for d in self.drives.iter_mut() {
+            d.tick(wall_now, dt, &mut out);
         }
         for frame in &out {
-            for a in adapters.iter_mut() {
+            for a in self.adapters.iter_mut() {
                 a.deliver(frame)?;
             }
         }
+        Ok(())
     }
 }
 

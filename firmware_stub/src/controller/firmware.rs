@@ -25,7 +25,7 @@ pub const WATCHDOG: Duration = Duration::from_millis(200);
 const RECENT: usize = 64;
 
 /// Seconds (controller time) a tool action takes.
-fn tool_duration(action: ToolAction) -> f64 {
+pub fn tool_duration(action: ToolAction) -> f64 {
     match action {
         ToolAction::Grasp => 0.6,
         ToolAction::Cut => 0.4,
