@@ -139,7 +139,7 @@ fn rgb8() -> String {
     "RGB8".into()
 }
 
-/// The arm controller. CANopen drives (`can`) are a later addition.
+/// The arm controller.
 #[derive(Clone, Debug, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum ArmHardware {
@@ -150,6 +150,26 @@ pub enum ArmHardware {
         /// The arm model file (OPW parameters, joint limits, workspace, tool, home).
         model: PathBuf,
     },
+    /// Six CiA 402 drives on one CAN bus, driven by our CANopen master (`drivers::arm::can`).
+    Can {
+        /// `slcan:PATH[@BITRATE]` (a serial-line adapter) or `socketcan:IFNAME`.
+        bus: String,
+        /// Node ids of J1..J6 (read as plain integers, so that one out of range is named).
+        nodes: Vec<i64>,
+        /// The drives' electronic data sheet: PDO mappings are checked against it.
+        eds: Option<PathBuf>,
+        /// The arm model file, with each joint's `counts_per_rad` and `offset_counts`.
+        model: PathBuf,
+    },
+}
+
+impl ArmHardware {
+    /// The model file.
+    pub fn model(&self) -> &Path {
+        match self {
+            ArmHardware::Serial { model, .. } | ArmHardware::Can { model, .. } => model,
+        }
+    }
 }
 
 /// The end effector.
@@ -335,8 +355,15 @@ impl Config {
             if let CameraHardware::GigeStereo { calibration, .. } = &mut h.camera {
                 resolve(calibration);
             }
-            let ArmHardware::Serial { model, .. } = &mut h.arm;
-            resolve(model);
+            match &mut h.arm {
+                ArmHardware::Serial { model, .. } => resolve(model),
+                ArmHardware::Can { model, eds, .. } => {
+                    resolve(model);
+                    if let Some(e) = eds {
+                        resolve(e);
+                    }
+                }
+            }
         }
     }
 
@@ -507,7 +534,53 @@ impl Config {
                 "the crop being harvested needs its [crops.<name>] section",
             ));
         }
+        if let Some(h) = &self.hardware {
+            self.validate_arm(h)?;
+        }
         Ok(())
+    }
+
+    /// `[hardware] arm` (and the tool it carries).
+    fn validate_arm(&self, h: &HardwareConfig) -> Result<(), ConfigError> {
+        let ArmHardware::Can { bus, nodes, .. } = &h.arm else {
+            return Ok(());
+        };
+        bus.parse::<drivers::can::BusSpec>()
+            .map_err(|why| self.invalid("hardware.arm.bus", bus, &why))?;
+        self.can_nodes(nodes)?;
+        if h.tool == ToolHardware::Serial {
+            return Err(self.invalid(
+                "hardware.tool.kind",
+                "serial",
+                "the tool's messages ride the serial arm's link, and an arm of CAN drives has \
+                 none: use kind = \"none\"",
+            ));
+        }
+        Ok(())
+    }
+
+    /// `hardware.arm.nodes` of a CAN arm: six distinct node ids, J1 first.
+    pub fn can_nodes(&self, nodes: &[i64]) -> Result<[drivers::canopen::NodeId; 6], ConfigError> {
+        let field = "hardware.arm.nodes";
+        let ids = nodes
+            .iter()
+            .map(|&n| drivers::canopen::NodeId::try_from(n))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| self.invalid(field, nodes, &e.to_string()))?;
+        let ids: [drivers::canopen::NodeId; 6] = ids.try_into().map_err(|v: Vec<_>| {
+            self.invalid(
+                field,
+                nodes,
+                &format!("{} node ids: an arm has 6 drives", v.len()),
+            )
+        })?;
+        if let Some(n) = ids
+            .iter()
+            .find(|n| ids.iter().filter(|m| m == n).count() > 1)
+        {
+            return Err(self.invalid(field, nodes, &format!("{n} appears twice")));
+        }
+        Ok(ids)
     }
 
     pub fn crop(&self) -> Result<Crop, ConfigError> {
@@ -612,8 +685,8 @@ mod tests {
         let CameraHardware::GigeStereo { calibration, .. } = &hw.camera else {
             unreachable!()
         };
-        let ArmHardware::Serial { model, .. } = &hw.arm;
-        for file in [calibration, model, &hw.hand_eye] {
+        let model = hw.arm.model();
+        for file in [calibration.as_path(), model, hw.hand_eye.as_path()] {
             assert!(file.exists(), "{} is shipped", file.display());
         }
         // The cell's camera file is the rig its renderer draws.

@@ -1,9 +1,9 @@
 //! `harvester run`: the harvest on a robot cell, over the links a real cell has.
 //!
 //! Everything comes from the configuration's `[hardware]` section: the stereo camera (two GigE
-//! Vision cameras and their calibration file), the arm controller on a serial port with its model
-//! file, the tool on the arm's link, and the hand-eye transform file `harvester calibrate handeye`
-//! wrote. Each is checked before anything moves, and a refusal names the field or the file. The loop
+//! Vision cameras and their calibration file), the arm (a controller on a serial port, or six
+//! CiA 402 drives on a CAN bus, `drivers::arm::can`) with its model file, the tool on the serial
+//! arm's link (or none), and the hand-eye transform file `harvester calibrate handeye` wrote. Each is checked before anything moves, and a refusal names the field or the file. The loop
 //! is [`crate::runner`]'s, on the host's clock.
 //!
 //! SIGINT and SIGTERM ask the run to end (the current motion ends, the arm retreats and parks, the
@@ -30,11 +30,13 @@ use crate::runner::{
 };
 use crate::sequencer::Outcome;
 use crate::supervisor::SupervisedArm;
+use drivers::arm::can::{CanArm, CanArmConfig};
 use drivers::arm::link::{HEARTBEAT_PERIOD, Heartbeat, LinkConfig};
 use drivers::arm::serial::SerialArm;
 use drivers::arm::{Arm, ArmModel};
 use drivers::camera::files;
 use drivers::camera::gige::{self, GigeStereo, Setting};
+use drivers::can::BusSpec;
 use drivers::clock::{Clock, SystemClock};
 use drivers::crop::Crop;
 use drivers::effector::{EndEffector, ToolAction, ToolError, ToolStatus};
@@ -267,8 +269,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
     })?;
     let crop = crop_of(cfg, opts)?;
     let crop_cfg = *cfg.crop_config(crop).expect("checked by crop_of");
-    let ArmHardware::Serial { port, baud, model } = &hw.arm;
-    let model = ArmModel::load(model).map_err(|e| FieldError::File(e.to_string()))?;
+    let model = ArmModel::load(hw.arm.model()).map_err(|e| FieldError::File(e.to_string()))?;
     let hand_eye = hand_eye(cfg, &hw.hand_eye)?;
     let supervisor = crate::supervisor::Supervisor::for_run(cfg, &model, opts.reduced_speed)?;
     supervisor
@@ -282,166 +283,256 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
         Some(std::sync::Arc::new(supervisor.clone())),
     )?;
     let finder = Finder::new(&cfg.detect, crop).map_err(FieldError::File)?;
-    let localizer = finder.name();
-
-    let port_name = port.display().to_string();
-    if !port.exists() {
-        return Err(invalid(
-            cfg,
-            "hardware.arm.port",
-            &port_name,
-            "no such device".into(),
-        ));
-    }
-    let camera = open_camera(cfg, hw)?;
-    let rectification = Rectification::new(drivers::camera::StereoCamera::calibration(&camera));
-    let link = LinkConfig {
-        baud: *baud,
-        heartbeat: Heartbeat::Caller(HEARTBEAT_PERIOD),
-        ..LinkConfig::default()
-    };
-    let serial = SerialArm::connect(&port_name, model, link)
-        .map_err(|e| invalid(cfg, "hardware.arm.port", &port_name, e.to_string()))?;
-    let mut serial_tool = serial.tool_handle();
-    let mut arm = SupervisedArm::new(serial, supervisor);
-    let clock = SystemClock::default();
-    // The recording's clock is the loop's, offset to UNIX time.
-    let origin_ns = crate::recording::wall_ns();
-    let recording = match opts.record.resolve(crop.name())? {
-        None => None,
-        Some(path) => {
-            let mut run = BTreeMap::from([
-                ("mode".to_string(), "run".to_string()),
-                ("crop".to_string(), crop.name().to_string()),
-                ("config".to_string(), cfg.source.clone()),
-                ("localizer".to_string(), localizer.clone()),
-                ("arm".to_string(), port_name.clone()),
-            ]);
-            if let Some(m) = &cfg.detect.model {
-                // Absolute, so that a replay finds it from anywhere.
-                let m = m.canonicalize().unwrap_or_else(|_| m.clone());
-                run.insert("model".to_string(), m.display().to_string());
-            }
-            let cal = drivers::camera::StereoCamera::calibration(&camera);
-            let period = 1.0 / f64::from(arm.inner().state_hz().max(1));
-            let model = (arm.inner().model(), period);
-            let setup = Setup::for_run(path, origin_ns, cfg, model, (cal, &rectification), run);
-            Some(Recording::start(setup)?)
-        }
-    };
-    let period = cfg.sequence.control_period_s;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()
-        .map_err(|e| FieldError::File(format!("async runtime: {e}")))?;
-    runtime.block_on(runner::bring_up(&mut arm, &clock, period))?;
-
-    catch_stop_signals(&runtime)?;
-    let run_opts = RunOptions {
+    let job = Job {
+        cfg,
+        opts,
         crop,
-        period_s: period,
-        capture_cost_s: None,
-        limit_s: clock.now() + LIMIT_S,
-        interrupts: Some(&INTERRUPTS),
-        state_period_s: 1.0 / f64::from(arm.inner().state_hz().max(1)),
-        arm_reads: ArmReads::Stream,
-        recorder: recording.as_ref().map(Recording::recorder),
-    };
-    let started = clock.now();
-    let mut capture = Background::new(
-        runtime.handle().clone(),
-        camera,
+        ctx: &ctx,
         finder,
-        std::sync::Arc::new(rectification),
-    );
-    let mut partial = opts.report.clone().map(|path| IncrementalReport {
-        path,
-        crop,
-        cfg,
-        localizer: &localizer,
-        clock: &clock,
-        started,
-        attempts: Vec::new(),
-        failed: None,
-    });
-    let observer: &mut dyn runner::Observer = match &mut partial {
-        Some(p) => p,
-        None => &mut (),
     };
-    let outcome = match hw.tool {
-        ToolHardware::Serial => runtime.block_on(runner::run(
-            &ctx,
-            hardware(&mut arm, &mut serial_tool, &mut capture),
-            &clock,
-            &run_opts,
-            observer,
-        )),
-        ToolHardware::None => runtime.block_on(runner::run(
-            &ctx,
-            hardware(&mut arm, &mut NoTool(None), &mut capture),
-            &clock,
-            &run_opts,
-            observer,
-        )),
-    };
-    let partial_failed = partial.and_then(|p| p.failed);
-    // A capture job stuck in its driver (the run ended on it) is not waited for.
-    drop(capture);
-    runtime.shutdown_background();
-    let outcome = outcome?;
-    let link = arm.inner().stats();
-    let refusals = arm.stats();
-    let seconds = clock.now() - started;
-    let report = report(
-        crop,
-        cfg,
-        &outcome,
-        seconds,
-        &localizer,
-        ArmLinkReport {
-            transport: format!("serial protocol on {port_name}"),
-            commands: link.commands,
-            retries: link.retries,
-            timeouts: link.timeouts,
-            crc_rejected: link.crc_rejected,
-            stop_reason: None,
-        },
-        SupervisorReport {
-            forwarded: refusals.forwarded,
-            capped: refusals.capped,
-            refused: refusals.refused,
-            reduced_speed: opts.reduced_speed
-                || cfg.safety.as_ref().is_some_and(|s| s.reduced_speed),
-        },
-    );
-    if let Some(why) = partial_failed {
-        return Err(FieldError::File(why));
-    }
-    if let Some(r) = recording {
-        let failed = r.recorder().failure();
-        let path = r.path().display().to_string();
-        let json = serde_json::to_string(&report).map_err(|e| FieldError::File(e.to_string()))?;
-        let written = r.finish(Some(json));
-        if let Some(why) = failed {
-            return Err(RecordingError::Write { path, why }.into());
+    match &hw.arm {
+        ArmHardware::Serial { port, baud, .. } => {
+            let port_name = port.display().to_string();
+            if !port.exists() {
+                return Err(invalid(
+                    cfg,
+                    "hardware.arm.port",
+                    &port_name,
+                    "no such device".into(),
+                ));
+            }
+            let camera = open_camera(cfg, hw)?;
+            let link = LinkConfig {
+                baud: *baud,
+                heartbeat: Heartbeat::Caller(HEARTBEAT_PERIOD),
+                ..LinkConfig::default()
+            };
+            let serial = SerialArm::connect(&port_name, model, link)
+                .map_err(|e| invalid(cfg, "hardware.arm.port", &port_name, e.to_string()))?;
+            let state_period_s = 1.0 / f64::from(serial.state_hz().max(1));
+            let mut serial_tool = serial.tool_handle();
+            let arm = SupervisedArm::new(serial, supervisor);
+            let link = |a: &SerialArm| {
+                let link = a.stats();
+                ArmLinkReport {
+                    transport: format!("serial protocol on {port_name}"),
+                    commands: link.commands,
+                    retries: link.retries,
+                    timeouts: link.timeouts,
+                    crc_rejected: link.crc_rejected,
+                    stop_reason: None,
+                }
+            };
+            let linked = Linked {
+                name: port_name.clone(),
+                state_period_s,
+                report: link,
+            };
+            match hw.tool {
+                ToolHardware::Serial => job.harvest(camera, arm, &mut serial_tool, linked),
+                ToolHardware::None => job.harvest(camera, arm, &mut NoTool(None), linked),
+            }
         }
-        written?;
+        ArmHardware::Can {
+            bus, nodes, eds, ..
+        } => {
+            // Both checked by Config::validate; read again here for their values.
+            let spec: BusSpec = bus
+                .parse()
+                .map_err(|why| invalid(cfg, "hardware.arm.bus", bus, why))?;
+            let nodes = cfg.can_nodes(nodes)?;
+            let camera = open_camera(cfg, hw)?;
+            let opened = spec
+                .open()
+                .map_err(|e| invalid(cfg, "hardware.arm.bus", bus, e.to_string()))?;
+            let mut config = CanArmConfig::new(nodes);
+            config.eds = eds.clone();
+            let rate_hz = config.rate_hz;
+            let can = CanArm::connect(opened, model, config)
+                .map_err(|e| invalid(cfg, "hardware.arm", bus, e.to_string()))?;
+            let arm = SupervisedArm::new(can, supervisor);
+            let bitrate = spec.bitrate();
+            let linked = Linked {
+                name: bus.clone(),
+                state_period_s: 1.0 / rate_hz,
+                report: |a: &CanArm| {
+                    let stats = a.stats();
+                    let m = &stats.master;
+                    ArmLinkReport {
+                        transport: format!(
+                            "CANopen on {bus} (commands: frames sent; timeouts: SYNCs a drive \
+                             did not answer; crc_rejected: bus and PDO errors; {} SYNCs, bus \
+                             load {:.1} %)",
+                            m.syncs,
+                            stats.summary(rate_hz, bitrate).bus_load_percent
+                        ),
+                        commands: m.frames_sent,
+                        retries: 0,
+                        timeouts: stats.missed_updates,
+                        crc_rejected: m.bus_errors + m.pdo_errors,
+                        stop_reason: a.stop_reason(),
+                    }
+                },
+            };
+            // validate_arm refused a serial tool: the CAN bus carries none.
+            job.harvest(camera, arm, &mut NoTool(None), linked)
+        }
     }
-    Ok(FieldRun {
-        report,
-        signal: INTERRUPTS.signal(),
-    })
 }
 
-type FieldCapture = Background<GigeStereo, Finder>;
+/// What a run is, whatever its arm.
+struct Job<'a> {
+    cfg: &'a Config,
+    opts: &'a FieldOptions,
+    crop: Crop,
+    ctx: &'a crate::sequencer::Context,
+    finder: Finder,
+}
 
-fn hardware<'a, T>(
-    arm: &'a mut SupervisedArm<SerialArm>,
-    tool: &'a mut T,
-    capture: &'a mut FieldCapture,
-) -> Hardware<'a, SupervisedArm<SerialArm>, T, FieldCapture> {
-    Hardware { arm, tool, capture }
+/// The arm's link, as the run's recording and report name it.
+struct Linked<F> {
+    /// The port or bus.
+    name: String,
+    /// The period of the arm's state, seconds.
+    state_period_s: f64,
+    /// The report's account of the link, read at the end.
+    report: F,
+}
+
+impl Job<'_> {
+    /// Brings the arm up and runs the harvest with the camera, the tool and the arm given.
+    fn harvest<A: Arm, T: EndEffector, F: Fn(&A) -> ArmLinkReport>(
+        self,
+        camera: GigeStereo,
+        mut arm: SupervisedArm<A>,
+        tool: &mut T,
+        linked: Linked<F>,
+    ) -> Result<FieldRun, FieldError> {
+        let Job {
+            cfg,
+            opts,
+            crop,
+            ctx,
+            finder,
+        } = self;
+        let localizer = finder.name();
+        let rectification = Rectification::new(drivers::camera::StereoCamera::calibration(&camera));
+        let clock = SystemClock::default();
+        // The recording's clock is the loop's, offset to UNIX time.
+        let origin_ns = crate::recording::wall_ns();
+        let recording = match opts.record.resolve(crop.name())? {
+            None => None,
+            Some(path) => {
+                let mut run = BTreeMap::from([
+                    ("mode".to_string(), "run".to_string()),
+                    ("crop".to_string(), crop.name().to_string()),
+                    ("config".to_string(), cfg.source.clone()),
+                    ("localizer".to_string(), localizer.clone()),
+                    ("arm".to_string(), linked.name.clone()),
+                ]);
+                if let Some(m) = &cfg.detect.model {
+                    // Absolute, so that a replay finds it from anywhere.
+                    let m = m.canonicalize().unwrap_or_else(|_| m.clone());
+                    run.insert("model".to_string(), m.display().to_string());
+                }
+                let cal = drivers::camera::StereoCamera::calibration(&camera);
+                let model = (arm.inner().model(), linked.state_period_s);
+                let setup = Setup::for_run(path, origin_ns, cfg, model, (cal, &rectification), run);
+                Some(Recording::start(setup)?)
+            }
+        };
+        let period = cfg.sequence.control_period_s;
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .enable_all()
+            .build()
+            .map_err(|e| FieldError::File(format!("async runtime: {e}")))?;
+        runtime.block_on(runner::bring_up(&mut arm, &clock, period))?;
+
+        catch_stop_signals(&runtime)?;
+        let run_opts = RunOptions {
+            crop,
+            period_s: period,
+            capture_cost_s: None,
+            limit_s: clock.now() + LIMIT_S,
+            interrupts: Some(&INTERRUPTS),
+            state_period_s: linked.state_period_s,
+            arm_reads: ArmReads::Stream,
+            recorder: recording.as_ref().map(Recording::recorder),
+        };
+        let started = clock.now();
+        let mut capture = Background::new(
+            runtime.handle().clone(),
+            camera,
+            finder,
+            std::sync::Arc::new(rectification),
+        );
+        let mut partial = opts.report.clone().map(|path| IncrementalReport {
+            path,
+            crop,
+            cfg,
+            localizer: &localizer,
+            clock: &clock,
+            started,
+            attempts: Vec::new(),
+            failed: None,
+        });
+        let observer: &mut dyn runner::Observer = match &mut partial {
+            Some(p) => p,
+            None => &mut (),
+        };
+        let outcome = runtime.block_on(runner::run(
+            ctx,
+            Hardware {
+                arm: &mut arm,
+                tool,
+                capture: &mut capture,
+            },
+            &clock,
+            &run_opts,
+            observer,
+        ));
+        let partial_failed = partial.and_then(|p| p.failed);
+        // A capture job stuck in its driver (the run ended on it) is not waited for.
+        drop(capture);
+        runtime.shutdown_background();
+        let outcome = outcome?;
+        let refusals = arm.stats();
+        let seconds = clock.now() - started;
+        let report = report(
+            crop,
+            cfg,
+            &outcome,
+            seconds,
+            &localizer,
+            (linked.report)(arm.inner()),
+            SupervisorReport {
+                forwarded: refusals.forwarded,
+                capped: refusals.capped,
+                refused: refusals.refused,
+                reduced_speed: opts.reduced_speed
+                    || cfg.safety.as_ref().is_some_and(|s| s.reduced_speed),
+            },
+        );
+        if let Some(why) = partial_failed {
+            return Err(FieldError::File(why));
+        }
+        if let Some(r) = recording {
+            let failed = r.recorder().failure();
+            let path = r.path().display().to_string();
+            let json =
+                serde_json::to_string(&report).map_err(|e| FieldError::File(e.to_string()))?;
+            let written = r.finish(Some(json));
+            if let Some(why) = failed {
+                return Err(RecordingError::Write { path, why }.into());
+            }
+            written?;
+        }
+        Ok(FieldRun {
+            report,
+            signal: INTERRUPTS.signal(),
+        })
+    }
 }
 
 fn breakdown(s: Split, over: f64) -> Breakdown {

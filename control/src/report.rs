@@ -136,8 +136,23 @@ pub struct Report {
     /// How the run ended: `done` or `safe stop: <reason>`.
     pub ended: String,
     pub arm_link: ArmLinkReport,
+    /// With `--arm can`: how each emulated drive ended (the emulator's ground truth).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub can_drives: Option<Vec<CanDriveRow>>,
     pub remeasure: RemeasureSummary,
     pub per_target: Vec<TargetRow>,
+}
+
+/// One emulated CAN drive at the end of a simulated run.
+#[derive(Clone, Debug, Serialize)]
+pub struct CanDriveRow {
+    pub node: u8,
+    /// Its CiA 402 state, as `Debug` names it (`SwitchOnDisabled`, `OperationEnabled`, ...).
+    pub state: String,
+    /// When it first entered quick stop, simulated seconds (its SYNC-driven time), if it did.
+    pub quick_stop_s: Option<f64>,
+    /// Its velocity as it entered quick stop, rad/s (non-zero: the stop came mid-move).
+    pub quick_stop_velocity_rad_s: Option<f64>,
 }
 
 /// What crossed the arm's serial link during the run.

@@ -27,7 +27,9 @@ use crate::config::{Config, LightSetting};
 use crate::finder::Finder;
 use crate::recording::{Destination, Recording, RecordingError, Setup, Written};
 use crate::remeasure::Remeasured;
-use crate::report::{ArmLinkReport, RemeasureRow, RemeasureSummary, Report, TargetRow};
+use crate::report::{
+    ArmLinkReport, CanDriveRow, RemeasureRow, RemeasureSummary, Report, TargetRow,
+};
 use crate::runner::{
     self, ArmReads, Attempt, Hardware, Observer, RunError, RunOptions, RunOutcome, TargetFinder,
 };
@@ -288,6 +290,7 @@ pub fn run(cfg: &Config, options: &SimOptions) -> Result<SimRun, SimError> {
         recording: recording.as_ref(),
         taken: &mut taken,
     };
+    let mut can_drives = None;
     let (outcome, link) = match &options.arm {
         SimArm::Serial => {
             let controller = EmbeddedController::start(
@@ -335,16 +338,28 @@ pub fn run(cfg: &Config, options: &SimOptions) -> Result<SimRun, SimError> {
             config.lockstep = Some(Lockstep(clock.clone()));
             let arm = CanArm::connect(bus, model.clone(), config)
                 .map_err(|e| SimError::Arm(format!("{}: {e}", path.display())))?;
-            let mut tool =
-                ClockedTool::new(looped.rig.tool.clone(), looped.rig.arm.clone(), clock);
+            let mut tool = ClockedTool::new(looped.rig.tool.clone(), looped.rig.arm.clone(), clock);
             let mut arm = SupervisedArm::new(arm, supervisor);
             let outcome = looped.harvest(&mut arm, &mut tool, 1.0 / CAN_RATE_HZ)?;
             let stats = arm.inner().stats();
             let stop_reason = arm.inner().stop_reason();
             drop(arm);
-            drives
+            let ends = drives
                 .shutdown()
                 .map_err(|e| SimError::Arm(format!("{e:#}")))?;
+            // Connected, so the model has its drive scales.
+            let scales = model.drive_scales.map(|s| s.to_vec()).unwrap_or_default();
+            can_drives = Some(
+                ends.iter()
+                    .zip(scales)
+                    .map(|(d, scale)| CanDriveRow {
+                        node: d.node.get(),
+                        state: format!("{:?}", d.state),
+                        quick_stop_s: d.quick_stop.map(|q| q.0),
+                        quick_stop_velocity_rad_s: d.quick_stop.map(|q| q.1 / scale.counts_per_rad),
+                    })
+                    .collect(),
+            );
             let m = &stats.master;
             let link = ArmLinkReport {
                 transport: format!(
@@ -363,7 +378,7 @@ pub fn run(cfg: &Config, options: &SimOptions) -> Result<SimRun, SimError> {
         }
     };
     let failed = recording.as_ref().and_then(|r| r.recorder().failure());
-    let report = score(
+    let mut report = score(
         link,
         cfg,
         crop,
@@ -375,6 +390,7 @@ pub fn run(cfg: &Config, options: &SimOptions) -> Result<SimRun, SimError> {
         &localizer,
         outcome.ended,
     );
+    report.can_drives = can_drives;
     if let Some(why) = taken.failed {
         return Err(SimError::Report(why));
     }
@@ -544,6 +560,7 @@ fn score(
         light: format!("{:?}", cfg.sim.light).to_lowercase(),
         ended,
         arm_link,
+        can_drives: None,
         remeasure: RemeasureSummary::of(per_target.iter().filter_map(|r| r.remeasure.as_ref())),
         per_target,
     }

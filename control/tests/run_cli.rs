@@ -141,3 +141,70 @@ fn a_hand_eye_file_far_from_the_bracket_is_refused_naming_it() {
     fails_with(&out, &["cell_hand_eye.json"]);
     one_line(&out);
 }
+
+/// The cell's arm replaced by six CAN drives, with `bus`, `nodes` and `tool` as given.
+fn can_arm(name: &str, bus: &str, nodes: &str, tool: &str) -> PathBuf {
+    let (bus, nodes, tool) = (bus.to_string(), nodes.to_string(), tool.to_string());
+    config(name, move |t| {
+        let a = t.find("arm = { kind = \"serial\"").unwrap();
+        let b = a + t[a..].find('\n').unwrap();
+        let model = t[a..b]
+            .split("model = ")
+            .nth(1)
+            .unwrap()
+            .trim_end_matches(" }");
+        let arm =
+            format!("arm = {{ kind = \"can\", bus = {bus:?}, nodes = {nodes}, model = {model} }}");
+        format!("{}{arm}{}", &t[..a], &t[b..]).replace(
+            "tool = { kind = \"serial\" }",
+            &format!("tool = {{ kind = {tool:?} }}"),
+        )
+    })
+}
+
+#[test]
+fn a_can_arm_with_a_bad_bus_node_or_tool_is_named() {
+    let cases = [
+        (
+            can_arm(
+                "can-bus",
+                "slcan:/dev/null@999",
+                "[1, 2, 3, 4, 5, 6]",
+                "none",
+            ),
+            vec!["hardware.arm.bus", "slcan:/dev/null@999", "no bit rate 999"],
+        ),
+        (
+            can_arm("can-kind", "canbus0", "[1, 2, 3, 4, 5, 6]", "none"),
+            vec!["hardware.arm.bus", "canbus0", "slcan:PATH"],
+        ),
+        (
+            can_arm(
+                "can-range",
+                "socketcan:can0",
+                "[1, 2, 3, 4, 5, 300]",
+                "none",
+            ),
+            vec!["hardware.arm.nodes", "300"],
+        ),
+        (
+            can_arm("can-five", "socketcan:can0", "[1, 2, 3, 4, 5]", "none"),
+            vec!["hardware.arm.nodes", "5 node ids: an arm has 6 drives"],
+        ),
+        (
+            can_arm("can-twice", "socketcan:can0", "[1, 2, 3, 4, 5, 5]", "none"),
+            vec!["hardware.arm.nodes", "node 5 appears twice"],
+        ),
+        (
+            can_arm("can-tool", "socketcan:can0", "[1, 2, 3, 4, 5, 6]", "serial"),
+            vec!["hardware.tool.kind", "serial", "kind = \"none\""],
+        ),
+    ];
+    for (cfg, needles) in cases {
+        let out = run(&cfg);
+        let mut all = vec!["cell.toml"];
+        all.extend(needles);
+        fails_with(&out, &all);
+        one_line(&out);
+    }
+}

@@ -106,7 +106,9 @@ pub fn run(args: SimArgs) -> anyhow::Result<u8> {
     let arm = match args.arm {
         ArmKind::Serial => {
             if !(args.silent_node.is_empty() && args.fault_at.is_empty()) {
-                anyhow::bail!("--silent-node and --fault-at are faults of the CAN drives: add --arm can");
+                anyhow::bail!(
+                    "--silent-node and --fault-at are faults of the CAN drives: add --arm can"
+                );
             }
             SimArm::Serial
         }

@@ -186,6 +186,11 @@ pub struct Drive {
     /// Sends nothing at all (`--silent-node`): a drive whose CAN transceiver died.
     pub silent: bool,
     pub stats: DriveStats,
+    /// The drive's time as last told (the loop's, or its SYNC-driven time).
+    now: f64,
+    /// When the drive first entered quick stop (CiA 402 quick stop active), at its time, and its
+    /// velocity then, counts/s.
+    pub quick_stop_at: Option<(f64, f64)>,
 }
 
 fn i32_of(b: Option<&[u8]>) -> i32 {
@@ -214,6 +219,8 @@ impl Drive {
             booted: false,
             timing: Timing::Wall,
             sync_time: 0.0,
+            now: 0.0,
+            quick_stop_at: None,
             silent: false,
             stats: DriveStats::default(),
         }
@@ -295,6 +302,7 @@ impl Drive {
             Timing::Wall => now,
             Timing::Sync => self.sync_time,
         };
+        self.now = now;
         let CanId::Standard(id) = frame.id() else {
             return;
         };
@@ -428,6 +436,9 @@ impl Drive {
         if let Some(cmd) = cia402::decode_command(cw, self.prev_cw) {
             self.state = cia402::transition(self.state, cmd);
         }
+        if self.state == State::QuickStopActive && before != State::QuickStopActive {
+            self.quick_stop_at.get_or_insert((self.now, self.velocity));
+        }
         if before == State::Fault && self.state != State::Fault {
             self.store.set(objects::ERROR_CODE, 0, &[0, 0]);
             self.store.set(0x1001, 0, &[0]);
@@ -487,6 +498,7 @@ impl Drive {
             // drive got to on the previous set-point.
             let period = f64::from(u32_of(self.store.get(0x1006, 0).unwrap_or_default())) * 1e-6;
             self.sync_time += period;
+            self.now = self.sync_time;
             self.heartbeat(self.sync_time, out);
             self.motion(period, out);
         }

@@ -12,7 +12,7 @@
 //! every run whatever the host's load.
 
 use super::adapter::Adapter;
-use super::drive::Timing;
+use super::drive::{Drive, Timing};
 use super::{Bus, DEFAULT_EDS, Faults};
 use crate::arm::VirtualArm;
 use anyhow::Context;
@@ -27,7 +27,28 @@ use std::thread::JoinHandle;
 pub struct EmbeddedDrives {
     path: PathBuf,
     stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<anyhow::Result<()>>>,
+    thread: Option<JoinHandle<anyhow::Result<Vec<DriveEnd>>>>,
+}
+
+/// How a drive ended, for a simulation's report: the emulator's ground truth.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DriveEnd {
+    pub node: NodeId,
+    /// Its CiA 402 state.
+    pub state: drivers::canopen::cia402::State,
+    /// When it first entered quick stop, seconds of SYNC-driven time, and its velocity then
+    /// (counts/s), if it did.
+    pub quick_stop: Option<(f64, f64)>,
+}
+
+impl DriveEnd {
+    fn of(d: &Drive) -> Self {
+        Self {
+            node: d.node,
+            state: d.state(),
+            quick_stop: d.quick_stop_at,
+        }
+    }
 }
 
 impl EmbeddedDrives {
@@ -66,7 +87,7 @@ impl EmbeddedDrives {
                         },
                     )?;
                 }
-                Ok(())
+                Ok(bus.drives().iter().map(DriveEnd::of).collect())
             })
             .context("embedded CAN drives thread")?;
         Ok(Self {
@@ -81,15 +102,15 @@ impl EmbeddedDrives {
         &self.path
     }
 
-    /// Stops serving; the error that ended the loop early, if any.
-    pub fn shutdown(mut self) -> anyhow::Result<()> {
+    /// Stops serving; how each drive ended, or the error that ended the loop early.
+    pub fn shutdown(mut self) -> anyhow::Result<Vec<DriveEnd>> {
         self.finish()
     }
 
-    fn finish(&mut self) -> anyhow::Result<()> {
+    fn finish(&mut self) -> anyhow::Result<Vec<DriveEnd>> {
         self.stop.store(true, Ordering::Relaxed);
         match self.thread.take().map(JoinHandle::join) {
-            None => Ok(()),
+            None => Ok(Vec::new()),
             Some(Ok(result)) => result,
             Some(Err(_)) => anyhow::bail!("the embedded CAN drives' thread panicked"),
         }
