@@ -360,15 +360,15 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
                     let m = &stats.master;
                     ArmLinkReport {
                         transport: format!(
-                            "CANopen on {bus} (commands: frames sent; timeouts: SYNCs a drive \
-                             did not answer; crc_rejected: bus and PDO errors; {} SYNCs, bus \
+                            "CANopen on {bus} (commands: frames sent; timeouts: TPDOs a cycle \
+                             late; crc_rejected: bus and PDO errors; {} SYNCs, bus \
                              load {:.1} %)",
                             m.syncs,
                             stats.summary(rate_hz, bitrate).bus_load_percent
                         ),
                         commands: m.frames_sent,
                         retries: 0,
-                        timeouts: stats.missed_updates,
+                        timeouts: stats.late_feedback,
                         crc_rejected: m.bus_errors + m.pdo_errors,
                         stop_reason: a.stop_reason(),
                     }

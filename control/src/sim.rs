@@ -364,13 +364,13 @@ pub fn run(cfg: &Config, options: &SimOptions) -> Result<SimRun, SimError> {
             let link = ArmLinkReport {
                 transport: format!(
                     "CANopen over slcan on a pseudo-terminal to six emulated CiA 402 drives \
-                     (commands: frames sent; timeouts: SYNCs a drive did not answer; \
+                     (commands: frames sent; timeouts: TPDOs a cycle late; \
                      crc_rejected: bus and PDO errors; {} SYNCs)",
                     m.syncs
                 ),
                 commands: m.frames_sent,
                 retries: 0,
-                timeouts: stats.missed_updates,
+                timeouts: stats.late_feedback,
                 crc_rejected: m.bus_errors + m.pdo_errors,
                 stop_reason,
             };

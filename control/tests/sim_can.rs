@@ -60,7 +60,7 @@ fn over_can_the_arm_picks_as_the_serial_arm_does_and_the_run_repeats() {
     }
     let link = &can["arm_link"];
     assert!(link["transport"].as_str().unwrap().starts_with("CANopen"));
-    assert_eq!(link["timeouts"], 0, "SYNCs a drive did not answer");
+    assert_eq!(link["timeouts"], 0, "TPDOs a cycle late");
     assert_eq!(link["crc_rejected"], 0);
     assert!(link["stop_reason"].is_null());
     assert!(link["commands"].as_u64().unwrap() > 1000);

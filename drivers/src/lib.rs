@@ -16,5 +16,6 @@ pub mod clock;
 pub mod crop;
 pub mod effector;
 pub mod pose;
+pub mod realtime;
 
 pub use image::RgbImage;

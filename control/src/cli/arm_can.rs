@@ -73,7 +73,8 @@ pub fn run(args: ArmArgs) -> anyhow::Result<()> {
                     summary.bus_load_percent,
                     spec.bitrate()
                 );
-                println!("missed updates   {}", summary.missed_updates);
+                println!("late TPDOs       {}", summary.late_feedback);
+                println!("cycle thread     {}", summary.scheduling);
                 println!("moves            {moves}");
                 println!(
                     "bus errors {}, PDO errors {}, EMCY {}",

@@ -103,11 +103,16 @@ pub struct CycleStats {
     pub cycles: u64,
     /// Periods between consecutive SYNCs as sent, seconds (the last 100 000 at most).
     pub sync_periods_s: Vec<f64>,
-    /// SYNCs after which a drive's TPDO did not arrive before the next cycle.
-    pub missed_updates: u64,
+    /// TPDOs that had not arrived when the next cycle began (one a drive a SYNC): feedback a cycle
+    /// late. Not a missed update: the set-points come from the trajectory, and a drive misses an
+    /// update only when a SYNC finds no new target from the host (the drive counts those).
+    pub late_feedback: u64,
     pub master: MasterStats,
     /// Seconds the cycle has run.
     pub elapsed_s: f64,
+    /// How the cycle's thread is scheduled: `SCHED_FIFO <priority>`, or why not
+    /// ([`crate::realtime`]); `lock-step` when it follows an injected clock.
+    pub scheduling: String,
 }
 
 /// The bench's figures of a [`CycleStats`].
@@ -121,10 +126,11 @@ pub struct CycleSummary {
     pub sync_jitter_max_us: f64,
     /// Share of the bus's bit rate the traffic took (worst-case stuffing), percent.
     pub bus_load_percent: f64,
-    pub missed_updates: u64,
+    pub late_feedback: u64,
     pub bus_errors: u64,
     pub pdo_errors: u64,
     pub emergencies: u64,
+    pub scheduling: String,
 }
 
 /// The `q` quantile (0..1) of `v`, nearest rank; 0 for no samples.
@@ -146,7 +152,7 @@ impl CycleStats {
             sync_periods_s: self.sync_periods_s
                 [before.sync_periods_s.len().min(self.sync_periods_s.len())..]
                 .to_vec(),
-            missed_updates: self.missed_updates - before.missed_updates,
+            late_feedback: self.late_feedback - before.late_feedback,
             master: MasterStats {
                 frames_sent: a.frames_sent - b.frames_sent,
                 frames_received: a.frames_received - b.frames_received,
@@ -158,6 +164,7 @@ impl CycleStats {
                 emergencies: a.emergencies - b.emergencies,
             },
             elapsed_s: self.elapsed_s - before.elapsed_s,
+            scheduling: self.scheduling.clone(),
         }
     }
 
@@ -180,10 +187,11 @@ impl CycleStats {
             } else {
                 0.0
             },
-            missed_updates: self.missed_updates,
+            late_feedback: self.late_feedback,
             bus_errors: self.master.bus_errors,
             pdo_errors: self.master.pdo_errors,
             emergencies: self.master.emergencies,
+            scheduling: self.scheduling.clone(),
         }
     }
 }
@@ -757,6 +765,12 @@ const KEEP_PERIODS: usize = 100_000;
 
 impl<B: CanBus> Cycle<B> {
     fn run(mut self) {
+        // The SYNC producer's timing is its job: real-time priority where the host allows it.
+        lock(&self.shared).stats.scheduling =
+            match crate::realtime::fifo(crate::realtime::CYCLE_PRIORITY) {
+                Ok(()) => format!("SCHED_FIFO {}", crate::realtime::CYCLE_PRIORITY),
+                Err(why) => why,
+            };
         let start = Instant::now();
         let mut next = start;
         let mut last_sync: Option<Instant> = None;
@@ -788,6 +802,7 @@ impl<B: CanBus> Cycle<B> {
     /// The cycle in lock-step with `clock`: cycle k runs once the clock has reached k periods, at
     /// `cycle_clock` (the master's) k periods, and waits for every drive's TPDO of its SYNC.
     fn run_lockstep(mut self, clock: &dyn Clock, cycle_clock: &SimClock) {
+        lock(&self.shared).stats.scheduling = "lock-step".into();
         let period = self.period.as_secs_f64();
         let mut last_sync: Option<Instant> = None;
         let mut seen = [0u64; 6];
@@ -882,7 +897,7 @@ impl<B: CanBus> Cycle<B> {
         let lost = self.master.lost_nodes();
         let shared = self.shared.clone();
         let mut s = lock(&shared);
-        s.stats.missed_updates += missed;
+        s.stats.late_feedback += missed;
         let dt = self.period.as_secs_f64();
         let previous = s.joints;
         s.velocities = std::array::from_fn(|i| (joints[i] - previous[i]) / dt);

@@ -21,6 +21,8 @@ pub struct AdapterStats {
     pub refused: u64,
     pub delivered: u64,
     pub corrupted: u64,
+    /// Times a host closed the channel (`C`): the end of a host's session.
+    pub closes: u64,
 }
 
 /// One slcan adapter attached to the emulated bus.
@@ -126,6 +128,7 @@ impl Adapter {
             }
             Command::Close if self.open => {
                 self.open = false;
+                self.stats.closes += 1;
                 // Reset mode recovers a bus-off controller.
                 self.bus_off = false;
                 self.flags = 0;

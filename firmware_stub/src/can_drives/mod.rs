@@ -137,6 +137,10 @@ pub fn serve(args: CanDrivesArgs) -> anyhow::Result<()> {
         println!("slcan: {} -> {}", a.name().display(), link.display());
     }
     std::io::stdout().flush()?;
+    // The drives stand for hardware, which does not pause when the host is busy.
+    if let Err(why) = drivers::realtime::fifo(drivers::realtime::CYCLE_PRIORITY) {
+        eprintln!("the drives run at normal priority: {why}");
+    }
     let start = Instant::now();
     loop {
         bus.step(|| start.elapsed().as_secs_f64())?;
@@ -161,6 +165,8 @@ pub struct Bus {
     faults: Faults,
     timing: Timing,
     last: f64,
+    /// Channel closes counted so far, over every adapter.
+    closes: u64,
 }
 
 impl Bus {
@@ -193,7 +199,26 @@ impl Bus {
             faults,
             timing,
             last: 0.0,
+            closes: 0,
         })
+    }
+
+    /// A host closed its channel: what each drive saw of its session, on stderr, and the counts
+    /// start again for the next.
+    fn session_ended(&mut self) {
+        for d in self.drives.iter_mut() {
+            let s = d.stats;
+            eprintln!(
+                "node {}: {} SYNCs, {} set-points applied, {} missed updates (SYNCs in cyclic \
+                 synchronous position with no new target), {} TPDOs",
+                d.node.get(),
+                s.syncs,
+                s.rpdos,
+                s.missed_updates,
+                s.tpdos
+            );
+            d.stats = Default::default();
+        }
     }
 
     /// The drives, in the order of their node ids as given.
@@ -254,6 +279,11 @@ impl Bus {
             for f in a.serve(wait)? {
                 from_hosts.push((i, f));
             }
+        }
+        let closes = self.adapters.iter().map(|a| a.stats.closes).sum();
+        if closes != self.closes {
+            self.closes = closes;
+            self.session_ended();
         }
         let wall_now = wall();
         let mut out = Vec::new();
