@@ -174,3 +174,68 @@ fn a_silent_drive_mid_move_quick_stops_every_drive_and_is_named() {
         "{refused}"
     );
 }
+
+/// Enabled and homed, then a long slow move of J1 that is still running when a fault comes.
+fn moving(drives: &Drives) -> CanArm {
+    let mut arm = drives.arm();
+    arm.enable().unwrap();
+    arm.wait(|s| s.enabled, WAIT).expect("operation enabled");
+    let slow = MotionLimits {
+        velocity: 0.05,
+        acceleration: 0.5,
+    };
+    arm.move_joints(&[1.5, 0.0, 0.0, 0.0, 0.0, 0.0], slow)
+        .unwrap();
+    arm
+}
+
+#[test]
+fn a_drive_fault_on_demand_stops_every_drive_naming_the_node_and_its_emergency() {
+    let drives = Drives::start(&["--fault-at", "5:4:0x2310"]);
+    let mut arm = moving(&drives);
+    let err = arm.wait_settled(Duration::from_secs(60)).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("node 4: EMCY 0x2310 (continuous over-current)"),
+        "{err}"
+    );
+    let s = arm.state().unwrap();
+    assert!(s.protective_stop);
+    assert_eq!(s.fault, Some(0x2310));
+    assert!(!arm.wait(|s| !s.enabled, WAIT).unwrap().enabled);
+}
+
+#[test]
+fn a_bus_off_controller_stops_the_arm_naming_the_bus() {
+    let drives = Drives::start(&["--bus-off-at", "5"]);
+    let mut arm = moving(&drives);
+    let err = arm.wait_settled(Duration::from_secs(60)).unwrap_err();
+    assert!(
+        err.to_string().contains("bus-off, no drive reachable"),
+        "{err}"
+    );
+    let s = arm.state().unwrap();
+    assert!(s.protective_stop);
+    assert_eq!(s.fault, Some(drivers::arm::can::BUS_OFF));
+}
+
+#[test]
+fn an_adapter_that_garbles_its_lines_is_refused_naming_the_node_and_object() {
+    // One line in twenty garbled: bring-up's SDO exchanges meet it at once.
+    let drives = Drives::start(&["--corrupt", "0.05", "--seed", "3"]);
+    let bus = SlcanBus::open(&drives.link, SlcanConfig::default());
+    let err = match bus {
+        Err(e) => e.to_string(),
+        Ok(bus) => {
+            let nodes = [1, 2, 3, 4, 5, 6].map(|n| NodeId::new(n).unwrap());
+            match CanArm::connect(bus, ArmModel::default_700mm(), CanArmConfig::new(nodes)) {
+                Ok(_) => panic!("bring-up passed over a garbled line"),
+                Err(e) => e.to_string(),
+            }
+        }
+    };
+    assert!(
+        err.contains("garbage") || (err.contains("node ") && err.contains("object 0x")),
+        "{err}"
+    );
+}

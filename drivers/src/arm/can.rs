@@ -44,6 +44,8 @@ use std::time::{Duration, Instant};
 
 /// EMCY-style code reported when a drive's heartbeat is lost (CiA 301 Table 21: 0x8130).
 pub const HEARTBEAT_LOST: u16 = 0x8130;
+/// EMCY-style code reported when the bus controller is bus-off (CiA 301 Table 21: 0x8140).
+pub const BUS_OFF: u16 = 0x8140;
 const LINEAR_SAMPLE_M: f64 = 0.002;
 const MAX_JOINT_STEP_RAD: f64 = 0.15;
 /// Jerk limit as a multiple of the acceleration limit: the acceleration rises in 0.1 s.
@@ -895,6 +897,12 @@ impl<B: CanBus> Cycle<B> {
         }
         let emergencies = self.master.take_emergencies();
         let lost = self.master.lost_nodes();
+        // Every drive silent at once, with the bus reporting errors: ask the controller why (a
+        // bus-off controller hears no drive, and the stop should say so rather than blame one).
+        let bus_off = lost.len() == self.nodes.len()
+            && self.master.stats().bus_errors > 0
+            && !lock(&self.shared).protective_stop
+            && matches!(self.master.bus_state(), Ok(crate::can::BusState::BusOff));
         let shared = self.shared.clone();
         let mut s = lock(&shared);
         s.stats.late_feedback += missed;
@@ -910,7 +918,10 @@ impl<B: CanBus> Cycle<B> {
             .iter()
             .zip(&states)
             .find(|(_, st)| matches!(st, Some(State::Fault | State::FaultReactionActive)));
-        let reason = if let Some(n) = lost.first() {
+        let reason = if bus_off {
+            let bus = self.master.bus().name().to_string();
+            Some((BUS_OFF, format!("{bus}: bus-off, no drive reachable")))
+        } else if let Some(n) = lost.first() {
             Some((HEARTBEAT_LOST, format!("{n}: heartbeat lost")))
         } else if let Some((n, e)) = emergencies.iter().find(|(_, e)| e.code != 0) {
             Some((

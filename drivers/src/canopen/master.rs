@@ -209,6 +209,11 @@ impl<B: CanBus> Master<B> {
         &self.bus
     }
 
+    /// The bus controller's fault-confinement state, as the bus reports it.
+    pub fn bus_state(&mut self) -> Result<crate::can::BusState, MasterError> {
+        Ok(self.bus.state()?)
+    }
+
     pub fn stats(&self) -> MasterStats {
         self.stats
     }
