@@ -1,7 +1,8 @@
 //! The arm of six CiA 402 drives (`drivers::arm::can::CanArm`) against `firmware_stub can-drives` as a
 //! process, over slcan on a pty: bring-up, enabling through the controlword, homing and a joint move
 //! streamed in cyclic synchronous position, host-side refusals, and a drive that falls silent mid-move
-//! ending in quick stop on every drive with the node named. Waits are bounds, never timing assertions.
+//! ending in quick stop on every drive with the node named, and a master that goes away faulting every
+//! drive by their heartbeat consumers. Waits are bounds, never timing assertions.
 
 mod stub;
 
@@ -9,11 +10,14 @@ use drivers::arm::can::{CanArm, CanArmConfig, HEARTBEAT_LOST};
 use drivers::arm::{Arm, ArmError, ArmModel, MotionLimits, MotionStatus, RejectCode};
 use drivers::can::slcan_port::{SlcanBus, SlcanConfig};
 use drivers::canopen::NodeId;
+use drivers::canopen::master::{Master, MasterConfig};
+use drivers::clock::SystemClock;
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
 use std::process::{Child, ChildStdout, Command, Stdio};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 const WAIT: Duration = Duration::from_secs(30);
 const LIMITS: MotionLimits = MotionLimits {
@@ -238,4 +242,40 @@ fn an_adapter_that_garbles_its_lines_is_refused_naming_the_node_and_object() {
         err.contains("garbage") || (err.contains("node ") && err.contains("object 0x")),
         "{err}"
     );
+}
+
+#[test]
+fn a_master_that_goes_away_faults_every_drive_by_its_heartbeat_consumer() {
+    let drives = Drives::start(&[]);
+    let mut arm = drives.arm();
+    arm.enable().unwrap();
+    arm.wait(|s| s.enabled, WAIT).expect("operation enabled");
+    // The cycle, and with it the master's heartbeat, ends; nothing tells the drives to stop.
+    drop(arm);
+    let bus = SlcanBus::open(&drives.link, SlcanConfig::default()).expect("reopen slcan");
+    let mut m = Master::new(
+        bus,
+        MasterConfig::default(),
+        Arc::new(SystemClock::default()),
+    );
+    let deadline = Instant::now() + WAIT;
+    for n in 1..=6 {
+        let node = NodeId::new(n).unwrap();
+        loop {
+            // Error code (0x603F): the drive's heartbeat consumer timed out (CiA 301 0x8130).
+            let code: u16 = m.read(node, 0x603F, 0).expect("error code");
+            let state = drivers::canopen::drive::state(&mut m, node)
+                .expect("statusword")
+                .1;
+            if code == 0x8130 {
+                assert_eq!(state, drivers::canopen::cia402::State::Fault, "node {n}");
+                break;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "node {n}: error code {code:#06x}, {state:?}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
 }

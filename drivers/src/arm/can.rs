@@ -77,6 +77,10 @@ pub struct CanArmConfig {
     pub rate_hz: f64,
     /// The drives' heartbeat producer time, ms.
     pub heartbeat_ms: u16,
+    /// The master's own node id: it produces a heartbeat every `heartbeat_ms` from it, and each
+    /// drive is configured (0x1016, CiA 301 §7.5.2.19) to consume it within 1.5 periods, so that
+    /// a dead master (process killed, host down, cable out) stops the drives.
+    pub master_node: NodeId,
     /// How long bring-up waits for each drive's boot-up or heartbeat.
     pub boot_timeout: Duration,
     /// The drives' electronic data sheet, if given: each PDO mapping is checked against it before
@@ -92,6 +96,7 @@ impl CanArmConfig {
             nodes,
             rate_hz: 250.0,
             heartbeat_ms: 100,
+            master_node: NodeId::new(127).expect("127 is a node id"),
             boot_timeout: Duration::from_secs(5),
             eds: None,
             lockstep: None,
@@ -290,10 +295,28 @@ impl CanArm {
         config: CanArmConfig,
     ) -> Result<Self, ArmError> {
         let scales = scales(&model)?;
+        if config.nodes.contains(&config.master_node) {
+            return Err(ArmError::rejected(
+                RejectCode::InvalidArgument,
+                format!("the master's {} is also a drive's", config.master_node),
+            ));
+        }
         if !(config.rate_hz.is_finite() && (10.0..=1000.0).contains(&config.rate_hz)) {
             return Err(ArmError::rejected(
                 RejectCode::InvalidArgument,
                 format!("control rate {} Hz: expected 10 to 1000", config.rate_hz),
+            ));
+        }
+        // The master's heartbeat goes out with a SYNC, so its period is rounded up to a cycle:
+        // the drives' consumer time (1.5 periods) must still exceed it.
+        if f64::from(config.heartbeat_ms) * 1e-3 < 2.0 / config.rate_hz {
+            return Err(ArmError::rejected(
+                RejectCode::InvalidArgument,
+                format!(
+                    "heartbeat {} ms: expected at least two control periods ({:.1} ms)",
+                    config.heartbeat_ms,
+                    2e3 / config.rate_hz
+                ),
             ));
         }
         // In lock-step the master's time (its heartbeat consumer's) is the cycle's: a period a cycle.
@@ -362,6 +385,9 @@ impl CanArm {
             motion: Motion::Hold,
             home_when_enabled: false,
             homing: false,
+            master_node: config.master_node,
+            heartbeat_s: f64::from(config.heartbeat_ms) * 1e-3,
+            next_heartbeat_s: 0.0,
         };
         let lockstep = config.lockstep.clone();
         let follow = lockstep.clone();
@@ -619,9 +645,9 @@ impl Arm for CanArm {
         self.send(Command::Reset, false)
     }
 
-    /// Nothing to send: these drives watch no host heartbeat (CiA 301 heartbeat consumers of the
-    /// master are not configured); the master watches theirs, and the SYNC and RPDO stream of the
-    /// cyclic position mode is what keeps them moving. A master heartbeat producer is not built yet.
+    /// Nothing to send: the control cycle produces the master's heartbeat, which the drives
+    /// consume (0x1016), so a master that dies stops them; the caller's loop runs beside the
+    /// cycle and stopping it stops no drive (the runner's liveness watch covers the loop).
     fn heartbeat(&mut self) -> Result<(), ArmError> {
         Ok(())
     }
@@ -701,6 +727,14 @@ fn bring_up<B: CanBus>(
             });
         }
         m.write(n, 0x1017, 0, config.heartbeat_ms)?;
+        // Consumer heartbeat time of the master: node id in bits 16..23, time in ms below.
+        let consumer_ms = u32::from(config.heartbeat_ms) * 3 / 2;
+        m.write(
+            n,
+            0x1016,
+            1,
+            (u32::from(config.master_node.get()) << 16) | consumer_ms,
+        )?;
         // The communication cycle period (CiA 301 §7.5.2.6): the SYNC interval the drives
         // interpolate over.
         m.write(n, 0x1006, 0, (1e6 / config.rate_hz).round() as u32)?;
@@ -760,6 +794,10 @@ struct Cycle<B: CanBus> {
     home_when_enabled: bool,
     /// The motion is the homing move.
     homing: bool,
+    /// The master's heartbeat: its node, period and next time (cycle time, seconds).
+    master_node: NodeId,
+    heartbeat_s: f64,
+    next_heartbeat_s: f64,
 }
 
 /// At most this many SYNC periods are kept for the bench.
@@ -1038,6 +1076,11 @@ impl<B: CanBus> Cycle<B> {
         }
         self.master.sync()?;
         *last_sync = Some(Instant::now());
+        if stamp >= self.next_heartbeat_s {
+            self.master
+                .send(&NmtState::Operational.heartbeat(self.master_node))?;
+            self.next_heartbeat_s = (self.next_heartbeat_s + self.heartbeat_s).max(stamp);
+        }
         Ok(())
     }
 
@@ -1136,5 +1179,38 @@ mod tests {
         }
         assert!(steps > 100, "{steps}");
         assert!((input.current_position[5] - 0.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn configurations_the_heartbeats_cannot_keep_are_refused_before_anything_is_sent() {
+        let bus = crate::can::memory::MemoryBus::new();
+        let mut watch = bus.endpoint();
+        let nodes = [1, 2, 3, 4, 5, 6].map(|n| NodeId::new(n).unwrap());
+        let connect = |config: CanArmConfig| match CanArm::connect(
+            bus.endpoint(),
+            ArmModel::default_700mm(),
+            config,
+        ) {
+            Ok(_) => panic!("connected"),
+            Err(e) => e.to_string(),
+        };
+        let mut config = CanArmConfig::new(nodes);
+        config.master_node = NodeId::new(4).unwrap();
+        let err = connect(config);
+        assert!(
+            err.contains("the master's node 4 is also a drive's"),
+            "{err}"
+        );
+        let mut config = CanArmConfig::new(nodes);
+        config.heartbeat_ms = 5;
+        let err = connect(config);
+        assert!(
+            err.contains("heartbeat 5 ms: expected at least two control periods (8.0 ms)"),
+            "{err}"
+        );
+        assert!(
+            watch.receive(Duration::ZERO).unwrap().is_none(),
+            "nothing on the bus"
+        );
     }
 }

@@ -17,7 +17,7 @@ use drivers::can::{CanFrame, CanId};
 use drivers::canopen::NodeId;
 use drivers::canopen::cia402::{self, Mode, State, control, objects, status};
 use drivers::canopen::emcy::Emergency;
-use drivers::canopen::nmt::{NMT_COB, NmtCommand, NmtState};
+use drivers::canopen::nmt::{self, NMT_COB, NmtCommand, NmtState};
 use drivers::canopen::od::ObjectDictionary;
 use drivers::canopen::pdo::{COB_INVALID, Mapped, PdoMapping};
 use drivers::canopen::sdo::{self, AbortCode};
@@ -31,6 +31,8 @@ pub const PDOS: u16 = 2;
 /// EMCY code of a PDO whose length does not fit its mapping (CiA 301 Table 21).
 const EMCY_PDO_LENGTH: u16 = 0x8210;
 const EMCY_FOLLOWING_ERROR: u16 = 0x8611;
+/// EMCY code of a heartbeat consumer's timeout (CiA 301 Table 21: life guard or heartbeat error).
+const EMCY_HEARTBEAT: u16 = 0x8130;
 const EMCY_REFERENCE_LIMIT: u16 = 0x8612;
 
 /// What a drive's time is.
@@ -188,6 +190,9 @@ pub struct Drive {
     pub stats: DriveStats,
     /// The drive's time as last told (the loop's, or its SYNC-driven time).
     now: f64,
+    /// When the consumed heartbeat (0x1016:1) was last heard, at the drive's time: watched from
+    /// its first heartbeat on (CiA 301 §7.2.8.3.2.2).
+    consumed_seen: Option<f64>,
     /// When the drive first entered quick stop (CiA 402 quick stop active), at its time, and its
     /// velocity then, counts/s.
     pub quick_stop_at: Option<(f64, f64)>,
@@ -220,6 +225,7 @@ impl Drive {
             timing: Timing::Wall,
             sync_time: 0.0,
             now: 0.0,
+            consumed_seen: None,
             quick_stop_at: None,
             silent: false,
             stats: DriveStats::default(),
@@ -283,6 +289,7 @@ impl Drive {
         self.next_heartbeat = now;
         self.tpdo_syncs = [0; PDOS as usize];
         self.pending.clear();
+        self.consumed_seen = None;
         self.booted = true;
     }
 
@@ -317,6 +324,10 @@ impl Drive {
                 self.nmt_command(cmd, now, out);
             }
             return;
+        }
+        let (consumed, _) = self.consumer();
+        if consumed != 0 && u16::from(consumed) + nmt::HEARTBEAT_BASE == id {
+            self.consumed_seen = Some(now);
         }
         if self.nmt == NmtState::Stopped || !self.booted {
             return;
@@ -569,7 +580,31 @@ impl Drive {
         self.publish();
     }
 
+    /// The consumed heartbeat: its node id (0: none) and consumer time, seconds.
+    fn consumer(&self) -> (u8, f64) {
+        let v = u32_of(self.store.get(0x1016, 1).unwrap_or_default());
+        (((v >> 16) & 0x7F) as u8, f64::from(v & 0xFFFF) * 1e-3)
+    }
+
+    /// A consumed heartbeat overdue is a communication fault: the drive faults (its fault reaction
+    /// stops the motor) with EMCY 0x8130, and watches again from the next heartbeat.
+    fn consume(&mut self, now: f64, out: &mut Vec<CanFrame>) {
+        let (node, timeout) = self.consumer();
+        if node == 0 || timeout <= 0.0 {
+            return;
+        }
+        if let Some(seen) = self.consumed_seen
+            && now - seen > timeout
+        {
+            self.consumed_seen = None;
+            if self.state.powered() {
+                self.fault(EMCY_HEARTBEAT, out);
+            }
+        }
+    }
+
     fn heartbeat(&mut self, now: f64, out: &mut Vec<CanFrame>) {
+        self.consume(now, out);
         let hb_ms = self
             .store
             .get(0x1017, 0)
@@ -699,5 +734,82 @@ impl Drive {
             0,
             &(fe.round() as i32).to_le_bytes(),
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::can_drives::DEFAULT_EDS;
+    use drivers::canopen::eds;
+    use drivers::canopen::emcy::EMCY_BASE;
+
+    /// The heartbeat of the master, node 127, as the drive hears it.
+    fn master_heartbeat() -> CanFrame {
+        NmtState::Operational.heartbeat(NodeId::new(127).unwrap())
+    }
+
+    fn emergencies(out: &[CanFrame], node: NodeId) -> Vec<u16> {
+        out.iter()
+            .filter(|f| f.id() == CanId::Standard(EMCY_BASE + u16::from(node.get())))
+            .map(|f| Emergency::decode(f.data()).unwrap().code)
+            .collect()
+    }
+
+    #[test]
+    fn a_drive_that_loses_the_masters_heartbeat_faults_with_emcy_8130() {
+        let n = NodeId::new(3).unwrap();
+        let mut d = Drive::new(n, eds::read(std::path::Path::new(DEFAULT_EDS), n).unwrap());
+        let mut out = Vec::new();
+        d.tick(0.0, 0.0, &mut out);
+        // Consumer of node 127 within 150 ms, as CanArm configures it.
+        d.store
+            .set(0x1016, 1, &((127u32 << 16) | 150).to_le_bytes());
+        for cw in [
+            control::SHUTDOWN,
+            control::SWITCH_ON,
+            control::ENABLE_OPERATION,
+        ] {
+            d.controlword(cw, &mut out);
+        }
+        assert_eq!(d.state(), State::OperationEnabled);
+        // Not watched before the first heartbeat: a master that has not started yet is no fault.
+        let mut t = 0.0;
+        while t < 1.0 {
+            t += 0.01;
+            d.tick(t, 0.01, &mut out);
+        }
+        assert_eq!(d.state(), State::OperationEnabled);
+        // Heard every 100 ms: no fault.
+        let mut next = t;
+        while t < 2.0 {
+            if t >= next {
+                d.on_frame(&master_heartbeat(), t, &mut out);
+                next += 0.1;
+            }
+            t += 0.01;
+            d.tick(t, 0.01, &mut out);
+        }
+        assert_eq!(d.state(), State::OperationEnabled);
+        assert!(emergencies(&out, n).is_empty());
+        // Silent master: within the consumer time still enabled, after it a fault with 0x8130.
+        let last = next - 0.1;
+        while t < last + 0.14 {
+            t += 0.01;
+            d.tick(t, 0.01, &mut out);
+        }
+        assert_eq!(d.state(), State::OperationEnabled, "at {t}, heard {last}");
+        while t < last + 0.16 {
+            t += 0.01;
+            d.tick(t, 0.01, &mut out);
+        }
+        assert_eq!(d.state(), State::Fault);
+        assert_eq!(emergencies(&out, n), vec![EMCY_HEARTBEAT]);
+        // One fault, not one a tick: watched again only from the next heartbeat.
+        for _ in 0..50 {
+            t += 0.01;
+            d.tick(t, 0.01, &mut out);
+        }
+        assert_eq!(emergencies(&out, n), vec![EMCY_HEARTBEAT]);
     }
 }
