@@ -10,6 +10,12 @@
 //! cycle's set-points. The state machine of every drive is walked by the controlword in the RPDO,
 //! as a CANopen master does at run time.
 //!
+//! The cycle runs in a thread on the host's clock, as on a real bus, or in lock-step with an injected
+//! clock ([`CanArmConfig::lockstep`], the simulator's): one SYNC per period of that clock, each
+//! waiting for the drives' TPDOs, and every call first lets the cycle catch up with the clock, so
+//! that what a caller sees depends only on the clock and what it commanded. Drives driven by SYNC
+//! (the simulator's `firmware_stub::can_drives::embedded`) then make the whole run reproducible.
+//!
 //! Safety: the same host-side checks as the serial arm before anything is sent (limits, joint target
 //! in limits and workspace, every sample of a straight path), and in the cycle: a drive that reports a
 //! fault (statusword bit 3 or an EMCY) or whose heartbeat is overdue (1.5 producer periods, so that the
@@ -23,25 +29,44 @@ use crate::can::CanBus;
 use crate::canopen::NodeId;
 use crate::canopen::cia402::{self, Mode, State, control, objects};
 use crate::canopen::drive as drive402;
+use crate::canopen::eds;
 use crate::canopen::master::{Master, MasterConfig, MasterError, MasterStats};
-use crate::canopen::nmt::NmtCommand;
+use crate::canopen::nmt::{NmtCommand, NmtState};
 use crate::canopen::pdo::{COB_INVALID, Direction, Mapped, PdoConfig, PdoMapping};
-use crate::clock::{Clock, SystemClock};
+use crate::clock::{Clock, SimClock, SystemClock};
 use nalgebra::Isometry3;
 use rsruckig::prelude::*;
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// EMCY-style code reported when a drive's heartbeat is lost (CiA 301 Table 21: 0x8130).
 pub const HEARTBEAT_LOST: u16 = 0x8130;
+/// EMCY-style code reported when the bus controller is bus-off (CiA 301 Table 21: 0x8140).
+pub const BUS_OFF: u16 = 0x8140;
 const LINEAR_SAMPLE_M: f64 = 0.002;
 const MAX_JOINT_STEP_RAD: f64 = 0.15;
 /// Jerk limit as a multiple of the acceleration limit: the acceleration rises in 0.1 s.
 const JERK_PER_ACCELERATION: f64 = 10.0;
 /// Homing (the move to the home pose) runs at this share of each joint's speed and acceleration limit.
 const HOMING_SHARE: f64 = 0.25;
+/// In lock-step, how long (wall time) a cycle waits for a drive's TPDO before counting it missed:
+/// far beyond a loaded host's stalls, since a drive that is not lost always answers.
+const LOCKSTEP_ANSWER_WAIT: Duration = Duration::from_millis(250);
+/// In lock-step, how long (wall time) a caller waits for the cycle to catch up with the clock.
+const LOCKSTEP_CATCH_UP: Duration = Duration::from_secs(30);
+
+/// The clock a lock-step cycle follows.
+#[derive(Clone)]
+pub struct Lockstep(pub Arc<dyn Clock>);
+
+impl std::fmt::Debug for Lockstep {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Lockstep(now {:.6} s)", self.0.now())
+    }
+}
 
 /// How the arm's drives are reached.
 #[derive(Clone, Debug)]
@@ -52,8 +77,17 @@ pub struct CanArmConfig {
     pub rate_hz: f64,
     /// The drives' heartbeat producer time, ms.
     pub heartbeat_ms: u16,
+    /// The master's own node id: it produces a heartbeat every `heartbeat_ms` from it, and each
+    /// drive is configured (0x1016, CiA 301 §7.5.2.19) to consume it within 1.5 periods, so that
+    /// a dead master (process killed, host down, cable out) stops the drives.
+    pub master_node: NodeId,
     /// How long bring-up waits for each drive's boot-up or heartbeat.
     pub boot_timeout: Duration,
+    /// The drives' electronic data sheet, if given: each PDO mapping is checked against it before
+    /// it is sent, and messages name objects by it.
+    pub eds: Option<PathBuf>,
+    /// Run the cycle in lock-step with this clock rather than on the host's.
+    pub lockstep: Option<Lockstep>,
 }
 
 impl CanArmConfig {
@@ -62,7 +96,10 @@ impl CanArmConfig {
             nodes,
             rate_hz: 250.0,
             heartbeat_ms: 100,
+            master_node: NodeId::new(127).expect("127 is a node id"),
             boot_timeout: Duration::from_secs(5),
+            eds: None,
+            lockstep: None,
         }
     }
 }
@@ -73,11 +110,16 @@ pub struct CycleStats {
     pub cycles: u64,
     /// Periods between consecutive SYNCs as sent, seconds (the last 100 000 at most).
     pub sync_periods_s: Vec<f64>,
-    /// SYNCs after which a drive's TPDO did not arrive before the next cycle.
-    pub missed_updates: u64,
+    /// TPDOs that had not arrived when the next cycle began (one a drive a SYNC): feedback a cycle
+    /// late. Not a missed update: the set-points come from the trajectory, and a drive misses an
+    /// update only when a SYNC finds no new target from the host (the drive counts those).
+    pub late_feedback: u64,
     pub master: MasterStats,
     /// Seconds the cycle has run.
     pub elapsed_s: f64,
+    /// How the cycle's thread is scheduled: `SCHED_FIFO <priority>`, or why not
+    /// ([`crate::realtime`]); `lock-step` when it follows an injected clock.
+    pub scheduling: String,
 }
 
 /// The bench's figures of a [`CycleStats`].
@@ -91,10 +133,11 @@ pub struct CycleSummary {
     pub sync_jitter_max_us: f64,
     /// Share of the bus's bit rate the traffic took (worst-case stuffing), percent.
     pub bus_load_percent: f64,
-    pub missed_updates: u64,
+    pub late_feedback: u64,
     pub bus_errors: u64,
     pub pdo_errors: u64,
     pub emergencies: u64,
+    pub scheduling: String,
 }
 
 /// The `q` quantile (0..1) of `v`, nearest rank; 0 for no samples.
@@ -116,7 +159,7 @@ impl CycleStats {
             sync_periods_s: self.sync_periods_s
                 [before.sync_periods_s.len().min(self.sync_periods_s.len())..]
                 .to_vec(),
-            missed_updates: self.missed_updates - before.missed_updates,
+            late_feedback: self.late_feedback - before.late_feedback,
             master: MasterStats {
                 frames_sent: a.frames_sent - b.frames_sent,
                 frames_received: a.frames_received - b.frames_received,
@@ -128,6 +171,7 @@ impl CycleStats {
                 emergencies: a.emergencies - b.emergencies,
             },
             elapsed_s: self.elapsed_s - before.elapsed_s,
+            scheduling: self.scheduling.clone(),
         }
     }
 
@@ -150,10 +194,11 @@ impl CycleStats {
             } else {
                 0.0
             },
-            missed_updates: self.missed_updates,
+            late_feedback: self.late_feedback,
             bus_errors: self.master.bus_errors,
             pdo_errors: self.master.pdo_errors,
             emergencies: self.master.emergencies,
+            scheduling: self.scheduling.clone(),
         }
     }
 }
@@ -188,6 +233,10 @@ struct Shared {
     stop_reason: Option<String>,
     protective_stop: bool,
     want_enabled: bool,
+    /// A homing move has ended at the home pose since the last protective stop.
+    homed: bool,
+    /// Cycles run so far.
+    cycles: u64,
     command: Option<Command>,
     stamp_s: f64,
     stats: CycleStats,
@@ -197,6 +246,8 @@ struct Shared {
 
 enum Command {
     Move(Motion),
+    /// The move to the home pose, from wherever the drives are once they are enabled.
+    Home,
     Stop,
     QuickStop,
     Reset,
@@ -207,7 +258,10 @@ pub struct CanArm {
     model: ArmModel,
     /// The control period, seconds: Ruckig's step.
     period_s: f64,
+    lockstep: Option<Lockstep>,
     shared: Arc<Mutex<Shared>>,
+    /// Signalled by the cycle after each cycle, and by callers that wait for one.
+    changed: Arc<Condvar>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
@@ -241,18 +295,49 @@ impl CanArm {
         config: CanArmConfig,
     ) -> Result<Self, ArmError> {
         let scales = scales(&model)?;
+        if config.nodes.contains(&config.master_node) {
+            return Err(ArmError::rejected(
+                RejectCode::InvalidArgument,
+                format!("the master's {} is also a drive's", config.master_node),
+            ));
+        }
         if !(config.rate_hz.is_finite() && (10.0..=1000.0).contains(&config.rate_hz)) {
             return Err(ArmError::rejected(
                 RejectCode::InvalidArgument,
                 format!("control rate {} Hz: expected 10 to 1000", config.rate_hz),
             ));
         }
-        let clock: Arc<dyn Clock> = Arc::new(SystemClock::default());
+        // The master's heartbeat goes out with a SYNC, so its period is rounded up to a cycle:
+        // the drives' consumer time (1.5 periods) must still exceed it.
+        if f64::from(config.heartbeat_ms) * 1e-3 < 2.0 / config.rate_hz {
+            return Err(ArmError::rejected(
+                RejectCode::InvalidArgument,
+                format!(
+                    "heartbeat {} ms: expected at least two control periods ({:.1} ms)",
+                    config.heartbeat_ms,
+                    2e3 / config.rate_hz
+                ),
+            ));
+        }
+        // In lock-step the master's time (its heartbeat consumer's) is the cycle's: a period a cycle.
+        let cycle_clock = SimClock::new();
+        let clock: Arc<dyn Clock> = match &config.lockstep {
+            Some(_) => Arc::new(cycle_clock.clone()),
+            None => Arc::new(SystemClock::default()),
+        };
         let mc = MasterConfig {
             heartbeat_timeout_s: 1.5 * f64::from(config.heartbeat_ms) * 1e-3,
             ..MasterConfig::default()
         };
         let mut m = Master::new(bus, mc, clock);
+        if let Some(path) = &config.eds {
+            for &n in &config.nodes {
+                let od = eds::read(path, n).map_err(|e| {
+                    ArmError::rejected(RejectCode::InvalidArgument, format!("{n}: {e}"))
+                })?;
+                m.set_dictionary(n, od);
+            }
+        }
         let joints = bring_up(&mut m, &config, &scales).map_err(arm_err)?;
         for (i, q) in joints.iter().enumerate() {
             let (lo, hi) = model.joint_limits[i];
@@ -276,35 +361,75 @@ impl CanArm {
             stop_reason: None,
             protective_stop: false,
             want_enabled: false,
+            homed: false,
+            cycles: 0,
             command: None,
             stamp_s: 0.0,
             stats: CycleStats::default(),
             dead: None,
         }));
+        let changed = Arc::new(Condvar::new());
         let stop = Arc::new(AtomicBool::new(false));
+        let period_s = 1.0 / config.rate_hz;
         let cycle = Cycle {
             master: m,
             nodes: config.nodes,
             scales,
             model: model.clone(),
-            period: Duration::from_secs_f64(1.0 / config.rate_hz),
+            period: Duration::from_secs_f64(period_s),
             shared: shared.clone(),
+            changed: changed.clone(),
             stop: stop.clone(),
             command: joints,
             prev_cw: [0; 6],
             motion: Motion::Hold,
+            home_when_enabled: false,
+            homing: false,
+            master_node: config.master_node,
+            heartbeat_s: f64::from(config.heartbeat_ms) * 1e-3,
+            next_heartbeat_s: 0.0,
         };
+        let lockstep = config.lockstep.clone();
+        let follow = lockstep.clone();
         let thread = std::thread::Builder::new()
             .name("can-arm-cycle".into())
-            .spawn(move || cycle.run())
+            .spawn(move || match follow {
+                None => cycle.run(),
+                Some(Lockstep(clock)) => cycle.run_lockstep(&*clock, &cycle_clock),
+            })
             .map_err(|e| ArmError::Disconnected(format!("cannot start the control cycle: {e}")))?;
         Ok(Self {
             model,
-            period_s: 1.0 / config.rate_hz,
+            period_s,
+            lockstep,
             shared,
+            changed,
             stop,
             thread: Some(thread),
         })
+    }
+
+    /// In lock-step, waits until the cycle has run every cycle the clock owes; at once otherwise.
+    fn catch_up(&self) -> Result<(), ArmError> {
+        let Some(Lockstep(clock)) = &self.lockstep else {
+            return Ok(());
+        };
+        let owed = cycles_owed(clock.now(), self.period_s);
+        let deadline = Instant::now() + LOCKSTEP_CATCH_UP;
+        let mut s = lock(&self.shared);
+        while s.cycles < owed && s.dead.is_none() {
+            self.changed.notify_all();
+            let now = Instant::now();
+            if now >= deadline {
+                return Err(ArmError::Timeout(LOCKSTEP_CATCH_UP.as_secs_f64()));
+            }
+            s = self
+                .changed
+                .wait_timeout(s, (deadline - now).min(Duration::from_millis(10)))
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+        Ok(())
     }
 
     /// The control cycle's figures so far.
@@ -353,7 +478,9 @@ impl CanArm {
         lock(&self.shared).stop_reason.clone()
     }
 
+    /// The shared state, once the cycle has caught up with the clock (in lock-step).
     fn shared(&self) -> Result<MutexGuard<'_, Shared>, ArmError> {
+        self.catch_up()?;
         let s = lock(&self.shared);
         if let Some(why) = &s.dead {
             return Err(ArmError::Disconnected(why.clone()));
@@ -386,35 +513,6 @@ impl CanArm {
             ));
         }
         Ok(())
-    }
-
-    fn joint_motion(
-        &self,
-        from: &Joints,
-        target: &Joints,
-        limits: MotionLimits,
-        share: f64,
-    ) -> Motion {
-        let mut input = Box::new(InputParameter::<6>::new(None));
-        for i in 0..6 {
-            input.current_position[i] = from[i];
-            input.target_position[i] = target[i];
-            let v = limits
-                .velocity
-                .min(self.model.max_joint_velocity[i] * share);
-            let a = limits
-                .acceleration
-                .min(self.model.max_joint_acceleration[i] * share);
-            input.max_velocity[i] = v;
-            input.max_acceleration[i] = a;
-            input.max_jerk[i] = a * JERK_PER_ACCELERATION;
-        }
-        let period = self.period_s;
-        Motion::Joint {
-            otg: Box::new(Ruckig::new(None, period)),
-            input,
-            out: Box::new(OutputParameter::new(None)),
-        }
     }
 
     fn send(&self, command: Command, moving: bool) -> Result<(), ArmError> {
@@ -458,9 +556,9 @@ impl Arm for CanArm {
                 .states
                 .iter()
                 .all(|st| *st == Some(State::OperationEnabled)),
-            // Absolute encoders: the drives know the joints' angles from power-up (bring-up
-            // read them), so the arm is always homed; `home` moves to the home pose.
-            homed: true,
+            // Absolute encoders: the drives know the joints' angles from power-up (bring-up read
+            // them); homed says the move to the home pose has ended, as a runner's bring-up asks.
+            homed: s.homed,
         })
     }
 
@@ -474,18 +572,17 @@ impl Arm for CanArm {
         Ok(())
     }
 
+    /// Starts the move to the home pose; drives being enabled ([`Arm::enable`]) start it once they
+    /// are, as a controller homes after power-up.
     fn home(&mut self) -> Result<(), ArmError> {
-        let from = {
+        {
             let s = self.shared()?;
-            self.ready_to_move(&s)?;
-            s.joints
-        };
-        let limits = MotionLimits {
-            velocity: f64::INFINITY,
-            acceleration: f64::INFINITY,
-        };
-        let motion = self.joint_motion(&from, &self.model.home, limits, HOMING_SHARE);
-        self.send(Command::Move(motion), true)
+            let enabling = s.want_enabled && !s.protective_stop && s.fault.is_none();
+            if !enabling {
+                self.ready_to_move(&s)?;
+            }
+        }
+        self.send(Command::Home, true)
     }
 
     fn move_joints(&mut self, target: &Joints, limits: MotionLimits) -> Result<(), ArmError> {
@@ -496,7 +593,7 @@ impl Arm for CanArm {
             self.ready_to_move(&s)?;
             s.joints
         };
-        let motion = self.joint_motion(&from, target, limits, 1.0);
+        let motion = joint_motion(&self.model, self.period_s, (&from, target), limits, 1.0);
         self.send(Command::Move(motion), true)
     }
 
@@ -548,12 +645,45 @@ impl Arm for CanArm {
         self.send(Command::Reset, false)
     }
 
-    /// Nothing to send: these drives watch no host heartbeat (CiA 301 heartbeat consumers of the
-    /// master are not configured); the master watches theirs, and the SYNC and RPDO stream of the
-    /// cyclic position mode is what keeps them moving. A master heartbeat producer is not built yet.
+    /// Nothing to send: the control cycle produces the master's heartbeat, which the drives
+    /// consume (0x1016), so a master that dies stops them; the caller's loop runs beside the
+    /// cycle and stopping it stops no drive (the runner's liveness watch covers the loop).
     fn heartbeat(&mut self) -> Result<(), ArmError> {
         Ok(())
     }
+}
+
+/// A jerk-limited joint move of `model` from `from` to `target`, each joint within `share` of its
+/// limits and within `limits`, in steps of `period` seconds.
+fn joint_motion(
+    model: &ArmModel,
+    period: f64,
+    (from, target): (&Joints, &Joints),
+    limits: MotionLimits,
+    share: f64,
+) -> Motion {
+    let mut input = Box::new(InputParameter::<6>::new(None));
+    for i in 0..6 {
+        input.current_position[i] = from[i];
+        input.target_position[i] = target[i];
+        let v = limits.velocity.min(model.max_joint_velocity[i] * share);
+        let a = limits
+            .acceleration
+            .min(model.max_joint_acceleration[i] * share);
+        input.max_velocity[i] = v;
+        input.max_acceleration[i] = a;
+        input.max_jerk[i] = a * JERK_PER_ACCELERATION;
+    }
+    Motion::Joint {
+        otg: Box::new(Ruckig::new(None, period)),
+        input,
+        out: Box::new(OutputParameter::new(None)),
+    }
+}
+
+/// Cycles a lock-step cycle owes at clock time `now`: one at every multiple of `period` up to it.
+fn cycles_owed(now: f64, period: f64) -> u64 {
+    (now / period + 1e-9).floor().max(0.0) as u64 + 1
 }
 
 /// Bring-up by SDO; the joints the drives report.
@@ -562,19 +692,28 @@ fn bring_up<B: CanBus>(
     config: &CanArmConfig,
     scales: &[DriveScale; 6],
 ) -> Result<Joints, MasterError> {
+    // Communication reset first (CiA 302-2's boot-up of a network): every drive answers with its
+    // boot-up message, and nothing an earlier session configured (PDOs, heartbeat, SDO state)
+    // remains; the drives' CiA 402 state is not touched.
+    m.nmt(NmtCommand::ResetCommunication, None)?;
     for &n in &config.nodes {
         m.watch_heartbeat(n);
     }
     let deadline = Instant::now() + config.boot_timeout;
-    for &n in &config.nodes {
-        while m.nmt_state(n).is_none() {
-            if Instant::now() >= deadline {
-                return Err(MasterError::Drive {
-                    node: n,
-                    message: format!("no boot-up or heartbeat within {:?}", config.boot_timeout),
-                });
-            }
-            m.poll(Duration::from_millis(10))?;
+    let mut booted = [false; 6];
+    while let Some(i) = booted.iter().position(|b| !b) {
+        if Instant::now() >= deadline {
+            return Err(MasterError::Drive {
+                node: config.nodes[i],
+                message: format!(
+                    "no boot-up within {:?} of the communication reset",
+                    config.boot_timeout
+                ),
+            });
+        }
+        m.poll(Duration::from_millis(10))?;
+        for (b, &n) in booted.iter_mut().zip(&config.nodes) {
+            *b |= m.nmt_state(n) == Some(NmtState::BootUp);
         }
     }
     let mut joints = [0.0; 6];
@@ -588,6 +727,17 @@ fn bring_up<B: CanBus>(
             });
         }
         m.write(n, 0x1017, 0, config.heartbeat_ms)?;
+        // Consumer heartbeat time of the master: node id in bits 16..23, time in ms below.
+        let consumer_ms = u32::from(config.heartbeat_ms) * 3 / 2;
+        m.write(
+            n,
+            0x1016,
+            1,
+            (u32::from(config.master_node.get()) << 16) | consumer_ms,
+        )?;
+        // The communication cycle period (CiA 301 §7.5.2.6): the SYNC interval the drives
+        // interpolate over.
+        m.write(n, 0x1006, 0, (1e6 / config.rate_hz).round() as u32)?;
         let rpdo = PdoConfig {
             direction: Direction::Rx,
             number: 1,
@@ -634,11 +784,20 @@ struct Cycle<B: CanBus> {
     model: ArmModel,
     period: Duration,
     shared: Arc<Mutex<Shared>>,
+    changed: Arc<Condvar>,
     stop: Arc<AtomicBool>,
     /// The joint set-point of this cycle.
     command: Joints,
     prev_cw: [u16; 6],
     motion: Motion,
+    /// A homing move waits for the drives to be enabled.
+    home_when_enabled: bool,
+    /// The motion is the homing move.
+    homing: bool,
+    /// The master's heartbeat: its node, period and next time (cycle time, seconds).
+    master_node: NodeId,
+    heartbeat_s: f64,
+    next_heartbeat_s: f64,
 }
 
 /// At most this many SYNC periods are kept for the bench.
@@ -646,13 +805,20 @@ const KEEP_PERIODS: usize = 100_000;
 
 impl<B: CanBus> Cycle<B> {
     fn run(mut self) {
+        // The SYNC producer's timing is its job: real-time priority where the host allows it.
+        lock(&self.shared).stats.scheduling =
+            match crate::realtime::fifo(crate::realtime::CYCLE_PRIORITY) {
+                Ok(()) => format!("SCHED_FIFO {}", crate::realtime::CYCLE_PRIORITY),
+                Err(why) => why,
+            };
         let start = Instant::now();
         let mut next = start;
         let mut last_sync: Option<Instant> = None;
         let mut seen = [0u64; 6];
         while !self.stop.load(Ordering::SeqCst) {
-            if let Err(e) = self.step(&mut last_sync, &mut seen, start) {
-                lock(&self.shared).dead = Some(e.to_string());
+            let stamp = start.elapsed().as_secs_f64();
+            if let Err(e) = self.step(&mut last_sync, &mut seen, stamp) {
+                self.die(e);
                 return;
             }
             next += self.period;
@@ -662,9 +828,73 @@ impl<B: CanBus> Cycle<B> {
                 next = now;
             }
             if let Err(e) = self.master.process_until(next) {
-                lock(&self.shared).dead = Some(e.to_string());
+                self.die(e);
                 return;
             }
+        }
+    }
+
+    fn die(&self, e: MasterError) {
+        lock(&self.shared).dead = Some(e.to_string());
+        self.changed.notify_all();
+    }
+
+    /// The cycle in lock-step with `clock`: cycle k runs once the clock has reached k periods, at
+    /// `cycle_clock` (the master's) k periods, and waits for every drive's TPDO of its SYNC.
+    fn run_lockstep(mut self, clock: &dyn Clock, cycle_clock: &SimClock) {
+        lock(&self.shared).stats.scheduling = "lock-step".into();
+        let period = self.period.as_secs_f64();
+        let mut last_sync: Option<Instant> = None;
+        let mut seen = [0u64; 6];
+        let mut k = 0u64;
+        while !self.stop.load(Ordering::SeqCst) {
+            if k >= cycles_owed(clock.now(), period) {
+                // Idle until a caller asks for a cycle (or a moment passes), taking what came.
+                let s = lock(&self.shared);
+                drop(
+                    self.changed
+                        .wait_timeout(s, Duration::from_millis(1))
+                        .unwrap_or_else(|p| p.into_inner()),
+                );
+                if let Err(e) = self.master.poll(Duration::ZERO) {
+                    self.die(e);
+                    return;
+                }
+                continue;
+            }
+            if k > 0 {
+                cycle_clock.advance(period);
+            }
+            let stamp = k as f64 * period;
+            let answered = self
+                .step(&mut last_sync, &mut seen, stamp)
+                .and_then(|()| self.await_tpdos(&seen));
+            if let Err(e) = answered {
+                self.die(e);
+                return;
+            }
+            k += 1;
+            lock(&self.shared).cycles = k;
+            self.changed.notify_all();
+        }
+    }
+
+    /// Waits (wall time, at most [`LOCKSTEP_ANSWER_WAIT`]) until every drive not lost has sent a
+    /// TPDO since `before`.
+    fn await_tpdos(&mut self, before: &[u64; 6]) -> Result<(), MasterError> {
+        let deadline = Instant::now() + LOCKSTEP_ANSWER_WAIT;
+        loop {
+            let lost = self.master.lost_nodes();
+            let answered = self
+                .nodes
+                .iter()
+                .zip(before)
+                .all(|(n, b)| lost.contains(n) || self.master.tpdos_received(*n) > *b);
+            let now = Instant::now();
+            if answered || now >= deadline {
+                return Ok(());
+            }
+            self.master.poll(deadline - now)?;
         }
     }
 
@@ -672,7 +902,7 @@ impl<B: CanBus> Cycle<B> {
         &mut self,
         last_sync: &mut Option<Instant>,
         seen: &mut [u64; 6],
-        start: Instant,
+        stamp: f64,
     ) -> Result<(), MasterError> {
         // What is already queued counts before any decision (a late cycle must not call a drive
         // silent whose heartbeat waits in the queue); bounded, since frames keep coming.
@@ -705,22 +935,31 @@ impl<B: CanBus> Cycle<B> {
         }
         let emergencies = self.master.take_emergencies();
         let lost = self.master.lost_nodes();
+        // Every drive silent at once, with the bus reporting errors: ask the controller why (a
+        // bus-off controller hears no drive, and the stop should say so rather than blame one).
+        let bus_off = lost.len() == self.nodes.len()
+            && self.master.stats().bus_errors > 0
+            && !lock(&self.shared).protective_stop
+            && matches!(self.master.bus_state(), Ok(crate::can::BusState::BusOff));
         let shared = self.shared.clone();
         let mut s = lock(&shared);
-        s.stats.missed_updates += missed;
+        s.stats.late_feedback += missed;
         let dt = self.period.as_secs_f64();
         let previous = s.joints;
         s.velocities = std::array::from_fn(|i| (joints[i] - previous[i]) / dt);
         s.joints = joints;
         s.states = states;
-        s.stamp_s = start.elapsed().as_secs_f64();
+        s.stamp_s = stamp;
         // Safety first: a faulted or silent drive stops every drive.
         let faulted = self
             .nodes
             .iter()
             .zip(&states)
             .find(|(_, st)| matches!(st, Some(State::Fault | State::FaultReactionActive)));
-        let reason = if let Some(n) = lost.first() {
+        let reason = if bus_off {
+            let bus = self.master.bus().name().to_string();
+            Some((BUS_OFF, format!("{bus}: bus-off, no drive reachable")))
+        } else if let Some(n) = lost.first() {
             Some((HEARTBEAT_LOST, format!("{n}: heartbeat lost")))
         } else if let Some((n, e)) = emergencies.iter().find(|(_, e)| e.code != 0) {
             Some((
@@ -737,13 +976,21 @@ impl<B: CanBus> Cycle<B> {
             s.fault = Some(code);
             s.stop_reason = Some(why);
             s.motion_status = MotionStatus::Stopped;
+            s.homed = false;
             self.motion = Motion::Hold;
+            self.homing = false;
         }
+        let enabled = states.iter().all(|st| *st == Some(State::OperationEnabled));
         match s.command.take() {
-            Some(Command::Move(m)) => self.motion = m,
+            Some(Command::Move(m)) => {
+                self.motion = m;
+                self.homing = false;
+            }
+            Some(Command::Home) => self.home_when_enabled = true,
             Some(Command::Stop) => self.stop_motion(),
             Some(Command::QuickStop) => {
                 s.protective_stop = true;
+                s.homed = false;
                 s.stop_reason
                     .get_or_insert_with(|| "protective stop requested".into());
                 s.motion_status = MotionStatus::Stopped;
@@ -757,21 +1004,35 @@ impl<B: CanBus> Cycle<B> {
             None => {}
         }
         // The set-points of this cycle.
-        let enabled = states.iter().all(|st| *st == Some(State::OperationEnabled));
         if !enabled || s.protective_stop {
             // Not following: the set-point is where the drives are.
             self.command = joints;
             self.motion = Motion::Hold;
+            self.homing = false;
+        }
+        if s.protective_stop {
+            self.home_when_enabled = false;
+        } else if enabled && std::mem::take(&mut self.home_when_enabled) {
+            let limits = MotionLimits {
+                velocity: f64::INFINITY,
+                acceleration: f64::INFINITY,
+            };
+            let period = self.period.as_secs_f64();
+            let (from, home) = (self.command, self.model.home);
+            self.motion = joint_motion(&self.model, period, (&from, &home), limits, HOMING_SHARE);
+            self.homing = true;
         }
         match self.advance() {
             Some(Ok(true)) => {
                 s.motion_status = MotionStatus::Settled;
+                s.homed |= std::mem::take(&mut self.homing);
                 self.motion = Motion::Hold;
             }
             Some(Err(why)) => {
                 s.motion_status = MotionStatus::Stopped;
                 s.stop_reason = Some(why);
                 self.motion = Motion::Hold;
+                self.homing = false;
             }
             Some(Ok(false)) | None => {}
         }
@@ -787,7 +1048,7 @@ impl<B: CanBus> Cycle<B> {
         }
         s.stats.cycles += 1;
         s.stats.master = self.master.stats();
-        s.stats.elapsed_s = start.elapsed().as_secs_f64();
+        s.stats.elapsed_s = stamp;
         drop(s);
         for (i, state) in states.iter().enumerate() {
             let cw = if latched {
@@ -815,6 +1076,11 @@ impl<B: CanBus> Cycle<B> {
         }
         self.master.sync()?;
         *last_sync = Some(Instant::now());
+        if stamp >= self.next_heartbeat_s {
+            self.master
+                .send(&NmtState::Operational.heartbeat(self.master_node))?;
+            self.next_heartbeat_s = (self.next_heartbeat_s + self.heartbeat_s).max(stamp);
+        }
         Ok(())
     }
 
@@ -913,5 +1179,38 @@ mod tests {
         }
         assert!(steps > 100, "{steps}");
         assert!((input.current_position[5] - 0.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn configurations_the_heartbeats_cannot_keep_are_refused_before_anything_is_sent() {
+        let bus = crate::can::memory::MemoryBus::new();
+        let mut watch = bus.endpoint();
+        let nodes = [1, 2, 3, 4, 5, 6].map(|n| NodeId::new(n).unwrap());
+        let connect = |config: CanArmConfig| match CanArm::connect(
+            bus.endpoint(),
+            ArmModel::default_700mm(),
+            config,
+        ) {
+            Ok(_) => panic!("connected"),
+            Err(e) => e.to_string(),
+        };
+        let mut config = CanArmConfig::new(nodes);
+        config.master_node = NodeId::new(4).unwrap();
+        let err = connect(config);
+        assert!(
+            err.contains("the master's node 4 is also a drive's"),
+            "{err}"
+        );
+        let mut config = CanArmConfig::new(nodes);
+        config.heartbeat_ms = 5;
+        let err = connect(config);
+        assert!(
+            err.contains("heartbeat 5 ms: expected at least two control periods (8.0 ms)"),
+            "{err}"
+        );
+        assert!(
+            watch.receive(Duration::ZERO).unwrap().is_none(),
+            "nothing on the bus"
+        );
     }
 }

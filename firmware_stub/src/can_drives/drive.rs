@@ -8,12 +8,16 @@
 //! [`LAG_S`]): the following error (0x60F4) is the demand minus the actual position, and beyond the
 //! following error window (0x6065) the drive faults with EMCY 0x8611, as CiA 402-2 §12 describes. A
 //! target outside the software position limits (0x607D) faults with 0x8612 (reference limit).
+//!
+//! The drive's time is the serving loop's clock ([`Timing::Wall`], the `can-drives` process) or its
+//! master's SYNCs ([`Timing::Sync`], the simulator's embedded drives): each SYNC then advances it by
+//! the communication cycle period (0x1006, CiA 301 §7.5.2.6), the interval its master promised.
 
 use drivers::can::{CanFrame, CanId};
 use drivers::canopen::NodeId;
 use drivers::canopen::cia402::{self, Mode, State, control, objects, status};
 use drivers::canopen::emcy::Emergency;
-use drivers::canopen::nmt::{NMT_COB, NmtCommand, NmtState};
+use drivers::canopen::nmt::{self, NMT_COB, NmtCommand, NmtState};
 use drivers::canopen::od::ObjectDictionary;
 use drivers::canopen::pdo::{COB_INVALID, Mapped, PdoMapping};
 use drivers::canopen::sdo::{self, AbortCode};
@@ -27,7 +31,21 @@ pub const PDOS: u16 = 2;
 /// EMCY code of a PDO whose length does not fit its mapping (CiA 301 Table 21).
 const EMCY_PDO_LENGTH: u16 = 0x8210;
 const EMCY_FOLLOWING_ERROR: u16 = 0x8611;
+/// EMCY code of a heartbeat consumer's timeout (CiA 301 Table 21: life guard or heartbeat error).
+const EMCY_HEARTBEAT: u16 = 0x8130;
 const EMCY_REFERENCE_LIMIT: u16 = 0x8612;
+
+/// What a drive's time is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Timing {
+    /// The serving loop's clock: [`Drive::tick`] advances motion and heartbeats.
+    Wall,
+    /// Driven by SYNC: each SYNC first advances the drive by its communication cycle period
+    /// (0x1006, microseconds; no motion while it is 0), heartbeats included, then samples its
+    /// TPDOs. What the master sees then depends only on what it sent, never on the host's load,
+    /// which is what a reproducible simulation needs.
+    Sync,
+}
 
 /// Counters of one drive.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -164,9 +182,20 @@ pub struct Drive {
     tpdo_syncs: [u32; PDOS as usize],
     next_heartbeat: f64,
     booted: bool,
+    timing: Timing,
+    /// Seconds of SYNC-driven time ([`Timing::Sync`]).
+    sync_time: f64,
     /// Sends nothing at all (`--silent-node`): a drive whose CAN transceiver died.
     pub silent: bool,
     pub stats: DriveStats,
+    /// The drive's time as last told (the loop's, or its SYNC-driven time).
+    now: f64,
+    /// When the consumed heartbeat (0x1016:1) was last heard, at the drive's time: watched from
+    /// its first heartbeat on (CiA 301 §7.2.8.3.2.2).
+    consumed_seen: Option<f64>,
+    /// When the drive first entered quick stop (CiA 402 quick stop active), at its time, and its
+    /// velocity then, counts/s.
+    pub quick_stop_at: Option<(f64, f64)>,
 }
 
 fn i32_of(b: Option<&[u8]>) -> i32 {
@@ -193,9 +222,25 @@ impl Drive {
             tpdo_syncs: [0; PDOS as usize],
             next_heartbeat: 0.0,
             booted: false,
+            timing: Timing::Wall,
+            sync_time: 0.0,
+            now: 0.0,
+            consumed_seen: None,
+            quick_stop_at: None,
             silent: false,
             stats: DriveStats::default(),
         }
+    }
+
+    /// The drive with its time driven as `timing` says.
+    pub fn with_timing(mut self, timing: Timing) -> Self {
+        self.timing = timing;
+        self
+    }
+
+    /// The drive's time under [`Timing::Sync`]: the cycle periods of the SYNCs it has seen.
+    pub fn sync_time(&self) -> f64 {
+        self.sync_time
     }
 
     pub fn state(&self) -> State {
@@ -244,6 +289,7 @@ impl Drive {
         self.next_heartbeat = now;
         self.tpdo_syncs = [0; PDOS as usize];
         self.pending.clear();
+        self.consumed_seen = None;
         self.booted = true;
     }
 
@@ -259,6 +305,11 @@ impl Drive {
 
     /// A frame from the bus.
     pub fn on_frame(&mut self, frame: &CanFrame, now: f64, out: &mut Vec<CanFrame>) {
+        let now = match self.timing {
+            Timing::Wall => now,
+            Timing::Sync => self.sync_time,
+        };
+        self.now = now;
         let CanId::Standard(id) = frame.id() else {
             return;
         };
@@ -273,6 +324,10 @@ impl Drive {
                 self.nmt_command(cmd, now, out);
             }
             return;
+        }
+        let (consumed, _) = self.consumer();
+        if consumed != 0 && u16::from(consumed) + nmt::HEARTBEAT_BASE == id {
+            self.consumed_seen = Some(now);
         }
         if self.nmt == NmtState::Stopped || !self.booted {
             return;
@@ -392,6 +447,9 @@ impl Drive {
         if let Some(cmd) = cia402::decode_command(cw, self.prev_cw) {
             self.state = cia402::transition(self.state, cmd);
         }
+        if self.state == State::QuickStopActive && before != State::QuickStopActive {
+            self.quick_stop_at.get_or_insert((self.now, self.velocity));
+        }
         if before == State::Fault && self.state != State::Fault {
             self.store.set(objects::ERROR_CODE, 0, &[0, 0]);
             self.store.set(0x1001, 0, &[0]);
@@ -446,6 +504,15 @@ impl Drive {
 
     fn on_sync(&mut self, out: &mut Vec<CanFrame>) {
         self.stats.syncs += 1;
+        if self.timing == Timing::Sync {
+            // The period since the previous SYNC passes first: what the TPDOs sample is where the
+            // drive got to on the previous set-point.
+            let period = f64::from(u32_of(self.store.get(0x1006, 0).unwrap_or_default())) * 1e-6;
+            self.sync_time += period;
+            self.now = self.sync_time;
+            self.heartbeat(self.sync_time, out);
+            self.motion(period, out);
+        }
         // TPDOs sample the values at the SYNC (§7.2.2.2).
         for n in 0..PDOS {
             let cob = u32_of(self.store.get(0x1800 + n, 1).unwrap_or_default());
@@ -495,11 +562,49 @@ impl Drive {
     }
 
     /// Advances the drive by `dt` seconds at time `now`: boot, heartbeat, motion, following error.
+    /// Under [`Timing::Sync`] only the boot and the heartbeat due at the drive's own time: the
+    /// SYNCs move it.
     pub fn tick(&mut self, now: f64, dt: f64, out: &mut Vec<CanFrame>) {
+        let now = match self.timing {
+            Timing::Wall => now,
+            Timing::Sync => self.sync_time,
+        };
         if !self.booted {
             self.state = State::SwitchOnDisabled;
             self.boot(now, out);
         }
+        self.heartbeat(now, out);
+        if self.timing == Timing::Wall {
+            self.motion(dt, out);
+        }
+        self.publish();
+    }
+
+    /// The consumed heartbeat: its node id (0: none) and consumer time, seconds.
+    fn consumer(&self) -> (u8, f64) {
+        let v = u32_of(self.store.get(0x1016, 1).unwrap_or_default());
+        (((v >> 16) & 0x7F) as u8, f64::from(v & 0xFFFF) * 1e-3)
+    }
+
+    /// A consumed heartbeat overdue is a communication fault: the drive faults (its fault reaction
+    /// stops the motor) with EMCY 0x8130, and watches again from the next heartbeat.
+    fn consume(&mut self, now: f64, out: &mut Vec<CanFrame>) {
+        let (node, timeout) = self.consumer();
+        if node == 0 || timeout <= 0.0 {
+            return;
+        }
+        if let Some(seen) = self.consumed_seen
+            && now - seen > timeout
+        {
+            self.consumed_seen = None;
+            if self.state.powered() {
+                self.fault(EMCY_HEARTBEAT, out);
+            }
+        }
+    }
+
+    fn heartbeat(&mut self, now: f64, out: &mut Vec<CanFrame>) {
+        self.consume(now, out);
         let hb_ms = self
             .store
             .get(0x1017, 0)
@@ -509,8 +614,6 @@ impl Drive {
             let period = f64::from(hb_ms) * 1e-3;
             self.next_heartbeat = (self.next_heartbeat + period).max(now);
         }
-        self.motion(dt, out);
-        self.publish();
     }
 
     fn motion(&mut self, dt: f64, out: &mut Vec<CanFrame>) {
@@ -631,5 +734,82 @@ impl Drive {
             0,
             &(fe.round() as i32).to_le_bytes(),
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::can_drives::DEFAULT_EDS;
+    use drivers::canopen::eds;
+    use drivers::canopen::emcy::EMCY_BASE;
+
+    /// The heartbeat of the master, node 127, as the drive hears it.
+    fn master_heartbeat() -> CanFrame {
+        NmtState::Operational.heartbeat(NodeId::new(127).unwrap())
+    }
+
+    fn emergencies(out: &[CanFrame], node: NodeId) -> Vec<u16> {
+        out.iter()
+            .filter(|f| f.id() == CanId::Standard(EMCY_BASE + u16::from(node.get())))
+            .map(|f| Emergency::decode(f.data()).unwrap().code)
+            .collect()
+    }
+
+    #[test]
+    fn a_drive_that_loses_the_masters_heartbeat_faults_with_emcy_8130() {
+        let n = NodeId::new(3).unwrap();
+        let mut d = Drive::new(n, eds::read(std::path::Path::new(DEFAULT_EDS), n).unwrap());
+        let mut out = Vec::new();
+        d.tick(0.0, 0.0, &mut out);
+        // Consumer of node 127 within 150 ms, as CanArm configures it.
+        d.store
+            .set(0x1016, 1, &((127u32 << 16) | 150).to_le_bytes());
+        for cw in [
+            control::SHUTDOWN,
+            control::SWITCH_ON,
+            control::ENABLE_OPERATION,
+        ] {
+            d.controlword(cw, &mut out);
+        }
+        assert_eq!(d.state(), State::OperationEnabled);
+        // Not watched before the first heartbeat: a master that has not started yet is no fault.
+        let mut t = 0.0;
+        while t < 1.0 {
+            t += 0.01;
+            d.tick(t, 0.01, &mut out);
+        }
+        assert_eq!(d.state(), State::OperationEnabled);
+        // Heard every 100 ms: no fault.
+        let mut next = t;
+        while t < 2.0 {
+            if t >= next {
+                d.on_frame(&master_heartbeat(), t, &mut out);
+                next += 0.1;
+            }
+            t += 0.01;
+            d.tick(t, 0.01, &mut out);
+        }
+        assert_eq!(d.state(), State::OperationEnabled);
+        assert!(emergencies(&out, n).is_empty());
+        // Silent master: within the consumer time still enabled, after it a fault with 0x8130.
+        let last = next - 0.1;
+        while t < last + 0.14 {
+            t += 0.01;
+            d.tick(t, 0.01, &mut out);
+        }
+        assert_eq!(d.state(), State::OperationEnabled, "at {t}, heard {last}");
+        while t < last + 0.16 {
+            t += 0.01;
+            d.tick(t, 0.01, &mut out);
+        }
+        assert_eq!(d.state(), State::Fault);
+        assert_eq!(emergencies(&out, n), vec![EMCY_HEARTBEAT]);
+        // One fault, not one a tick: watched again only from the next heartbeat.
+        for _ in 0..50 {
+            t += 0.01;
+            d.tick(t, 0.01, &mut out);
+        }
+        assert_eq!(emergencies(&out, n), vec![EMCY_HEARTBEAT]);
     }
 }
