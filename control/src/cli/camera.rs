@@ -14,7 +14,9 @@ use drivers::camera::gige::{self, GigeCamera};
 use drivers::camera::zed2::controls::Setting;
 use drivers::camera::zed2::discovery::{self, Roots};
 use drivers::camera::zed2::mode::Mode;
+use drivers::camera::zed2::sensors::{ImuStream, ImuTally};
 use drivers::camera::zed2::{Calibration, Select, Zed2Camera, Zed2Config};
+use std::io::Write;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -30,7 +32,7 @@ pub enum CameraCmd {
     /// List the GigE Vision cameras that answer discovery.
     List(ListArgs),
     /// Grab frames from one camera, save them as PNG and print the stream's counters.
-    Grab(GrabArgs),
+    Grab(Box<GrabArgs>),
 }
 
 /// Where the ZED cameras are looked for.
@@ -98,6 +100,12 @@ pub struct ZedGrabArgs {
     /// exposure, gain, auto-exposure-gain, white-balance, auto-white-balance); repeatable.
     #[arg(long = "set")]
     pub settings: Vec<String>,
+    /// Read the sensor MCU (IMU, magnetometer, barometer) over hidraw beside the frames.
+    #[arg(long)]
+    pub imu: bool,
+    /// Write every IMU sample here, one JSON object a line (implies --imu).
+    #[arg(long)]
+    pub imu_out: Option<PathBuf>,
     #[command(flatten)]
     pub roots: ZedRoots,
 }
@@ -155,7 +163,7 @@ fn cpu_seconds() -> anyhow::Result<f64> {
 pub fn run(args: CameraArgs) -> anyhow::Result<()> {
     match args.command {
         CameraCmd::List(a) => list(a),
-        CameraCmd::Grab(a) => grab(a),
+        CameraCmd::Grab(a) => grab(*a),
     }
 }
 
@@ -346,6 +354,11 @@ fn grab_zed(a: &GrabArgs) -> anyhow::Result<serde_json::Value> {
     for (setting, value) in settings {
         cam.set(setting, value)?;
     }
+    let mut imu = if z.imu || z.imu_out.is_some() {
+        Some(ImuRecorder::open(&cam, z.imu_out.as_deref())?)
+    } else {
+        None
+    };
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir).with_context(|| format!("{}", dir.display()))?;
     }
@@ -378,6 +391,9 @@ fn grab_zed(a: &GrabArgs) -> anyhow::Result<serde_json::Value> {
             Ok(f) => {
                 first.get_or_insert(f.sequence);
                 last = Some(f.sequence);
+                if let Some(r) = &mut imu {
+                    r.frame(f.pair.left_stamp_s)?;
+                }
                 if saver.is_some() && tx.try_send((f.sequence, f.pair)).is_err() {
                     unsaved += 1;
                 }
@@ -386,6 +402,7 @@ fn grab_zed(a: &GrabArgs) -> anyhow::Result<serde_json::Value> {
         }
     };
     let seconds = started.elapsed().as_secs_f64();
+    let imu = imu.map(|r| r.finish()).transpose()?;
     drop(tx);
     if let Some(h) = saver {
         h.join()
@@ -414,7 +431,75 @@ fn grab_zed(a: &GrabArgs) -> anyhow::Result<serde_json::Value> {
         "seconds": seconds,
         "fps": if seconds > 0.0 { stats.frames as f64 / seconds } else { 0.0 },
         "cpu_seconds": cpu_seconds()?,
+        "imu": imu,
     }))
+}
+
+/// The IMU beside a grab: its samples tallied (and written, with `--imu-out`).
+struct ImuRecorder {
+    node: PathBuf,
+    stream: ImuStream,
+    tally: ImuTally,
+    out: Option<(PathBuf, std::io::BufWriter<std::fs::File>)>,
+}
+
+impl ImuRecorder {
+    fn open(cam: &Zed2Camera, out: Option<&std::path::Path>) -> anyhow::Result<Self> {
+        let found = cam.found();
+        let node = found.hidraw.clone().with_context(|| {
+            format!(
+                "{}: no sensor MCU (hidraw node) beside it",
+                found.video.display()
+            )
+        })?;
+        let firmware = u16::from_str_radix(&found.firmware, 16)
+            .with_context(|| format!("firmware {:?}: not 4 hex digits", found.firmware))?;
+        let out = match out {
+            Some(p) => {
+                let f = std::fs::File::create(p).with_context(|| p.display().to_string())?;
+                Some((p.to_path_buf(), std::io::BufWriter::new(f)))
+            }
+            None => None,
+        };
+        Ok(Self {
+            stream: ImuStream::open(&node, firmware)?,
+            node,
+            tally: ImuTally::default(),
+            out,
+        })
+    }
+
+    /// Takes what arrived so far, and the frame's timestamp.
+    fn frame(&mut self, stamp_s: f64) -> anyhow::Result<()> {
+        self.tally.frame(stamp_s);
+        self.take()
+    }
+
+    fn take(&mut self) -> anyhow::Result<()> {
+        let samples = self
+            .stream
+            .drain()
+            .with_context(|| format!("IMU {}", self.node.display()))?;
+        for s in &samples {
+            self.tally.sample(s);
+            if let Some((p, w)) = &mut self.out {
+                serde_json::to_writer(&mut *w, s)?;
+                writeln!(w).with_context(|| p.display().to_string())?;
+            }
+        }
+        Ok(())
+    }
+
+    fn finish(mut self) -> anyhow::Result<serde_json::Value> {
+        self.take()?;
+        if let Some((p, mut w)) = self.out.take() {
+            w.flush().with_context(|| p.display().to_string())?;
+        }
+        let mut v = serde_json::to_value(self.tally.summary())?;
+        v["node"] = self.node.display().to_string().into();
+        v["stats"] = serde_json::to_value(self.stream.stats())?;
+        Ok(v)
+    }
 }
 
 fn save_png(path: &std::path::Path, f: &gige::Frame) -> anyhow::Result<()> {
@@ -501,6 +586,8 @@ mod tests {
                 calibration_dir: Vec::new(),
                 calibration: None,
                 settings: Vec::new(),
+                imu: false,
+                imu_out: None,
                 roots: ZedRoots {
                     sysfs: dir_without_cameras(),
                     dev: dir_without_cameras(),

@@ -107,7 +107,7 @@ impl Queue {
 
     /// Fills the next queued buffer with `frame` (the sensor's `sequence`-th), or returns false when
     /// the application has queued none (the frame is lost, which the sequence gap shows).
-    pub fn deliver(&mut self, frame: &[u8], sequence: u32) -> bool {
+    pub fn deliver(&mut self, frame: &[u8], sequence: u32, timestamp: libc::timeval) -> bool {
         let Some(i) = self.queued.pop_front() else {
             return false;
         };
@@ -116,7 +116,7 @@ impl Queue {
         b.memory.bytes()[..n].copy_from_slice(&frame[..n]);
         b.bytesused = n as u32;
         b.sequence = sequence;
-        b.timestamp = monotonic_now();
+        b.timestamp = timestamp;
         b.state = State::Done;
         self.done.push_back(i);
         // The application may have closed its end; then nobody waits for this.
@@ -125,16 +125,11 @@ impl Queue {
     }
 }
 
-/// CLOCK_MONOTONIC as a timeval: the V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC clock.
-pub fn monotonic_now() -> libc::timeval {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: writes into `ts`.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+/// CLOCK_MONOTONIC seconds as a timeval: the V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC clock.
+pub fn timeval_of(t_s: f64) -> libc::timeval {
+    let sec = t_s.floor();
     libc::timeval {
-        tv_sec: ts.tv_sec,
-        tv_usec: ts.tv_nsec / 1000,
+        tv_sec: sec as libc::time_t,
+        tv_usec: ((t_s - sec) * 1e6) as libc::suseconds_t,
     }
 }

@@ -10,6 +10,7 @@
 use super::buffers::{Buffer, Memory, Queue, State};
 use super::controls::{self, Controls, Kind};
 use super::frames;
+use super::mcu::Mcu;
 use super::xu::VendorUnit;
 use drivers::camera::StereoCalibration;
 use drivers::camera::files::ZedResolution;
@@ -132,6 +133,8 @@ pub struct Device {
     shared: Mutex<Shared>,
     scene: Scene,
     renders: Mutex<HashMap<ZedResolution, Arc<(RgbImage, RgbImage)>>>,
+    /// The sensor MCU, told of every frame start (its frame-sync marks).
+    mcu: Arc<Mcu>,
 }
 
 /// One open file handle of the node.
@@ -173,8 +176,15 @@ fn cname<const N: usize>(out: &mut [std::os::raw::c_char; N], s: &str) {
 const PRIO_DEFAULT: u32 = sys::v4l2_priority_V4L2_PRIORITY_DEFAULT;
 
 impl Device {
-    pub fn new(product: Product, unique_id: [u8; 6], scene: Scene, skip_every: u32) -> Self {
+    pub fn new(
+        product: Product,
+        unique_id: [u8; 6],
+        scene: Scene,
+        skip_every: u32,
+        mcu: Arc<Mcu>,
+    ) -> Self {
         Self {
+            mcu,
             product,
             skip_every,
             shared: Mutex::new(Shared {
@@ -412,7 +422,7 @@ impl Device {
                 ev.pending = e.queue.len() as u32;
                 ev.sequence = e.sequence;
                 e.sequence = e.sequence.wrapping_add(1);
-                let now = super::buffers::monotonic_now();
+                let now = super::buffers::timeval_of(drivers::camera::zed2::sensors::monotonic_s());
                 ev.timestamp = sys::timespec {
                     tv_sec: now.tv_sec,
                     tv_nsec: now.tv_usec * 1000,
@@ -808,6 +818,8 @@ impl Device {
             if let Some(wait) = next.checked_duration_since(Instant::now()) {
                 std::thread::sleep(wait);
             }
+            // The frame starts: its timestamp, and the MCU's frame-sync mark.
+            let started = self.mcu.frame_started();
             let mut s = self.lock();
             let version = s.controls.version;
             let key = (mode.resolution, version);
@@ -832,7 +844,7 @@ impl Device {
             let seq = q.sequence;
             let lost = self.skip_every > 0 && seq % self.skip_every == self.skip_every - 1;
             if !lost {
-                q.deliver(&frame, seq);
+                q.deliver(&frame, seq, super::buffers::timeval_of(started));
             }
             q.sequence = q.sequence.wrapping_add(1);
             next += period;

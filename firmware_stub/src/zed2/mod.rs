@@ -14,6 +14,8 @@
 //! - [`frames`]: the render of the virtual row, developed under the controls, in YUYV;
 //! - [`controls`]: the controls and their ranges;
 //! - [`xu`]: the vendor extension unit (serial number);
+//! - [`mcu`]: the sensor MCU behind the hidraw node (feature reports, the 400 Hz report stream);
+//! - [`motion`]: the scripted motion its sensors report;
 //! - [`wire`]: the shim's messages;
 //! - [`sysfs`]: the sysfs tree.
 
@@ -21,6 +23,8 @@ pub mod buffers;
 pub mod controls;
 pub mod device;
 pub mod frames;
+pub mod mcu;
+pub mod motion;
 pub mod sysfs;
 pub mod wire;
 pub mod xu;
@@ -35,7 +39,7 @@ use nix::sys::socket::{
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use wire::Request;
 
 /// The shim, compiled by the build script.
@@ -67,6 +71,9 @@ pub struct Zed2Args {
     /// Lose every N-th frame on the way (0: none): the gaps a saturated USB link leaves.
     #[arg(long, default_value_t = 0)]
     pub skip_every: u32,
+    /// Send only the first N bytes of each sensor report: a faulty MCU.
+    #[arg(long)]
+    pub imu_report_bytes: Option<usize>,
 }
 
 /// The environment a program needs for the emulated nodes: `LD_PRELOAD`, `HARVESTER_ZED2_SOCKET`,
@@ -118,6 +125,8 @@ pub fn run(args: Zed2Args) -> anyhow::Result<()> {
     bind(listener.as_raw_fd(), &UnixAddr::new(sock_path.as_path())?)
         .with_context(|| sock_path.display().to_string())?;
     listen(&listener, Backlog::new(64)?)?;
+    let firmware = u16::from_str_radix(&args.firmware, 16)?;
+    let mcu = Arc::new(mcu::Mcu::new(args.product, firmware, args.imu_report_bytes));
     let device = Arc::new(Device::new(
         args.product,
         unique_id,
@@ -127,8 +136,10 @@ pub fn run(args: Zed2Args) -> anyhow::Result<()> {
             calibration,
         },
         args.skip_every,
+        mcu.clone(),
     ));
     println!("video: {}", nodes.video.display());
+    println!("hidraw: {}", nodes.hidraw.display());
     println!("sysfs: {}", args.root.join("sys").display());
     for (k, v) in &env {
         println!("env: {k}={}", v.display());
@@ -144,15 +155,17 @@ pub fn run(args: Zed2Args) -> anyhow::Result<()> {
         // SAFETY: accept returned a new descriptor that nothing else owns.
         let conn = unsafe { OwnedFd::from_raw_fd(fd) };
         let device = device.clone();
+        let mcu = mcu.clone();
         let id = ids.fetch_add(1, Ordering::Relaxed);
         std::thread::Builder::new()
             .name(format!("zed2-fh{id}"))
-            .spawn(move || serve(&device, conn, id))?;
+            .spawn(move || serve(&device, &mcu, conn, id))?;
     }
 }
 
-/// One open file handle: OPEN first, then ioctls and mmaps until the application closes it.
-fn serve(device: &Arc<Device>, conn: OwnedFd, id: u64) {
+/// One open file handle: OPEN first, then ioctls (and mmaps of the video node) until the
+/// application closes it.
+fn serve(device: &Arc<Device>, mcu: &Arc<mcu::Mcu>, conn: OwnedFd, id: u64) {
     let mut buf = vec![0u8; wire::MAX_MSG];
     let Ok(n) = wire::recv(&conn, &mut buf) else {
         return;
@@ -161,10 +174,14 @@ fn serve(device: &Arc<Device>, conn: OwnedFd, id: u64) {
         let _ = wire::reply(&conn, Err(Errno::EINVAL), &[], None);
         return;
     };
-    if name != "video0" {
-        let _ = wire::reply(&conn, Err(Errno::ENOENT), &[], None);
-        return;
-    }
+    let hidraw = match name {
+        "video0" => false,
+        "hidraw0" => true,
+        _ => {
+            let _ = wire::reply(&conn, Err(Errno::ENOENT), &[], None);
+            return;
+        }
+    };
     let Ok((app, ours)) = socketpair(
         AddressFamily::Unix,
         SockType::SeqPacket,
@@ -174,6 +191,13 @@ fn serve(device: &Arc<Device>, conn: OwnedFd, id: u64) {
         let _ = wire::reply(&conn, Err(Errno::EMFILE), &[], None);
         return;
     };
+    if hidraw {
+        if wire::reply(&conn, Ok(()), &[], Some(&app)).is_ok() {
+            drop(app);
+            serve_hidraw(mcu, &conn, ours, &mut buf);
+        }
+        return;
+    }
     let mut handle = device.open(id, Arc::new(ours));
     if wire::reply(&conn, Ok(()), &[], Some(&app)).is_err() {
         device.close(&handle);
@@ -206,4 +230,34 @@ fn serve(device: &Arc<Device>, conn: OwnedFd, id: u64) {
         }
     }
     device.close(&handle);
+}
+
+/// The MCU's handle: its report stream on `ours` (a thread), its feature reports on `conn`.
+fn serve_hidraw(mcu: &Arc<mcu::Mcu>, conn: &OwnedFd, ours: OwnedFd, buf: &mut [u8]) {
+    let closed = Arc::new(AtomicBool::new(false));
+    let streamer = {
+        let (mcu, closed) = (mcu.clone(), closed.clone());
+        std::thread::Builder::new()
+            .name("zed2-mcu".into())
+            .spawn(move || mcu.stream(&ours, &closed))
+    };
+    while let Ok(n) = wire::recv(conn, buf) {
+        if n == 0 {
+            break;
+        }
+        let sent = match wire::parse(&buf[..n]) {
+            Ok(Request::Ioctl { cmd }) => {
+                let r = mcu.ioctl(cmd, &mut buf[wire::HEADER..n]);
+                wire::reply(conn, r, &buf[wire::HEADER..n], None)
+            }
+            _ => wire::reply(conn, Err(Errno::EINVAL), &[], None),
+        };
+        if sent.is_err() {
+            break;
+        }
+    }
+    closed.store(true, Ordering::Relaxed);
+    if let Ok(t) = streamer {
+        let _ = t.join();
+    }
 }
