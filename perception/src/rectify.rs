@@ -377,38 +377,142 @@ fn build_map(
 
 /// Bilinear remap in integer arithmetic, parallel over rows; samples outside the source are black.
 /// The four weights are formed once a pixel (products of the 11-bit fractions, 22 bits, so that
-/// 255 times their sum still fits in `u32`) and shared by the three channels.
+/// 255 times their sum still fits in `u32`) and shared by the three channels. On x86-64 with AVX2
+/// (detected at run time) rows go through [`avx2::remap_row`], which gives the same bytes.
 fn remap(src: &RgbImage, map: &[MapEntry], width: u32, height: u32) -> RgbImage {
     let stride = src.width() as usize * 3;
     let raw = src.as_raw();
     let mut out = vec![0u8; (width * height * 3) as usize];
-    const SHIFT: u32 = 2 * FRAC_BITS;
-    const ROUND: u32 = 1 << (SHIFT - 1);
+    #[cfg(target_arch = "x86_64")]
+    let fast = std::is_x86_feature_detected!("avx2");
     out.par_chunks_mut((width * 3) as usize)
         .zip(map.par_chunks(width as usize))
         .for_each(|(row, mrow)| {
-            for (px, e) in row.chunks_exact_mut(3).zip(mrow) {
-                let at = e.offset as usize * 3;
-                // Outside the source (the marker, or an image smaller than the calibration's).
-                let (Some(top), Some(bottom)) =
-                    (raw.get(at..at + 6), raw.get(at + stride..at + stride + 6))
-                else {
-                    continue;
-                };
-                let (ax, ay) = (e.fx as u32, e.fy as u32);
-                let (bx, by) = (FRAC_ONE - ax, FRAC_ONE - ay);
-                let (w00, w01, w10, w11) = (bx * by, ax * by, bx * ay, ax * ay);
-                for c in 0..3 {
-                    let v = top[c] as u32 * w00
-                        + top[c + 3] as u32 * w01
-                        + bottom[c] as u32 * w10
-                        + bottom[c + 3] as u32 * w11;
-                    px[c] = ((v + ROUND) >> SHIFT) as u8;
-                }
+            #[cfg(target_arch = "x86_64")]
+            if fast {
+                // SAFETY: the CPU has AVX2 (checked above).
+                unsafe { avx2::remap_row(raw, stride, mrow, row) };
+                return;
             }
+            remap_row(raw, stride, mrow, row);
         });
     RgbImage::from_raw(width, height, out)
         .unwrap_or_else(|| RgbImage::from_pixel(1, 1, Rgb([0; 3])))
+}
+
+const SHIFT: u32 = 2 * FRAC_BITS;
+const ROUND: u32 = 1 << (SHIFT - 1);
+
+/// One output pixel of [`remap`]; untouched (black) where the map points outside `raw`.
+#[inline]
+fn remap_pixel(raw: &[u8], stride: usize, e: &MapEntry, px: &mut [u8]) {
+    let at = e.offset as usize * 3;
+    // Outside the source (the marker, or an image smaller than the calibration's).
+    let (Some(top), Some(bottom)) = (raw.get(at..at + 6), raw.get(at + stride..at + stride + 6))
+    else {
+        return;
+    };
+    let (ax, ay) = (e.fx as u32, e.fy as u32);
+    let (bx, by) = (FRAC_ONE - ax, FRAC_ONE - ay);
+    let (w00, w01, w10, w11) = (bx * by, ax * by, bx * ay, ax * ay);
+    for c in 0..3 {
+        let v = top[c] as u32 * w00
+            + top[c + 3] as u32 * w01
+            + bottom[c] as u32 * w10
+            + bottom[c + 3] as u32 * w11;
+        px[c] = ((v + ROUND) >> SHIFT) as u8;
+    }
+}
+
+/// One row of [`remap`], a pixel at a time.
+fn remap_row(raw: &[u8], stride: usize, mrow: &[MapEntry], row: &mut [u8]) {
+    for (px, e) in row.chunks_exact_mut(3).zip(mrow) {
+        remap_pixel(raw, stride, e, px);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    //! [`super::remap_row`] two pixels at a time, one in each 128-bit lane. The bilinear sum is
+    //! taken in its separable form, (t0 bx + t1 ax) by + (b0 bx + b1 ax) ay, which is the very
+    //! integer the scalar sum of the four products is (the products distribute exactly; every
+    //! partial sum stays below 2^31), so both paths give the same bytes. The horizontal step is one
+    //! `madd` of the two neighbours' bytes (as i16) with (bx, ax); the vertical one 32-bit
+    //! multiplies. A pixel whose 8-byte loads would leave the image goes the scalar way.
+
+    use super::{FRAC_ONE, MapEntry, ROUND, SHIFT, remap_pixel};
+    use std::arch::x86_64::*;
+
+    /// The two neighbours' channels side by side as i16: (t0r, t1r, t0g, t1g, t0b, t1b, 0, 0).
+    const PAIRS: [i8; 16] = [0, -1, 3, -1, 1, -1, 4, -1, 2, -1, 5, -1, -1, -1, -1, -1];
+
+    /// # Safety
+    /// The CPU must have AVX2.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn remap_row(raw: &[u8], stride: usize, mrow: &[MapEntry], row: &mut [u8]) {
+        let pairs = _mm256_broadcastsi128_si256(unsafe { _mm_loadu_si128(PAIRS.as_ptr().cast()) });
+        let round = _mm256_set1_epi32(ROUND as i32);
+        let n = mrow.len().min(row.len() / 3);
+        // The 8 bytes at `at` and at `at + stride`, when both lie within the image.
+        let rows_at = |e: &MapEntry| -> Option<(__m128i, __m128i)> {
+            let at = e.offset as usize * 3;
+            if e.offset == u32::MAX || at + stride + 8 > raw.len() {
+                return None;
+            }
+            // SAFETY: both 8-byte loads lie within `raw` (checked just above).
+            unsafe {
+                Some((
+                    _mm_loadl_epi64(raw.as_ptr().add(at).cast()),
+                    _mm_loadl_epi64(raw.as_ptr().add(at + stride).cast()),
+                ))
+            }
+        };
+        let weights = |e: &MapEntry| {
+            let (ax, ay) = (e.fx as i32, e.fy as i32);
+            let (bx, by) = (FRAC_ONE as i32 - ax, FRAC_ONE as i32 - ay);
+            (
+                _mm_set1_epi32(bx | (ax << 16)),
+                _mm_set1_epi32(by),
+                _mm_set1_epi32(ay),
+            )
+        };
+        let mut i = 0;
+        while i + 1 < n {
+            let (e0, e1) = (&mrow[i], &mrow[i + 1]);
+            let (Some((t0, b0)), Some((t1, b1))) = (rows_at(e0), rows_at(e1)) else {
+                for k in i..i + 2 {
+                    remap_pixel(raw, stride, &mrow[k], &mut row[3 * k..3 * k + 3]);
+                }
+                i += 2;
+                continue;
+            };
+            let (wx0, wy0, vy0) = weights(e0);
+            let (wx1, wy1, vy1) = weights(e1);
+            let top = _mm256_shuffle_epi8(_mm256_set_m128i(t1, t0), pairs);
+            let bottom = _mm256_shuffle_epi8(_mm256_set_m128i(b1, b0), pairs);
+            let wx = _mm256_set_m128i(wx1, wx0);
+            let h_top = _mm256_madd_epi16(top, wx);
+            let h_bottom = _mm256_madd_epi16(bottom, wx);
+            let v = _mm256_add_epi32(
+                _mm256_add_epi32(
+                    _mm256_mullo_epi32(h_top, _mm256_set_m128i(wy1, wy0)),
+                    _mm256_mullo_epi32(h_bottom, _mm256_set_m128i(vy1, vy0)),
+                ),
+                round,
+            );
+            let v = _mm256_srli_epi32(v, SHIFT as i32);
+            // Each lane: R, G, B, 0 as i32 -> bytes 0..3 of the lane.
+            let bytes = _mm256_packus_epi16(_mm256_packus_epi32(v, v), _mm256_setzero_si256());
+            let p0 = _mm_cvtsi128_si32(_mm256_castsi256_si128(bytes)).to_le_bytes();
+            let p1 = _mm_cvtsi128_si32(_mm256_extracti128_si256(bytes, 1)).to_le_bytes();
+            row[3 * i..3 * i + 3].copy_from_slice(&p0[..3]);
+            row[3 * i + 3..3 * i + 6].copy_from_slice(&p1[..3]);
+            i += 2;
+        }
+        for k in i..n {
+            remap_pixel(raw, stride, &mrow[k], &mut row[3 * k..3 * k + 3]);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -432,6 +536,39 @@ mod tests {
         let back = rect.triangulate(ul.0, ul.1, d);
         assert!((back - p).norm() < 1e-9);
         assert!((rect.baseline - cal.baseline()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_fast_remap_gives_the_scalar_bytes() {
+        let cal = StereoCalibration::zed2_hd();
+        let rect = Rectification::new(&cal);
+        let (w, h) = (cal.left.width, cal.left.height);
+        let texture = |x: u32, y: u32| {
+            let k = x.wrapping_mul(0x9E37_79B9) ^ y.wrapping_mul(0x85EB_CA6B);
+            Rgb([(k >> 3) as u8, (k >> 11) as u8, (k >> 19) as u8])
+        };
+        // The calibration's size, and a smaller source whose last rows make the 8-byte loads of
+        // the fast path go the scalar way.
+        for src in [
+            RgbImage::from_fn(w, h, texture),
+            RgbImage::from_fn(w, h / 2, texture),
+        ] {
+            let fast = remap(&src, &rect.map_left, rect.width, rect.height);
+            let mut slow = vec![0u8; fast.as_raw().len()];
+            for (row, mrow) in slow
+                .chunks_mut(3 * rect.width as usize)
+                .zip(rect.map_left.chunks(rect.width as usize))
+            {
+                remap_row(src.as_raw(), 3 * w as usize, mrow, row);
+            }
+            assert!(
+                fast.as_raw() == &slow,
+                "{}x{}: the two paths differ",
+                w,
+                src.height()
+            );
+            assert!(fast.pixels().filter(|p| p.0 != [0; 3]).count() > 100_000);
+        }
     }
 
     #[test]

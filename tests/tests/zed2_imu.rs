@@ -71,10 +71,10 @@ fn the_imu_streams_at_400_hz_with_the_scripted_motion_aligned_to_the_frames() {
     assert_eq!(imu["stats"]["missed"], 0, "{imu}");
     // Every frame's start is marked in the sample after it, which is at most one period later.
     let frames = r["frames"].as_u64().unwrap();
-    let marks = imu["sync_marks"].as_u64().unwrap();
+    let paired = imu["sync_paired"].as_u64().unwrap();
     assert!(
-        marks + 2 >= frames && frames >= 20,
-        "{frames} frames, {marks} marks"
+        paired + 2 >= frames && frames >= 20,
+        "{frames} frames, {paired} paired marks"
     );
     assert!(f("sync_error_max_s") <= 2.0 / RATE_HZ, "{imu}");
 

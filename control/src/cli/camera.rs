@@ -87,7 +87,7 @@ pub struct ZedGrabArgs {
     /// Mode: hd2k@15, hd1080@30|15, hd720@60|30|15, vga@100|60|30|15.
     #[arg(long, default_value = "hd720@30")]
     pub mode: String,
-    /// Grab for this long instead of --frames, seconds.
+    /// Grab for this long, counted from the first frame, instead of --frames, seconds.
     #[arg(long)]
     pub seconds: Option<f64>,
     /// A folder holding SN<serial>.conf (searched before /usr/local/zed/settings); repeatable.
@@ -377,11 +377,14 @@ fn grab_zed(a: &GrabArgs) -> anyhow::Result<serde_json::Value> {
             Ok(())
         })
     });
-    let started = Instant::now();
+    // `--seconds` counts from the first frame: the time to it (the camera's start-up) is reported
+    // apart, so that the rate is the stream's.
+    let opened = Instant::now();
+    let mut started: Option<Instant> = None;
     let (mut first, mut last, mut unsaved) = (None, None, 0u64);
     let result = loop {
         let done = match z.seconds {
-            Some(s) => started.elapsed().as_secs_f64() >= s,
+            Some(s) => started.is_some_and(|t| t.elapsed().as_secs_f64() >= s),
             None => cam.stats().frames >= a.frames as u64,
         };
         if done {
@@ -389,6 +392,7 @@ fn grab_zed(a: &GrabArgs) -> anyhow::Result<serde_json::Value> {
         }
         match cam.next_frame() {
             Ok(f) => {
+                started.get_or_insert_with(Instant::now);
                 first.get_or_insert(f.sequence);
                 last = Some(f.sequence);
                 if let Some(r) = &mut imu {
@@ -401,7 +405,8 @@ fn grab_zed(a: &GrabArgs) -> anyhow::Result<serde_json::Value> {
             Err(e) => break Err(e),
         }
     };
-    let seconds = started.elapsed().as_secs_f64();
+    let startup = started.map_or(opened.elapsed(), |t| t - opened);
+    let seconds = started.map_or(0.0, |t| t.elapsed().as_secs_f64());
     let imu = imu.map(|r| r.finish()).transpose()?;
     drop(tx);
     if let Some(h) = saver {
@@ -428,8 +433,10 @@ fn grab_zed(a: &GrabArgs) -> anyhow::Result<serde_json::Value> {
         "unsaved": unsaved,
         "first_sequence": first,
         "last_sequence": last,
+        "startup_seconds": startup.as_secs_f64(),
         "seconds": seconds,
-        "fps": if seconds > 0.0 { stats.frames as f64 / seconds } else { 0.0 },
+        // The first frame opens the counted span: the frames after it over its length.
+        "fps": if seconds > 0.0 { stats.frames.saturating_sub(1) as f64 / seconds } else { 0.0 },
         "cpu_seconds": cpu_seconds()?,
         "imu": imu,
     }))

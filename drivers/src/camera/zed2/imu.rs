@@ -370,11 +370,11 @@ impl Feature {
 pub fn decode_stream_status(b: &[u8]) -> Result<bool, ReportError> {
     match b {
         [REPORT_STREAM_STATUS, v, ..] => Ok(*v == 1),
-        [id, ..] => Err(ReportError::Id {
+        [id, _, ..] => Err(ReportError::Id {
             got: *id,
             want: REPORT_STREAM_STATUS,
         }),
-        [] => Err(ReportError::Feature { got: 0 }),
+        _ => Err(ReportError::Feature { got: b.len() }),
     }
 }
 

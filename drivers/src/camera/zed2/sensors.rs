@@ -375,7 +375,9 @@ pub struct ImuSummary {
     pub rate_host_hz: f64,
     /// Samples marked as taken at a frame's start.
     pub sync_marks: u64,
-    /// The largest |mark - nearest frame timestamp|, seconds (`None` without marks or frames).
+    /// Marks with a frame within half the frames' spacing.
+    pub sync_paired: u64,
+    /// The largest |mark - its frame's timestamp| over the paired marks, seconds.
     pub sync_error_max_s: Option<f64>,
 }
 
@@ -418,24 +420,25 @@ impl ImuTally {
                 .map(|f| (f - t).abs())
                 .reduce(f64::min)
         };
-        // Only marks inside the frames' span: a mark before the first frame the caller saw (or
-        // after the last) belongs to a frame it did not take.
-        let (lo, hi) = (frames.first().copied(), frames.last().copied());
-        let sync_error_max_s = match (lo, hi) {
-            (Some(lo), Some(hi)) => self
-                .marks
-                .iter()
-                .filter(|&&m| m >= lo - 0.5 / RATE_HZ && m <= hi + 2.0 / RATE_HZ)
-                .filter_map(|&m| nearest(m))
-                .reduce(f64::max),
-            _ => None,
-        };
+        // A mark is paired with the nearest frame within half the frames' spacing (the median
+        // one); a mark without one is a frame the caller did not get (dropped, or before the
+        // first / after the last it took).
+        let mut gaps: Vec<f64> = frames.windows(2).map(|w| w[1] - w[0]).collect();
+        gaps.sort_by(f64::total_cmp);
+        let spacing = gaps.get(gaps.len() / 2).copied().unwrap_or(f64::INFINITY);
+        let paired: Vec<f64> = self
+            .marks
+            .iter()
+            .filter_map(|&m| nearest(m))
+            .filter(|&d| d <= spacing / 2.0)
+            .collect();
         ImuSummary {
             samples: self.samples,
             rate_mcu_hz,
             rate_host_hz,
             sync_marks: self.marks.len() as u64,
-            sync_error_max_s,
+            sync_paired: paired.len() as u64,
+            sync_error_max_s: paired.into_iter().reduce(f64::max),
         }
     }
 }
@@ -487,6 +490,7 @@ mod tests {
         assert!((s.rate_mcu_hz - 400.0).abs() < 0.1, "{s:?}");
         assert!((s.rate_host_hz - 400.0).abs() < 1e-6, "{s:?}");
         assert_eq!(s.sync_marks, 20);
+        assert_eq!(s.sync_paired, 20);
         // Marks at 7.5 ms after each 100 ms, frames at 6 ms: 1.5 ms apart.
         assert!((s.sync_error_max_s.unwrap() - 0.0015).abs() < 1e-6, "{s:?}");
     }
