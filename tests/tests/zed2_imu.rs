@@ -70,11 +70,12 @@ fn the_imu_streams_at_400_hz_with_the_scripted_motion_aligned_to_the_frames() {
     }
     assert_eq!(imu["stats"]["missed"], 0, "{imu}");
     // Every frame's start is marked in the sample after it, which is at most one period later.
-    let frames = r["frames"].as_u64().unwrap();
+    // (The frames before the stream's first sample, taken while it started, have none.)
+    let frames = imu["frames_during"].as_u64().unwrap();
     let paired = imu["sync_paired"].as_u64().unwrap();
     assert!(
-        paired + 2 >= frames && frames >= 20,
-        "{frames} frames, {paired} paired marks"
+        paired + 1 >= frames && frames >= 20,
+        "{frames} frames during the stream, {paired} paired marks"
     );
     assert!(f("sync_error_max_s") <= 2.0 / RATE_HZ, "{imu}");
 

@@ -347,7 +347,8 @@ fn grab_zed(a: &GrabArgs) -> anyhow::Result<serde_json::Value> {
             Some(f) => Calibration::File(f.clone()),
             None => Calibration::Search(z.calibration_dir.clone()),
         },
-        buffers: 4,
+        // 8 buffers: 133 ms of slack at 60 fps against a stall of the reader.
+        buffers: 8,
         timeout: Duration::from_millis(a.timeout_ms),
     };
     let mut cam = Zed2Camera::open(&config)?;

@@ -107,13 +107,21 @@ impl Queue {
 
     /// Fills the next queued buffer with `frame` (the sensor's `sequence`-th), or returns false when
     /// the application has queued none (the frame is lost, which the sequence gap shows).
-    pub fn deliver(&mut self, frame: &[u8], sequence: u32, timestamp: libc::timeval) -> bool {
+    /// `mark` edits the copy in the buffer (the sequence stamp), so that the frame is copied once.
+    pub fn deliver(
+        &mut self,
+        frame: &[u8],
+        sequence: u32,
+        timestamp: libc::timeval,
+        mark: impl FnOnce(&mut [u8]),
+    ) -> bool {
         let Some(i) = self.queued.pop_front() else {
             return false;
         };
         let b = &mut self.buffers[i];
         let n = frame.len().min(b.memory.len);
         b.memory.bytes()[..n].copy_from_slice(&frame[..n]);
+        mark(&mut b.memory.bytes()[..n]);
         b.bytesused = n as u32;
         b.sequence = sequence;
         b.timestamp = timestamp;

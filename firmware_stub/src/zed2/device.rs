@@ -813,7 +813,6 @@ impl Device {
         };
         let eye_width = mode.resolution.size().0 as usize;
         let mut next = Instant::now() + period;
-        let mut frame = Vec::new();
         loop {
             if let Some(wait) = next.checked_duration_since(Instant::now()) {
                 std::thread::sleep(wait);
@@ -838,13 +837,12 @@ impl Device {
             else {
                 return;
             };
-            frame.clear();
-            frame.extend_from_slice(&base);
-            frames::stamp(&mut frame, eye_width, q.sequence);
             let seq = q.sequence;
             let lost = self.skip_every > 0 && seq % self.skip_every == self.skip_every - 1;
             if !lost {
-                q.deliver(&frame, seq, super::buffers::timeval_of(started));
+                q.deliver(&base, seq, super::buffers::timeval_of(started), |f| {
+                    frames::stamp(f, eye_width, seq)
+                });
             }
             q.sequence = q.sequence.wrapping_add(1);
             next += period;

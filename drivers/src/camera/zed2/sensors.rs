@@ -377,6 +377,8 @@ pub struct ImuSummary {
     pub sync_marks: u64,
     /// Marks with a frame within half the frames' spacing.
     pub sync_paired: u64,
+    /// Frames taken while the samples came (first to last sample): each should have its mark.
+    pub frames_during: u64,
     /// The largest |mark - its frame's timestamp| over the paired marks, seconds.
     pub sync_error_max_s: Option<f64>,
 }
@@ -438,6 +440,12 @@ impl ImuTally {
             rate_host_hz,
             sync_marks: self.marks.len() as u64,
             sync_paired: paired.len() as u64,
+            frames_during: match (self.first, self.last) {
+                (Some(f), Some(l)) => {
+                    frames.iter().filter(|&&t| t >= f.1 && t <= l.1).count() as u64
+                }
+                _ => 0,
+            },
             sync_error_max_s: paired.into_iter().reduce(f64::max),
         }
     }
@@ -491,6 +499,7 @@ mod tests {
         assert!((s.rate_host_hz - 400.0).abs() < 1e-6, "{s:?}");
         assert_eq!(s.sync_marks, 20);
         assert_eq!(s.sync_paired, 20);
+        assert_eq!(s.frames_during, 20);
         // Marks at 7.5 ms after each 100 ms, frames at 6 ms: 1.5 ms apart.
         assert!((s.sync_error_max_s.unwrap() - 0.0015).abs() < 1e-6, "{s:?}");
     }
