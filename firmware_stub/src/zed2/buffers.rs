@@ -88,7 +88,8 @@ pub struct Queue {
     pub streaming: bool,
     /// Frames the sensor has produced since STREAMON, delivered or not.
     pub sequence: u32,
-    /// Changes with every STREAMON, so that an old stream thread stops.
+    /// The device's count of STREAMONs at this queue's last one (unique over queues), so that an
+    /// old stream thread stops.
     pub generation: u64,
     /// The owner's end of its node descriptor: one message per filled buffer.
     pub events: Arc<OwnedFd>,

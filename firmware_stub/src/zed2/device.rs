@@ -135,6 +135,10 @@ pub struct Device {
     renders: Mutex<HashMap<ZedResolution, Arc<(RgbImage, RgbImage)>>>,
     /// The sensor MCU, told of every frame start (its frame-sync marks).
     mcu: Arc<Mcu>,
+    /// STREAMONs so far, over every queue: a stream thread's generation. Device-wide, because a
+    /// queue made by a later REQBUFS (another process, after a close) must not match the
+    /// generation of a thread still sleeping out its frame period for the old one.
+    streams: std::sync::atomic::AtomicU64,
 }
 
 /// One open file handle of the node.
@@ -187,6 +191,7 @@ impl Device {
             mcu,
             product,
             skip_every,
+            streams: std::sync::atomic::AtomicU64::new(0),
             shared: Mutex::new(Shared {
                 events: HashMap::new(),
                 mode: Mode {
@@ -779,8 +784,10 @@ impl Device {
             .ok_or(Errno::EINVAL)?;
         q.streaming = true;
         q.sequence = 0;
-        q.generation += 1;
-        let generation = q.generation;
+        let generation = 1 + self
+            .streams
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        q.generation = generation;
         let dev = Arc::clone(self);
         std::thread::Builder::new()
             .name("zed2-stream".into())
