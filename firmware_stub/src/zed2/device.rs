@@ -826,17 +826,26 @@ impl Device {
             }
             // The frame starts: its timestamp, and the MCU's frame-sync mark.
             let started = self.mcu.frame_started();
-            let mut s = self.lock();
-            let version = s.controls.version;
-            let key = (mode.resolution, version);
-            let base = match &s.frame {
-                Some((k, f)) if *k == key => f.clone(),
-                _ => {
-                    let f = Arc::new(frames::develop(&render.0, &render.1, &s.controls.look()));
-                    s.frame = Some((key, f.clone()));
+            let cached = {
+                let s = self.lock();
+                let key = (mode.resolution, s.controls.version);
+                match &s.frame {
+                    Some((k, f)) if *k == key => Ok(f.clone()),
+                    _ => Err((key, s.controls.look())),
+                }
+            };
+            let base = match cached {
+                Ok(f) => f,
+                // Developing a frame takes a while: outside the device's lock, so that the other
+                // handles and threads are answered meanwhile (v4l2-compliance's blocking-wait test
+                // wants STREAMOFF from one thread within 250 ms while another waits in DQBUF).
+                Err((key, look)) => {
+                    let f = Arc::new(frames::develop(&render.0, &render.1, &look));
+                    self.lock().frame = Some((key, f.clone()));
                     f
                 }
             };
+            let mut s = self.lock();
             let Some(q) = s
                 .queue
                 .as_mut()
