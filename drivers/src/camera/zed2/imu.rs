@@ -116,6 +116,10 @@ pub enum ReportError {
     Id { got: u8, want: u8 },
     #[error("sensor report field {field}: {value} is not 0, 1 or 2")]
     Field { field: &'static str, value: u8 },
+    /// A flag byte other than 0 or 1: refused rather than read as true, so that a report means
+    /// one thing (and re-encodes to the bytes it came from).
+    #[error("sensor report flag {field}: {value} is not 0 or 1")]
+    Flag { field: &'static str, value: u8 },
     #[error("a {got}-byte feature report (at least 2: id and value)")]
     Feature { got: usize },
     #[error("feature report {id:#04x} {value:#04x}: not a stream status or a ping")]
@@ -134,8 +138,12 @@ impl Reader<'_> {
     fn u8(&mut self) -> u8 {
         self.take::<1>()[0]
     }
-    fn flag(&mut self) -> bool {
-        self.u8() != 0
+    fn flag(&mut self, field: &'static str) -> Result<bool, ReportError> {
+        match self.u8() {
+            0 => Ok(false),
+            1 => Ok(true),
+            value => Err(ReportError::Flag { field, value }),
+        }
     }
     fn i16(&mut self) -> i16 {
         i16::from_le_bytes(self.take())
@@ -199,19 +207,19 @@ impl RawReport {
             });
         }
         let mut r = Reader(&b[1..]);
-        let imu_valid = !r.flag();
+        let imu_valid = !r.flag("imu_not_valid")?;
         let timestamp = r.u64();
         let gyro = r.vec3();
         let accel = r.vec3();
-        let frame_sync = r.flag();
-        let sync_capable = r.flag();
+        let frame_sync = r.flag("frame_sync")?;
+        let sync_capable = r.flag("sync_capable")?;
         let frame_sync_count = r.u32();
         let imu_temp = r.i16();
         let mag_status = Reading::from_code("magnetometer status", r.u8())?;
         let mag = r.vec3();
-        let moving = r.flag();
+        let moving = r.flag("moving")?;
         let moving_count = r.u32();
-        let falling = r.flag();
+        let falling = r.flag("falling")?;
         let falling_count = r.u32();
         let env_status = Reading::from_code("environment status", r.u8())?;
         Ok(Self {
@@ -483,6 +491,17 @@ mod tests {
                 .unwrap_err()
                 .to_string()
                 .contains("magnetometer status: 9")
+        );
+        // A flag byte other than 0 or 1 (found by the fuzz target: 7 was read as true and
+        // re-encoded as 1).
+        let mut flag = b;
+        flag[23] = 7;
+        assert_eq!(
+            RawReport::decode(&flag).unwrap_err(),
+            ReportError::Flag {
+                field: "sync_capable",
+                value: 7
+            }
         );
     }
 
