@@ -88,7 +88,8 @@ pub struct Queue {
     pub streaming: bool,
     /// Frames the sensor has produced since STREAMON, delivered or not.
     pub sequence: u32,
-    /// Changes with every STREAMON, so that an old stream thread stops.
+    /// The device's count of STREAMONs at this queue's last one (unique over queues), so that an
+    /// old stream thread stops.
     pub generation: u64,
     /// The owner's end of its node descriptor: one message per filled buffer.
     pub events: Arc<OwnedFd>,
@@ -107,16 +108,24 @@ impl Queue {
 
     /// Fills the next queued buffer with `frame` (the sensor's `sequence`-th), or returns false when
     /// the application has queued none (the frame is lost, which the sequence gap shows).
-    pub fn deliver(&mut self, frame: &[u8], sequence: u32) -> bool {
+    /// `mark` edits the copy in the buffer (the sequence stamp), so that the frame is copied once.
+    pub fn deliver(
+        &mut self,
+        frame: &[u8],
+        sequence: u32,
+        timestamp: libc::timeval,
+        mark: impl FnOnce(&mut [u8]),
+    ) -> bool {
         let Some(i) = self.queued.pop_front() else {
             return false;
         };
         let b = &mut self.buffers[i];
         let n = frame.len().min(b.memory.len);
         b.memory.bytes()[..n].copy_from_slice(&frame[..n]);
+        mark(&mut b.memory.bytes()[..n]);
         b.bytesused = n as u32;
         b.sequence = sequence;
-        b.timestamp = monotonic_now();
+        b.timestamp = timestamp;
         b.state = State::Done;
         self.done.push_back(i);
         // The application may have closed its end; then nobody waits for this.
@@ -125,16 +134,11 @@ impl Queue {
     }
 }
 
-/// CLOCK_MONOTONIC as a timeval: the V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC clock.
-pub fn monotonic_now() -> libc::timeval {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: writes into `ts`.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+/// CLOCK_MONOTONIC seconds as a timeval: the V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC clock.
+pub fn timeval_of(t_s: f64) -> libc::timeval {
+    let sec = t_s.floor();
     libc::timeval {
-        tv_sec: ts.tv_sec,
-        tv_usec: ts.tv_nsec / 1000,
+        tv_sec: sec as libc::time_t,
+        tv_usec: ((t_s - sec) * 1e6) as libc::suseconds_t,
     }
 }

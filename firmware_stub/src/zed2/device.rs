@@ -10,6 +10,7 @@
 use super::buffers::{Buffer, Memory, Queue, State};
 use super::controls::{self, Controls, Kind};
 use super::frames;
+use super::mcu::Mcu;
 use super::xu::VendorUnit;
 use drivers::camera::StereoCalibration;
 use drivers::camera::files::ZedResolution;
@@ -132,6 +133,12 @@ pub struct Device {
     shared: Mutex<Shared>,
     scene: Scene,
     renders: Mutex<HashMap<ZedResolution, Arc<(RgbImage, RgbImage)>>>,
+    /// The sensor MCU, told of every frame start (its frame-sync marks).
+    mcu: Arc<Mcu>,
+    /// STREAMONs so far, over every queue: a stream thread's generation. Device-wide, because a
+    /// queue made by a later REQBUFS (another process, after a close) must not match the
+    /// generation of a thread still sleeping out its frame period for the old one.
+    streams: std::sync::atomic::AtomicU64,
 }
 
 /// One open file handle of the node.
@@ -173,10 +180,18 @@ fn cname<const N: usize>(out: &mut [std::os::raw::c_char; N], s: &str) {
 const PRIO_DEFAULT: u32 = sys::v4l2_priority_V4L2_PRIORITY_DEFAULT;
 
 impl Device {
-    pub fn new(product: Product, unique_id: [u8; 6], scene: Scene, skip_every: u32) -> Self {
+    pub fn new(
+        product: Product,
+        unique_id: [u8; 6],
+        scene: Scene,
+        skip_every: u32,
+        mcu: Arc<Mcu>,
+    ) -> Self {
         Self {
+            mcu,
             product,
             skip_every,
+            streams: std::sync::atomic::AtomicU64::new(0),
             shared: Mutex::new(Shared {
                 events: HashMap::new(),
                 mode: Mode {
@@ -412,7 +427,7 @@ impl Device {
                 ev.pending = e.queue.len() as u32;
                 ev.sequence = e.sequence;
                 e.sequence = e.sequence.wrapping_add(1);
-                let now = super::buffers::monotonic_now();
+                let now = super::buffers::timeval_of(drivers::camera::zed2::sensors::monotonic_s());
                 ev.timestamp = sys::timespec {
                     tv_sec: now.tv_sec,
                     tv_nsec: now.tv_usec * 1000,
@@ -769,8 +784,10 @@ impl Device {
             .ok_or(Errno::EINVAL)?;
         q.streaming = true;
         q.sequence = 0;
-        q.generation += 1;
-        let generation = q.generation;
+        let generation = 1 + self
+            .streams
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        q.generation = generation;
         let dev = Arc::clone(self);
         std::thread::Builder::new()
             .name("zed2-stream".into())
@@ -803,22 +820,32 @@ impl Device {
         };
         let eye_width = mode.resolution.size().0 as usize;
         let mut next = Instant::now() + period;
-        let mut frame = Vec::new();
         loop {
             if let Some(wait) = next.checked_duration_since(Instant::now()) {
                 std::thread::sleep(wait);
             }
-            let mut s = self.lock();
-            let version = s.controls.version;
-            let key = (mode.resolution, version);
-            let base = match &s.frame {
-                Some((k, f)) if *k == key => f.clone(),
-                _ => {
-                    let f = Arc::new(frames::develop(&render.0, &render.1, &s.controls.look()));
-                    s.frame = Some((key, f.clone()));
+            // The frame starts: its timestamp, and the MCU's frame-sync mark.
+            let started = self.mcu.frame_started();
+            let cached = {
+                let s = self.lock();
+                let key = (mode.resolution, s.controls.version);
+                match &s.frame {
+                    Some((k, f)) if *k == key => Ok(f.clone()),
+                    _ => Err((key, s.controls.look())),
+                }
+            };
+            let base = match cached {
+                Ok(f) => f,
+                // Developing a frame takes a while: outside the device's lock, so that the other
+                // handles and threads are answered meanwhile (v4l2-compliance's blocking-wait test
+                // wants STREAMOFF from one thread within 250 ms while another waits in DQBUF).
+                Err((key, look)) => {
+                    let f = Arc::new(frames::develop(&render.0, &render.1, &look));
+                    self.lock().frame = Some((key, f.clone()));
                     f
                 }
             };
+            let mut s = self.lock();
             let Some(q) = s
                 .queue
                 .as_mut()
@@ -826,13 +853,12 @@ impl Device {
             else {
                 return;
             };
-            frame.clear();
-            frame.extend_from_slice(&base);
-            frames::stamp(&mut frame, eye_width, q.sequence);
             let seq = q.sequence;
             let lost = self.skip_every > 0 && seq % self.skip_every == self.skip_every - 1;
             if !lost {
-                q.deliver(&frame, seq);
+                q.deliver(&base, seq, super::buffers::timeval_of(started), |f| {
+                    frames::stamp(f, eye_width, seq)
+                });
             }
             q.sequence = q.sequence.wrapping_add(1);
             next += period;
