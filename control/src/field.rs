@@ -148,14 +148,7 @@ impl runner::Observer for IncrementalReport<'_> {
             split: Split::default(),
             notes: Vec::new(),
         };
-        let zero_link = ArmLinkReport {
-            transport: "counted at the end".to_string(),
-            commands: 0,
-            retries: 0,
-            timeouts: 0,
-            crc_rejected: 0,
-            stop_reason: None,
-        };
+        let zero_link = ArmLinkReport::counted_at_the_end();
         let zero_supervisor = SupervisorReport {
             forwarded: 0,
             capped: 0,

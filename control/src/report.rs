@@ -170,7 +170,7 @@ pub struct CanDriveRow {
     pub quick_stop_velocity_rad_s: Option<f64>,
 }
 
-/// What crossed the arm's serial link during the run.
+/// What crossed the arm's link (the serial protocol, or the CAN bus) during the run.
 #[derive(Clone, Debug, Serialize)]
 pub struct ArmLinkReport {
     pub transport: String,
@@ -184,6 +184,21 @@ pub struct ArmLinkReport {
     /// Why the arm stopped by itself, as it says (an arm of CAN drives: the node and the cause,
     /// `node 3: heartbeat lost`); none where it did not, or where its link does not say.
     pub stop_reason: Option<String>,
+}
+
+impl ArmLinkReport {
+    /// The link of a report written while the run goes on (after each target): its counts are
+    /// read once, at the end.
+    pub fn counted_at_the_end() -> Self {
+        Self {
+            transport: "counted at the end".to_string(),
+            commands: 0,
+            retries: 0,
+            timeouts: 0,
+            crc_rejected: 0,
+            stop_reason: None,
+        }
+    }
 }
 
 fn mm3(v: &Option<[f64; 3]>) -> String {

@@ -151,14 +151,7 @@ impl Observer for TakenLog<'_> {
         if let Some(p) = &self.partial {
             use drivers::clock::Clock;
             let report = score(
-                ArmLinkReport {
-                    transport: "counted at the end".to_string(),
-                    commands: 0,
-                    retries: 0,
-                    timeouts: 0,
-                    crc_rejected: 0,
-                    stop_reason: None,
-                },
+                ArmLinkReport::counted_at_the_end(),
                 p.cfg,
                 p.crop,
                 p.truth,
