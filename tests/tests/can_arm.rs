@@ -138,16 +138,8 @@ fn enable_home_and_move_in_cyclic_synchronous_position() {
 #[test]
 fn a_silent_drive_mid_move_quick_stops_every_drive_and_is_named() {
     let drives = Drives::start(&["--silent-node", "3@6"]);
-    let mut arm = drives.arm();
-    arm.enable().unwrap();
-    arm.wait(|s| s.enabled, WAIT).expect("operation enabled");
-    // A long slow move that is still running when node 3 falls silent.
-    let slow = MotionLimits {
-        velocity: 0.05,
-        acceleration: 0.5,
-    };
-    arm.move_joints(&[1.5, 0.0, 0.0, 0.0, 0.0, 0.0], slow)
-        .unwrap();
+    // Still moving when node 3 falls silent.
+    let mut arm = moving(&drives);
     let err = arm.wait_settled(Duration::from_secs(60)).unwrap_err();
     assert!(
         matches!(
