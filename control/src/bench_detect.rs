@@ -18,10 +18,11 @@
 //! decoding with NMS.
 
 use anyhow::{Context, bail};
-use firmware_stub::dataset::{self, CLASSES, Generator, Labelled, TRAINING_SEEDS};
+use firmware_stub::dataset::{self, CLASSES, Generator, Labelled, Sample, TRAINING_SEEDS};
 use firmware_stub::world::Domain;
-use perception::detect::coco::{AP_CONF, ClassBox, Evaluation, Scores};
-use perception::detect::{Detector, DetectorConfig, Thresholds, Timing};
+use perception::detect::coco::{AP_CONF, ClassBox, Evaluation, Scores, iou};
+use perception::detect::{Detection, Detector, DetectorConfig, Thresholds, Timing};
+use perception::localize::RegionStereo;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -60,11 +61,13 @@ pub struct BenchDetectArgs {
     pub json: bool,
 }
 
-/// One set of images: COCO's evaluation and the operating run's timing of each frame.
+/// One set of images: COCO's evaluation, the operating run's timing of each frame and the mask IoU
+/// of each target it found.
 #[derive(Default)]
 struct Tally {
     eval: Evaluation,
     timings: Vec<Timing>,
+    mask_ious: Vec<f64>,
 }
 
 impl Tally {
@@ -78,8 +81,11 @@ impl Tally {
             v.sort_by(f64::total_cmp);
             v.get(v.len() / 2).copied().unwrap_or(0.0)
         };
+        let n = self.mask_ious.len();
         Report {
             scores: self.eval.scores(),
+            masks: n,
+            mask_iou: (n > 0).then(|| self.mask_ious.iter().sum::<f64>() / n as f64),
             ms_per_frame: StageMs {
                 preprocess: mid(|t| t.preprocess),
                 inference: mid(|t| t.inference),
@@ -103,7 +109,42 @@ pub struct StageMs {
 pub struct Report {
     #[serde(flatten)]
     pub scores: Scores,
+    /// Targets the operating point found (box IoU at least [`MASK_MATCH_IOU`], same class), and
+    /// the mean IoU of their masks ([`mask_ious`]) with the renderer's visible pixels.
+    pub masks: usize,
+    pub mask_iou: Option<f64>,
     pub ms_per_frame: StageMs,
+}
+
+/// Box IoU at which a detection is a target's for its mask (COCO's mAP50 threshold).
+pub const MASK_MATCH_IOU: f64 = 0.5;
+
+/// The mask IoU of each labelled target of `s` that a detection of `found` boxes (the best box IoU
+/// of its class, at least [`MASK_MATCH_IOU`]): the region the box's own colour model finds in the
+/// detection's box (`RegionStereo::box_region`, the mask region-fit matches where the crop's
+/// colour rule gives none) against the pixels the renderer shows of that target; a box the model
+/// finds no region in scores 0.
+fn mask_ious(s: &Sample, found: &[Detection], region: &RegionStereo) -> Vec<f64> {
+    s.labels
+        .iter()
+        .filter_map(|l| {
+            let truth = [l.x1, l.y1, l.x2, l.y2];
+            let det = found
+                .iter()
+                .filter(|d| d.class == l.class)
+                .map(|d| (iou(&truth, &d.bbox), d))
+                .filter(|(o, _)| *o >= MASK_MATCH_IOU)
+                .max_by(|a, b| a.0.total_cmp(&b.0))?
+                .1;
+            let id = l.target_id as u32 + 1;
+            let Some(found) = region.box_region(&s.image, s.crop, det.bbox) else {
+                return Some(0.0);
+            };
+            let px = &found.region.pixels;
+            let inter = px.iter().filter(|&&(x, y)| s.ids.get(x, y) == id).count();
+            Some(inter as f64 / (px.len() + l.visible_px - inter).max(1) as f64)
+        })
+        .collect()
 }
 
 fn class_boxes(labels: &[Labelled]) -> Vec<ClassBox> {
@@ -154,6 +195,7 @@ pub fn run(args: BenchDetectArgs) -> anyhow::Result<()> {
         conf: AP_CONF,
         ..operating
     };
+    let region = RegionStereo::default();
     let mut total = Tally::default();
     let mut by_crop = BTreeMap::new();
     for &crop in &crops {
@@ -168,9 +210,11 @@ pub fn run(args: BenchDetectArgs) -> anyhow::Result<()> {
             let (op, timing) = detector.detect(&s.image)?;
             detector.set_thresholds(low);
             let (all, _) = detector.detect(&s.image)?;
+            let masks = mask_ious(&s, &op, &region);
             for t in [&mut tally, &mut total] {
                 t.eval.add(&truth, &ignored, &all, &op);
                 t.timings.push(timing);
+                t.mask_ious.extend_from_slice(&masks);
             }
         }
         by_crop.insert(crop.name().to_string(), tally.report());
@@ -208,7 +252,7 @@ pub fn run(args: BenchDetectArgs) -> anyhow::Result<()> {
             args.conf
         );
         println!(
-            "{:<10} {:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>7} {:>8} {:>8} {:>8}",
+            "{:<10} {:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>7} {:>8} {:>8} {:>8} {:>8}",
             "crop",
             "images",
             "targets",
@@ -219,7 +263,8 @@ pub fn run(args: BenchDetectArgs) -> anyhow::Result<()> {
             "det",
             "prep ms",
             "infer ms",
-            "dec ms"
+            "dec ms",
+            "mask IoU"
         );
         let rows = by_crop
             .iter()
@@ -228,7 +273,7 @@ pub fn run(args: BenchDetectArgs) -> anyhow::Result<()> {
         let f = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.3}"));
         for (name, r) in rows {
             println!(
-                "{:<10} {:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>7} {:>8.2} {:>8.2} {:>8.2}",
+                "{:<10} {:>6} {:>7} {:>7} {:>7} {:>9} {:>9} {:>7} {:>8.2} {:>8.2} {:>8.2} {:>8}",
                 name,
                 r.scores.images,
                 r.scores.targets,
@@ -239,7 +284,8 @@ pub fn run(args: BenchDetectArgs) -> anyhow::Result<()> {
                 r.scores.detections,
                 r.ms_per_frame.preprocess,
                 r.ms_per_frame.inference,
-                r.ms_per_frame.decode
+                r.ms_per_frame.decode,
+                f(r.mask_iou)
             );
         }
     }

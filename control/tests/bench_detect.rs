@@ -55,6 +55,19 @@ fn the_shipped_detector_finds_every_crop_on_held_out_renders() {
             c["map50_95"].as_f64().unwrap(),
         );
         assert!(m > 0.0 && m <= m50, "{crop}: mAP50-95 {m}, mAP50 {m50}");
+        // Every target found has its mask scored; the box's own colour model covers most of
+        // what the renderer shows of it (0.86-0.97 a crop over 5 rows at 1280x720).
+        let masks = c["masks"].as_u64().unwrap();
+        let mask_iou = c["mask_iou"].as_f64().unwrap();
+        eprintln!("{crop}: {masks} masks, mean IoU {mask_iou:.3}");
+        assert!(
+            masks >= n * 9 / 10 && masks <= n,
+            "{crop}: {masks} masks of {n} targets"
+        );
+        assert!(
+            mask_iou >= 0.7 && mask_iou <= 1.0,
+            "{crop}: mask IoU {mask_iou}"
+        );
         let ms = &c["ms_per_frame"];
         for stage in ["preprocess", "inference", "decode"] {
             assert!(ms[stage].as_f64().unwrap() > 0.0, "{crop} {stage}");

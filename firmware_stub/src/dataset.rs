@@ -24,7 +24,7 @@
 //!
 //! Seeds: the training scenes start at [`TRAINING_SEEDS`]; benchmarks draw held-out scenes below it.
 
-use crate::render::{RenderOptions, StereoRenderer};
+use crate::render::{IdMap, RenderOptions, StereoRenderer};
 use crate::world::{Domain, Light, RowConfig, World, WorldError};
 use anyhow::{Context, bail};
 use drivers::camera::{Distortion, Intrinsics, StereoCalibration};
@@ -96,6 +96,8 @@ pub struct Sample {
     pub labels: Vec<Labelled>,
     /// Targets in view but too hidden to be labelled.
     pub ignored: Vec<Labelled>,
+    /// Which target each pixel shows (id + 1, 0 for none): the truth of a mask.
+    pub ids: IdMap,
 }
 
 /// Box (inclusive pixel extents `[x0, y0, x1, y1]`) and pixel count of every non-zero id of an id map
@@ -241,6 +243,7 @@ impl Generator {
             image,
             labels,
             ignored,
+            ids,
         })
     }
 }

@@ -2,7 +2,7 @@
 //! colour without a detector ([`SceneLocalizer`]); behind the detection seam it is `region-fit`
 //! ([`crate::locate::region`]).
 
-use crate::box_segment::box_region;
+use crate::box_segment::{BoxRegion, box_region};
 use crate::components::{Region, convex_hull};
 use crate::ellipsoid_fit::{EllipsoidFit, Outline, ShapePrior, fit_ellipsoid};
 use crate::envelope::envelope_centre;
@@ -538,6 +538,18 @@ impl RegionStereo {
         }
     }
 
+    /// The region the box's own colour model ([`box_region`]) finds for a target of `crop` in
+    /// `bbox` (x1, y1, x2, y2) of `image`: the one [`Self::localize_box`] matches, and the mask
+    /// `harvester bench detect` scores against the renderer's.
+    pub fn box_region(&self, image: &RgbImage, crop: Crop, bbox: [f64; 4]) -> Option<BoxRegion> {
+        box_region(
+            image,
+            bbox,
+            gap_closing_px(crop),
+            self.min_area / MIN_PIECE_FRACTION,
+        )
+    }
+
     /// The target in one detection box (left image, pixels): its region from the box's own colour
     /// model ([`crate::box_segment`]), matched and fitted as a scene region is; `gray` is the pair
     /// in grey, made once for all the boxes of a frame.
@@ -551,12 +563,7 @@ impl RegionStereo {
         let rect = pair.rectification;
         let surface = Surface::of(crop);
         let margin = self.margin(surface);
-        let found = box_region(
-            pair.left,
-            bbox,
-            gap_closing_px(crop),
-            self.min_area / MIN_PIECE_FRACTION,
-        )?;
+        let found = self.box_region(pair.left, crop, bbox)?;
         if found.region.area() < self.min_area {
             return None;
         }

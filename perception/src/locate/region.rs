@@ -12,6 +12,7 @@
 //! as they were (mean, p95 and two-sigma share to three decimals).
 
 use super::{Detections, Localizer, LocateError};
+use crate::detect::coco::iou;
 use crate::localize::{RectifiedPair, RegionStereo, SceneLocalizer};
 use crate::target::Target3d;
 use crate::zncc::Gray;
@@ -45,14 +46,6 @@ pub struct RegionFit {
     pub region: RegionStereo,
 }
 
-fn iou(a: [f64; 4], b: [f64; 4]) -> f64 {
-    let ix = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
-    let iy = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
-    let inter = ix * iy;
-    let area = |r: [f64; 4]| (r[2] - r[0]) * (r[3] - r[1]);
-    inter / (area(a) + area(b) - inter).max(1e-9)
-}
-
 impl Localizer for RegionFit {
     fn name(&self) -> &'static str {
         "region-fit"
@@ -77,7 +70,7 @@ impl Localizer for RegionFit {
             let b = [d.bbox.x1, d.bbox.y1, d.bbox.x2, d.bbox.y2];
             for (i, t) in found[k].1.iter().enumerate() {
                 let tb = t.bbox.map(f64::from);
-                let o = iou(b, [tb[0], tb[1], tb[2] + 1.0, tb[3] + 1.0]);
+                let o = iou(&b, &[tb[0], tb[1], tb[2] + 1.0, tb[3] + 1.0]);
                 if o >= MIN_IOU {
                     pairs.push((o, j, k, i));
                 }
@@ -122,7 +115,7 @@ impl Localizer for RegionFit {
                 continue;
             };
             let tb = t.bbox.map(f64::from);
-            if iou(b, [tb[0], tb[1], tb[2] + 1.0, tb[3] + 1.0]) >= MIN_IOU {
+            if iou(&b, &[tb[0], tb[1], tb[2] + 1.0, tb[3] + 1.0]) >= MIN_IOU {
                 t.method = "region-fit";
                 let s = model_sigma(d.class);
                 t.covariance += nalgebra::Matrix3::identity() * (s * s);
