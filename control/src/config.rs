@@ -116,7 +116,7 @@ pub struct HardwareConfig {
     pub hand_eye: PathBuf,
 }
 
-/// The stereo camera. `zed2` (V4L2) is a later addition.
+/// The stereo camera.
 #[derive(Clone, Debug, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum CameraHardware {
@@ -131,12 +131,37 @@ pub enum CameraHardware {
         #[serde(default = "rgb8")]
         pixel_format: String,
     },
+    /// A Stereolabs ZED 2 / 2i over V4L2, its IMU over hidraw (`drivers::camera::zed2`): the
+    /// one with `serial`, or the one behind `device`, or the first one found with neither.
+    Zed2 {
+        /// The serial number its extension unit reports (read as a plain integer, so that one
+        /// out of range is named).
+        serial: Option<i64>,
+        /// Its video node, e.g. `/dev/video0`.
+        device: Option<PathBuf>,
+        /// `RESOLUTION@FPS`: hd2k@15, hd1080@30|15, hd720@60|30|15, vga@100|60|30|15.
+        #[serde(default = "hd720_30")]
+        mode: String,
+        /// A folder holding `SN<serial>.conf`, searched before `/usr/local/zed/settings`.
+        calibration_dir: Option<PathBuf>,
+        /// The sysfs root the camera is discovered in (a test's emulated tree; default `/sys`).
+        #[serde(default = "sysfs")]
+        sysfs: PathBuf,
+    },
     /// The virtual rig of `harvester sim` (not a field camera).
     Sim,
 }
 
 fn rgb8() -> String {
     "RGB8".into()
+}
+
+fn hd720_30() -> String {
+    "hd720@30".into()
+}
+
+fn sysfs() -> PathBuf {
+    PathBuf::from("/sys")
 }
 
 /// The arm controller.
@@ -352,8 +377,13 @@ impl Config {
         }
         if let Some(h) = self.hardware.as_mut() {
             resolve(&mut h.hand_eye);
-            if let CameraHardware::GigeStereo { calibration, .. } = &mut h.camera {
-                resolve(calibration);
+            match &mut h.camera {
+                CameraHardware::GigeStereo { calibration, .. } => resolve(calibration),
+                CameraHardware::Zed2 {
+                    calibration_dir: Some(dir),
+                    ..
+                } => resolve(dir),
+                CameraHardware::Zed2 { .. } | CameraHardware::Sim => {}
             }
             match &mut h.arm {
                 ArmHardware::Serial { model, .. } => resolve(model),
@@ -536,8 +566,53 @@ impl Config {
         }
         if let Some(h) = &self.hardware {
             self.validate_arm(h)?;
+            self.zed2(&h.camera)?;
         }
         Ok(())
+    }
+
+    /// A `kind = "zed2"` camera's mode and serial, checked; `None` for another kind.
+    pub fn zed2(
+        &self,
+        camera: &CameraHardware,
+    ) -> Result<Option<(drivers::camera::zed2::mode::Mode, Option<u32>)>, ConfigError> {
+        let CameraHardware::Zed2 {
+            serial,
+            device,
+            mode,
+            ..
+        } = camera
+        else {
+            return Ok(None);
+        };
+        let m = mode
+            .parse()
+            .map_err(|why: String| self.invalid("hardware.camera.mode", mode, &why))?;
+        if let (Some(s), Some(d)) = (serial, device) {
+            return Err(self.invalid(
+                "hardware.camera.serial",
+                s,
+                &format!(
+                    "name the camera by serial or by device, not both (device = {:?})",
+                    d.display().to_string()
+                ),
+            ));
+        }
+        let serial = serial
+            .map(|s| {
+                u32::try_from(s)
+                    .ok()
+                    .filter(|&s| s > 0 && s < 100_000_000)
+                    .ok_or_else(|| {
+                        self.invalid(
+                            "hardware.camera.serial",
+                            s,
+                            "a ZED serial number is 1 to 99999999",
+                        )
+                    })
+            })
+            .transpose()?;
+        Ok(Some((m, serial)))
     }
 
     /// `[hardware] arm` (and the tool it carries).
@@ -698,6 +773,74 @@ mod tests {
         );
         assert!((cal.rotation.matrix() - want.rotation.matrix()).norm() < 1e-12);
         assert!((cal.translation - want.translation).norm() < 1e-12);
+    }
+
+    /// The shipped cell configuration with its camera line replaced by `camera`.
+    fn cell_with_camera(camera: &str) -> Result<Config, ConfigError> {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples");
+        let text = std::fs::read_to_string(dir.join("cell.toml")).unwrap();
+        let start = text.find("camera = { kind = \"gige-stereo\"").unwrap();
+        let end = start + text[start..].find('\n').unwrap();
+        let text = format!("{}{camera}{}", &text[..start], &text[end..]);
+        Config::parse(&text, "cell.toml")
+    }
+
+    #[test]
+    fn a_zed2_camera_is_read_and_its_bad_values_are_named() {
+        let c = cell_with_camera(
+            r#"camera = { kind = "zed2", serial = 8452341, mode = "hd1080@15", calibration_dir = "calib" }"#,
+        )
+        .unwrap();
+        let hw = c.hardware.as_ref().unwrap();
+        let (mode, serial) = c.zed2(&hw.camera).unwrap().unwrap();
+        assert_eq!(
+            (mode.to_string(), serial),
+            ("hd1080@15".into(), Some(8452341))
+        );
+        let CameraHardware::Zed2 { sysfs, .. } = &hw.camera else {
+            unreachable!()
+        };
+        assert_eq!(sysfs, Path::new("/sys"), "the default");
+        // The default mode; a camera named by its node.
+        let c = cell_with_camera(r#"camera = { kind = "zed2", device = "/dev/video0" }"#).unwrap();
+        let (mode, serial) = c
+            .zed2(&c.hardware.as_ref().unwrap().camera)
+            .unwrap()
+            .unwrap();
+        assert_eq!((mode.to_string(), serial), ("hd720@30".into(), None));
+        for (camera, want) in [
+            (
+                r#"camera = { kind = "zed2", mode = "hd720@45" }"#,
+                &[
+                    "cell.toml",
+                    "hardware.camera.mode",
+                    "\"hd720@45\"",
+                    "no 45 fps",
+                ][..],
+            ),
+            (
+                r#"camera = { kind = "zed2", mode = "4k@30" }"#,
+                &["hardware.camera.mode", "\"4k@30\"", "unknown resolution"],
+            ),
+            (
+                r#"camera = { kind = "zed2", serial = 8452341, device = "/dev/video0" }"#,
+                &[
+                    "hardware.camera.serial",
+                    "8452341",
+                    "not both",
+                    "/dev/video0",
+                ],
+            ),
+            (
+                r#"camera = { kind = "zed2", serial = -4 }"#,
+                &["hardware.camera.serial", "-4", "1 to 99999999"],
+            ),
+        ] {
+            let e = cell_with_camera(camera).unwrap_err().to_string();
+            for w in want {
+                assert!(e.contains(w), "{camera}: {e} lacks {w}");
+            }
+        }
     }
 
     #[test]

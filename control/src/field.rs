@@ -1,7 +1,8 @@
 //! `harvester run`: the harvest on a robot cell, over the links a real cell has.
 //!
 //! Everything comes from the configuration's `[hardware]` section: the stereo camera (two GigE
-//! Vision cameras and their calibration file), the arm (a controller on a serial port, or six
+//! Vision cameras and their calibration file, or a ZED 2 / 2i over V4L2 with its factory
+//! calibration), the arm (a controller on a serial port, or six
 //! CiA 402 drives on a CAN bus, `drivers::arm::can`) with its model file, the tool on the serial
 //! arm's link (or none), and the hand-eye transform file `harvester calibrate handeye` wrote. Each is checked before anything moves, and a refusal names the field or the file. The loop
 //! is [`crate::runner`]'s, on the host's clock.
@@ -21,10 +22,11 @@ use crate::config::{
     ArmHardware, CameraHardware, Config, ConfigError, HardwareConfig, ToolHardware,
 };
 use crate::finder::Finder;
+use crate::recording::Recorder;
 use crate::recording::{Destination, Recording, RecordingError, Setup};
 use crate::report::{
-    ArmLinkReport, Breakdown, RemeasureRow, RemeasureSummary, RunReport, RunRow, SupervisorReport,
-    TruthScore,
+    ArmLinkReport, Breakdown, ImuReport, RemeasureRow, RemeasureSummary, RunReport, RunRow,
+    SupervisorReport, TruthScore,
 };
 use crate::runner::{
     self, ArmReads, Hardware, Interrupts, RunError, RunOptions, Split, TargetFinder,
@@ -35,8 +37,11 @@ use drivers::arm::can::{CanArm, CanArmConfig};
 use drivers::arm::link::{HEARTBEAT_PERIOD, Heartbeat, LinkConfig};
 use drivers::arm::serial::SerialArm;
 use drivers::arm::{Arm, ArmModel};
-use drivers::camera::files;
 use drivers::camera::gige::{self, GigeStereo, Setting};
+use drivers::camera::zed2::discovery::Roots;
+use drivers::camera::zed2::sensors::{ImuStream, ImuTally, monotonic_s};
+use drivers::camera::zed2::{Calibration, Select, Zed2Camera, Zed2Config};
+use drivers::camera::{CameraError, StereoCalibration, StereoCamera, StereoFrame, files};
 use drivers::can::BusSpec;
 use drivers::clock::{Clock, SystemClock};
 use drivers::crop::Crop;
@@ -44,7 +49,9 @@ use drivers::effector::{EndEffector, ToolAction, ToolError, ToolStatus};
 use handeye::{Base, Camera, Flange, Mode, Mount, transform_file};
 use perception::Rectification;
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 /// Pairs whose two frames lie further apart than this are refused and taken again.
@@ -165,6 +172,7 @@ impl runner::Observer for IncrementalReport<'_> {
             zero_link,
             zero_supervisor,
             self.truth,
+            None,
         );
         if let Err(e) = crate::report::write_atomic(&self.path, &partial) {
             self.failed.get_or_insert(e);
@@ -236,42 +244,210 @@ fn hand_eye(cfg: &Config, path: &Path) -> Result<Mount, FieldError> {
     })
 }
 
-fn open_camera(cfg: &Config, hw: &HardwareConfig) -> Result<GigeStereo, FieldError> {
-    let CameraHardware::GigeStereo {
-        left,
-        right,
-        calibration,
-        pixel_format,
-    } = &hw.camera
-    else {
-        return Err(invalid(
+/// The field's stereo camera, of either kind `[hardware] camera` names.
+enum FieldCamera {
+    Gige(Box<GigeStereo>),
+    Zed2(Box<Zed2Camera>),
+}
+
+impl StereoCamera for FieldCamera {
+    fn calibration(&self) -> &StereoCalibration {
+        match self {
+            FieldCamera::Gige(c) => c.calibration(),
+            FieldCamera::Zed2(c) => c.calibration(),
+        }
+    }
+
+    fn next_pair(&mut self) -> Result<StereoFrame, CameraError> {
+        match self {
+            FieldCamera::Gige(c) => c.next_pair(),
+            FieldCamera::Zed2(c) => c.next_pair(),
+        }
+    }
+}
+
+/// Capture buffers of a ZED 2 in the field: the runner takes one pair a capture, and the driver
+/// passes over every frame exposed before the capture was asked for ([`Zed2Camera`]'s
+/// `next_pair`), so a deeper queue would only hold frames it throws away.
+const ZED2_BUFFERS: u32 = 2;
+
+/// How often the IMU's thread hands what came to the recording: one batch a period.
+const IMU_BATCH: Duration = Duration::from_millis(50);
+
+/// A camera's IMU: its node and its stream.
+struct Imu {
+    node: PathBuf,
+    stream: ImuStream,
+}
+
+/// The camera's IMU read through the run on a thread of its own: counted for the report and, when
+/// the run is recorded, written to `/imu`.
+struct ImuRun {
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<ImuReport>,
+}
+
+impl ImuRun {
+    /// Starts reading. The samples are stamped on the frames' clock (CLOCK_MONOTONIC); `clock`
+    /// is the runner's, which the recording's stamps are on.
+    fn start(
+        imu: Imu,
+        recorder: Option<Recorder>,
+        clock: &SystemClock,
+    ) -> Result<Self, FieldError> {
+        let offset_s = monotonic_s() - clock.now();
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let stop = stop.clone();
+            std::thread::Builder::new()
+                .name("imu".into())
+                .spawn(move || read_imu(&imu, recorder.as_ref(), offset_s, &stop))
+                .map_err(|e| FieldError::File(format!("IMU thread: {e}")))?
+        };
+        Ok(Self { stop, thread })
+    }
+
+    fn finish(self) -> Result<ImuReport, FieldError> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread
+            .join()
+            .map_err(|_| FieldError::File("the IMU thread panicked".into()))
+    }
+}
+
+/// Reads `imu` until `stop` (or the stream ends), recording each sample at its time on the
+/// runner's clock (its host time less `offset_s`).
+fn read_imu(imu: &Imu, recorder: Option<&Recorder>, offset_s: f64, stop: &AtomicBool) -> ImuReport {
+    let mut tally = ImuTally::default();
+    let mut ended = None;
+    while !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(IMU_BATCH);
+        match imu.stream.drain() {
+            Ok(samples) => {
+                samples.iter().for_each(|s| tally.sample(s));
+                if let Some(r) = recorder {
+                    let stamped: Vec<_> = samples
+                        .iter()
+                        .map(|s| (s.host_s - offset_s, s.sample))
+                        .collect();
+                    r.imu(&stamped);
+                }
+            }
+            Err(e) => {
+                ended = Some(e.to_string());
+                break;
+            }
+        }
+    }
+    let summary = tally.summary();
+    let stats = imu.stream.stats();
+    ImuReport {
+        node: imu.node.display().to_string(),
+        samples: summary.samples,
+        rate_mcu_hz: summary.rate_mcu_hz,
+        rate_host_hz: summary.rate_host_hz,
+        missed: stats.missed,
+        overflowed: stats.overflowed,
+        ended,
+    }
+}
+
+/// The IMU beside a ZED 2 (its sensor MCU's hidraw node), started.
+fn open_imu(cfg: &Config, camera: &Zed2Camera) -> Result<Imu, FieldError> {
+    let found = camera.found();
+    let refuse = |why: String| invalid(cfg, "hardware.camera", found.video.display(), why);
+    let node = found
+        .hidraw
+        .clone()
+        .ok_or_else(|| refuse("no sensor MCU (hidraw node) beside it".into()))?;
+    let firmware = u16::from_str_radix(&found.firmware, 16)
+        .map_err(|_| refuse(format!("firmware {:?}: not 4 hex digits", found.firmware)))?;
+    let stream = ImuStream::open(&node, firmware).map_err(|e| refuse(e.to_string()))?;
+    Ok(Imu { node, stream })
+}
+
+fn open_camera(
+    cfg: &Config,
+    hw: &HardwareConfig,
+) -> Result<(FieldCamera, Option<Imu>), FieldError> {
+    let timeout = Duration::from_secs_f64(cfg.sequence.timeouts_s.capture);
+    match &hw.camera {
+        CameraHardware::GigeStereo {
+            left,
+            right,
+            calibration,
+            pixel_format,
+        } => {
+            let cal =
+                files::load(calibration, None).map_err(|e| FieldError::File(e.to_string()))?;
+            let address = |field: &str, s: &str| {
+                gige::parse_address(s).map_err(|why| invalid(cfg, field, s, why))
+            };
+            let (l, r) = (
+                address("hardware.camera.left", left)?,
+                address("hardware.camera.right", right)?,
+            );
+            let settings = [
+                ("Width", Setting::Int(i64::from(cal.left.width))),
+                ("Height", Setting::Int(i64::from(cal.left.height))),
+                ("PixelFormat", Setting::Enum(pixel_format.clone())),
+            ];
+            GigeStereo::open(l, r, &settings, cal, PAIRING_TOLERANCE_S, timeout)
+                .map(|c| (FieldCamera::Gige(Box::new(c)), None))
+                .map_err(|e| {
+                    invalid(
+                        cfg,
+                        "hardware.camera",
+                        format!("{left}, {right}"),
+                        e.to_string(),
+                    )
+                })
+        }
+        CameraHardware::Zed2 {
+            device,
+            calibration_dir,
+            sysfs,
+            ..
+        } => {
+            // Checked by Config::validate; read again here for their values.
+            let (mode, serial) = cfg.zed2(&hw.camera)?.expect("a zed2 camera");
+            let (select, field, value) = match (serial, device) {
+                (Some(s), _) => (Select::Serial(s), "hardware.camera.serial", s.to_string()),
+                (None, Some(d)) => (
+                    Select::Device(d.clone()),
+                    "hardware.camera.device",
+                    d.display().to_string(),
+                ),
+                (None, None) => (Select::First, "hardware.camera.kind", "zed2".to_string()),
+            };
+            // A node named by its path is looked for in its own folder.
+            let dev = device
+                .as_deref()
+                .and_then(Path::parent)
+                .map_or_else(|| Roots::default().dev, Path::to_path_buf);
+            let config = Zed2Config {
+                roots: Roots {
+                    sys: sysfs.clone(),
+                    dev,
+                },
+                select,
+                mode,
+                calibration: Calibration::Search(calibration_dir.iter().cloned().collect()),
+                buffers: ZED2_BUFFERS,
+                timeout,
+            };
+            let camera =
+                Zed2Camera::open(&config).map_err(|e| invalid(cfg, field, value, e.to_string()))?;
+            let imu = open_imu(cfg, &camera)?;
+            Ok((FieldCamera::Zed2(Box::new(camera)), Some(imu)))
+        }
+        CameraHardware::Sim => Err(invalid(
             cfg,
             "hardware.camera.kind",
             "sim",
-            "the virtual rig is harvester sim's; harvester run drives gige-stereo".into(),
-        ));
-    };
-    let cal = files::load(calibration, None).map_err(|e| FieldError::File(e.to_string()))?;
-    let address =
-        |field: &str, s: &str| gige::parse_address(s).map_err(|why| invalid(cfg, field, s, why));
-    let (l, r) = (
-        address("hardware.camera.left", left)?,
-        address("hardware.camera.right", right)?,
-    );
-    let settings = [
-        ("Width", Setting::Int(i64::from(cal.left.width))),
-        ("Height", Setting::Int(i64::from(cal.left.height))),
-        ("PixelFormat", Setting::Enum(pixel_format.clone())),
-    ];
-    let timeout = Duration::from_secs_f64(cfg.sequence.timeouts_s.capture);
-    GigeStereo::open(l, r, &settings, cal, PAIRING_TOLERANCE_S, timeout).map_err(|e| {
-        invalid(
-            cfg,
-            "hardware.camera",
-            format!("{left}, {right}"),
-            e.to_string(),
-        )
-    })
+            "the virtual rig is harvester sim's; harvester run drives gige-stereo or zed2".into(),
+        )),
+    }
 }
 
 /// Runs a harvest on the hardware of `cfg`.
@@ -326,7 +502,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
                     "no such device".into(),
                 ));
             }
-            let camera = open_camera(cfg, hw)?;
+            let (camera, imu) = open_camera(cfg, hw)?;
             let link = LinkConfig {
                 baud: *baud,
                 heartbeat: Heartbeat::Caller(HEARTBEAT_PERIOD),
@@ -354,8 +530,8 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
                 report: link,
             };
             match hw.tool {
-                ToolHardware::Serial => job.harvest(camera, arm, &mut serial_tool, linked),
-                ToolHardware::None => job.harvest(camera, arm, &mut NoTool(None), linked),
+                ToolHardware::Serial => job.harvest((camera, imu), arm, &mut serial_tool, linked),
+                ToolHardware::None => job.harvest((camera, imu), arm, &mut NoTool(None), linked),
             }
         }
         ArmHardware::Can {
@@ -366,7 +542,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
                 .parse()
                 .map_err(|why| invalid(cfg, "hardware.arm.bus", bus, why))?;
             let nodes = cfg.can_nodes(nodes)?;
-            let camera = open_camera(cfg, hw)?;
+            let (camera, imu) = open_camera(cfg, hw)?;
             let opened = spec
                 .open()
                 .map_err(|e| invalid(cfg, "hardware.arm.bus", bus, e.to_string()))?;
@@ -400,7 +576,7 @@ pub fn run(cfg: &Config, opts: &FieldOptions) -> Result<FieldRun, FieldError> {
                 },
             };
             // validate_arm refused a serial tool: the CAN bus carries none.
-            job.harvest(camera, arm, &mut NoTool(None), linked)
+            job.harvest((camera, imu), arm, &mut NoTool(None), linked)
         }
     }
 }
@@ -427,10 +603,11 @@ struct Linked<F> {
 }
 
 impl Job<'_> {
-    /// Brings the arm up and runs the harvest with the camera, the tool and the arm given.
+    /// Brings the arm up and runs the harvest with the camera (and its IMU), the tool and the arm
+    /// given.
     fn harvest<A: Arm, T: EndEffector, F: Fn(&A) -> ArmLinkReport>(
         self,
-        camera: GigeStereo,
+        (camera, imu): (FieldCamera, Option<Imu>),
         mut arm: SupervisedArm<A>,
         tool: &mut T,
         linked: Linked<F>,
@@ -444,7 +621,7 @@ impl Job<'_> {
             truth,
         } = self;
         let localizer = finder.name();
-        let rectification = Rectification::new(drivers::camera::StereoCamera::calibration(&camera));
+        let rectification = Rectification::new(camera.calibration());
         let clock = SystemClock::default();
         // The recording's clock is the loop's, offset to UNIX time.
         let origin_ns = crate::recording::wall_ns();
@@ -463,11 +640,12 @@ impl Job<'_> {
                     let m = m.canonicalize().unwrap_or_else(|_| m.clone());
                     run.insert("model".to_string(), m.display().to_string());
                 }
-                let cal = drivers::camera::StereoCamera::calibration(&camera);
+                let cal = camera.calibration();
                 let model = (arm.inner().model(), linked.state_period_s);
                 let mut setup =
                     Setup::for_run(path, origin_ns, cfg, model, (cal, &rectification), run);
                 setup.view = opts.view;
+                setup.imu = imu.is_some();
                 setup.truth = truth.as_ref().map_or_else(Vec::new, |t| t.centres.clone());
                 Some(Recording::start(setup)?)
             }
@@ -492,6 +670,9 @@ impl Job<'_> {
             recorder: recording.as_ref().map(Recording::recorder),
         };
         let started = clock.now();
+        let imu = imu
+            .map(|i| ImuRun::start(i, recording.as_ref().map(Recording::recorder), &clock))
+            .transpose()?;
         let mut capture = Background::new(
             runtime.handle().clone(),
             camera,
@@ -528,6 +709,7 @@ impl Job<'_> {
         // A capture job stuck in its driver (the run ended on it) is not waited for.
         drop(capture);
         runtime.shutdown_background();
+        let imu = imu.map(ImuRun::finish).transpose()?;
         let outcome = outcome?;
         let refusals = arm.stats();
         let seconds = clock.now() - started;
@@ -546,6 +728,7 @@ impl Job<'_> {
                     || cfg.safety.as_ref().is_some_and(|s| s.reduced_speed),
             },
             truth.as_ref(),
+            imu,
         );
         if let Some(why) = partial_failed {
             return Err(FieldError::File(why));
@@ -593,6 +776,7 @@ fn report(
     arm_link: ArmLinkReport,
     supervisor: SupervisorReport,
     truth: Option<&Truth>,
+    imu: Option<ImuReport>,
 ) -> RunReport {
     let per_target: Vec<RunRow> = run
         .attempts
@@ -643,6 +827,7 @@ fn report(
         remeasure: RemeasureSummary::of(per_target.iter().filter_map(|r| r.remeasure.as_ref())),
         notes: run.notes.clone(),
         truth: truth.map(|t| TruthScore::of(&t.file, t.centres.len(), &per_target)),
+        imu,
         per_target,
     }
 }

@@ -327,7 +327,25 @@ pub struct RunReport {
     pub notes: Vec<String>,
     /// Against the surveyed true centres, with `--truth`.
     pub truth: Option<TruthScore>,
+    /// The camera's IMU over the run, for a camera that has one (a ZED 2).
+    pub imu: Option<ImuReport>,
     pub per_target: Vec<RunRow>,
+}
+
+/// What the camera's IMU delivered while the run went on.
+#[derive(Clone, Debug, Serialize)]
+pub struct ImuReport {
+    /// Its node (a ZED 2's sensor MCU: hidraw).
+    pub node: String,
+    pub samples: u64,
+    /// Samples per second on the MCU's clock and on the host's (first to last sample).
+    pub rate_mcu_hz: f64,
+    pub rate_host_hz: f64,
+    /// Samples the MCU's timestamps say were missed, and samples the reader's queue dropped.
+    pub missed: u64,
+    pub overflowed: u64,
+    /// Why the stream ended before the run did, if it did (the camera unplugged).
+    pub ended: Option<String>,
 }
 
 /// What the safety supervisor did with the moves of a run.

@@ -208,3 +208,56 @@ fn a_can_arm_with_a_bad_bus_node_or_tool_is_named() {
         one_line(&out);
     }
 }
+
+/// The shipped cell's camera line replaced by `camera`.
+fn with_camera(t: String, camera: &str) -> String {
+    let a = t.find("camera = { kind = \"gige-stereo\"").unwrap();
+    let b = a + t[a..].find('\n').unwrap();
+    format!("{}{camera}{}", &t[..a], &t[b..])
+}
+
+#[test]
+fn a_zed2_camera_with_a_bad_mode_both_names_or_a_serial_not_found_is_named() {
+    for (name, camera, want) in [
+        (
+            "zed-mode",
+            r#"camera = { kind = "zed2", serial = 8452341, mode = "hd720@45" }"#,
+            &["cell.toml", "hardware.camera.mode", "hd720@45", "no 45 fps"][..],
+        ),
+        (
+            "zed-both",
+            r#"camera = { kind = "zed2", serial = 8452341, device = "/dev/video0" }"#,
+            &["cell.toml", "hardware.camera.serial", "8452341", "not both"],
+        ),
+    ] {
+        let cfg = config(name, |t| with_camera(t, camera));
+        let out = run(&cfg);
+        fails_with(&out, want);
+        one_line(&out);
+    }
+    // A serial no camera has: an empty sysfs tree, and an arm port that exists, so that the
+    // camera is the first thing refused.
+    let empty = std::env::temp_dir().join(format!("harvester-run-cli-{}-sys", std::process::id()));
+    std::fs::create_dir_all(&empty).unwrap();
+    let camera = format!(
+        "camera = {{ kind = \"zed2\", serial = 1267, sysfs = {:?} }}",
+        empty.display().to_string()
+    );
+    let cfg = config("zed-serial", |t| {
+        let t = with_camera(t, &camera);
+        let a = t.find("port = \"").unwrap() + "port = \"".len();
+        let b = a + t[a..].find('"').unwrap();
+        format!("{}/dev/null{}", &t[..a], &t[b..])
+    });
+    let out = run(&cfg);
+    fails_with(
+        &out,
+        &[
+            "cell.toml",
+            "hardware.camera.serial",
+            "1267",
+            "no ZED 2 / 2i with serial 1267",
+        ],
+    );
+    one_line(&out);
+}

@@ -50,6 +50,7 @@ mod writer;
 use crate::remeasure::Expected;
 use drivers::arm::ArmState;
 use drivers::camera::StereoCalibration;
+use drivers::camera::zed2::imu::ImuSample;
 use drivers::crop::Crop;
 use image::RgbImage;
 use nalgebra::{Isometry3, Matrix3};
@@ -140,6 +141,8 @@ pub struct Setup {
     pub arm_period_s: f64,
     /// Serve the recording live on this address too ([`view`]).
     pub view: Option<std::net::SocketAddr>,
+    /// The camera has an IMU: the recording has `/imu` ([`Recorder::imu`]).
+    pub imu: bool,
 }
 
 impl Setup {
@@ -182,6 +185,7 @@ impl Setup {
             truth: Vec::new(),
             arm_period_s,
             view: None,
+            imu: false,
         }
     }
 }
@@ -217,6 +221,8 @@ pub(crate) enum Entry {
         eye_in_hand: bool,
     },
     Attempt(u64, u64, Box<AttemptRecord>),
+    /// IMU samples handed over together (wall time), each with its own stamp.
+    Imu(u64, Vec<(u64, ImuSample)>),
     Flush,
     /// The last entry: the report as metadata, then the summary section.
     Finish(Option<String>),
@@ -308,6 +314,16 @@ impl Recorder {
         }
         self.last_arm_ns.store(ns + 1, Ordering::Relaxed);
         self.send(Entry::Arm(ns, wall_ns(), Box::new(state.clone())));
+    }
+
+    /// IMU samples, each at its time on the runner's clock, handed over as one entry (a batch,
+    /// not 400 entries a second, so that they do not crowd the loop's messages out of the queue).
+    pub fn imu(&self, samples: &[(f64, ImuSample)]) {
+        if samples.is_empty() {
+            return;
+        }
+        let stamped = samples.iter().map(|(t, s)| (self.stamp(*t), *s)).collect();
+        self.send(Entry::Imu(wall_ns(), stamped));
     }
 
     pub fn log(&self, t: f64, topic: LogTopic, level: Level, text: impl Into<String>) {

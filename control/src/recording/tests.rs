@@ -35,6 +35,7 @@ fn setup(path: &Path) -> Setup {
         truth: vec![[0.5, 0.0, 0.4]],
         arm_period_s: 0.0,
         view: None,
+        imu: false,
     }
 }
 

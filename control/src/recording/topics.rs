@@ -12,13 +12,18 @@
 //! | `/arm/joints` | JSON `harvester.JointState` (positions, velocities, motion status, flags) | each state the loop reads |
 //! | `/arm/tcp` | `foxglove.PoseInFrame` (base frame) | each state the loop reads |
 //! | `/supervisor`, `/log` | `foxglove.Log` | each refusal, stop, fault, skip; each phase change, command, capture |
+//! | `/imu` | JSON `harvester.Imu` (accelerometer, gyroscope, temperature, magnetometer when new, frame-sync count) | each sample of a camera with an IMU (a ZED 2: about 400 Hz); the channel exists only then |
 //!
 //! Foxglove has a `JointStates` schema in recent releases, but no place for the motion status or
 //! the controller's flags, which are what an engineer looks for in a run that went wrong: hence
-//! the JSON schema, as the issue asks.
+//! the JSON schema, as the issue asks. Foxglove has no IMU schema at all (ROS's `sensor_msgs/Imu`
+//! is not one of its well-known types), so `/imu` is JSON too ([`IMU_SCHEMA`]): SI units, stamped
+//! on the run's clock at the sample's arrival on the frames' clock (the driver's host time of the
+//! sample), with the MCU's own time beside it.
 
 use super::{AttemptRecord, CaptureRecord, Level};
 use drivers::arm::{ArmState, MotionStatus};
+use drivers::camera::zed2::imu::ImuSample;
 use foxglove::schemas::{
     CameraCalibration, Color, FrameTransform, FrameTransforms, ImageAnnotations, KeyValuePair, Log,
     Point2, PointsAnnotation, Pose, PoseInFrame, Quaternion, SceneEntity, SceneUpdate,
@@ -39,6 +44,7 @@ pub const JOINTS: &str = "/arm/joints";
 pub const TCP: &str = "/arm/tcp";
 pub const SUPERVISOR: &str = "/supervisor";
 pub const LOG: &str = "/log";
+pub const IMU: &str = "/imu";
 
 /// Frame names in `/tf` and the messages' `frame_id`.
 pub const BASE: &str = "base";
@@ -56,6 +62,36 @@ pub const REPORT_METADATA: &str = "report";
 
 /// The JSON schema of `/arm/joints`.
 pub const JOINT_STATE_SCHEMA: &str = r#"{"title":"harvester.JointState","type":"object","properties":{"controller_stamp_s":{"type":"number"},"positions_rad":{"type":"array","items":{"type":"number"}},"velocities_rad_s":{"type":"array","items":{"type":"number"}},"motion":{"type":"string","enum":["idle","moving","settled","stopped"]},"fault":{"type":["integer","null"]},"estop":{"type":"boolean"},"protective_stop":{"type":"boolean"},"enabled":{"type":"boolean"},"homed":{"type":"boolean"}}}"#;
+
+/// The JSON schema of `/imu`: one sample of the camera's inertial unit. `accel_m_s2` is the
+/// specific force (gravity included) and `gyro_rad_s` the angular velocity, both on the camera's
+/// IMU axes; `magnetic_t` is there only with a new magnetometer reading; `frame_sync` is the
+/// video frame count of a sample taken at a frame's start.
+pub const IMU_SCHEMA: &str = r#"{"title":"harvester.Imu","type":"object","properties":{"mcu_ns":{"type":"integer","description":"MCU time, ns since it started"},"accel_m_s2":{"type":"array","items":{"type":"number"},"minItems":3,"maxItems":3},"gyro_rad_s":{"type":"array","items":{"type":"number"},"minItems":3,"maxItems":3},"temperature_c":{"type":"number"},"magnetic_t":{"type":["array","null"],"items":{"type":"number"},"minItems":3,"maxItems":3},"frame_sync":{"type":["integer","null"]}},"required":["mcu_ns","accel_m_s2","gyro_rad_s","temperature_c","magnetic_t","frame_sync"]}"#;
+
+/// One `/imu` message.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ImuMessage {
+    pub mcu_ns: u64,
+    pub accel_m_s2: [f64; 3],
+    pub gyro_rad_s: [f64; 3],
+    pub temperature_c: f64,
+    pub magnetic_t: Option<[f64; 3]>,
+    pub frame_sync: Option<u32>,
+}
+
+impl ImuMessage {
+    pub fn of(s: &ImuSample) -> Self {
+        Self {
+            mcu_ns: s.mcu_ns,
+            accel_m_s2: s.accel,
+            gyro_rad_s: s.gyro,
+            temperature_c: s.imu_temperature_c,
+            magnetic_t: s.magnetic,
+            frame_sync: s.frame_sync,
+        }
+    }
+}
 
 /// The JSON schema of `/perception`.
 pub const PERCEPTION_SCHEMA: &str = r#"{"title":"harvester.Perception","type":"object","properties":{"capture":{"type":"integer"},"crop":{"type":"string"},"expected":{"type":["object","null"]},"flange":{"type":"object"},"targets":{"type":"array"},"error":{"type":["string","null"]}}}"#;

@@ -41,6 +41,8 @@ struct Channels {
     tcp: Channel,
     supervisor: Channel,
     log: Channel,
+    /// With a camera that has an IMU.
+    imu: Option<Channel>,
 }
 
 /// The file under the MCAP writer: buffered; each flush of the writer ([`Writer::flush`], which
@@ -123,6 +125,18 @@ pub(super) fn mcap_err(e: mcap::McapError) -> String {
     }
 }
 
+/// The header of the next message on `channel`, and its topic.
+fn next_header(channel: &mut Channel, ns: u64, wall: u64) -> (MessageHeader, &'static str) {
+    let header = MessageHeader {
+        channel_id: channel.id,
+        sequence: channel.sequence,
+        log_time: ns,
+        publish_time: wall,
+    };
+    channel.sequence = channel.sequence.wrapping_add(1);
+    (header, channel.topic)
+}
+
 fn schema_of<T: Encode>() -> Result<Schema, String> {
     T::get_schema().ok_or_else(|| "a well-known type without its schema".to_string())
 }
@@ -195,6 +209,7 @@ impl FileWriter {
             |name: &str, schema: &'static str| Schema::new(name, "jsonschema", schema.as_bytes());
         let joints = json("harvester.JointState", t::JOINT_STATE_SCHEMA);
         let perception = json("harvester.Perception", t::PERCEPTION_SCHEMA);
+        let imu = json("harvester.Imu", t::IMU_SCHEMA);
         let mut table = ChannelTable {
             mcap: &mut mcap,
             schemas: BTreeMap::new(),
@@ -212,6 +227,10 @@ impl FileWriter {
             tcp: table.add(&pose, t::TCP, "protobuf")?,
             supervisor: table.add(&log, t::SUPERVISOR, "protobuf")?,
             log: table.add(&log, t::LOG, "protobuf")?,
+            imu: match setup.imu {
+                true => Some(table.add(&imu, t::IMU, "json")?),
+                false => None,
+            },
         };
         let specs = table.specs;
         let now = super::wall_ns();
@@ -269,15 +288,16 @@ impl FileWriter {
         wall: u64,
         data: &[u8],
     ) -> Result<(), String> {
-        let channel = pick(&mut self.channels);
-        let header = MessageHeader {
-            channel_id: channel.id,
-            sequence: channel.sequence,
-            log_time: ns,
-            publish_time: wall,
-        };
-        channel.sequence = channel.sequence.wrapping_add(1);
-        let topic = channel.topic;
+        let header = next_header(pick(&mut self.channels), ns, wall);
+        self.emit(header, data)
+    }
+
+    /// Writes one message whose header is made.
+    fn emit(
+        &mut self,
+        (header, topic): (MessageHeader, &'static str),
+        data: &[u8],
+    ) -> Result<(), String> {
         self.mcap
             .write_to_known_channel(&header, data)
             .map_err(mcap_err)?;
@@ -286,13 +306,13 @@ impl FileWriter {
         tracing::trace!(
             topic,
             sequence = header.sequence,
-            log_time = ns,
+            log_time = header.log_time,
             "handed to the writer"
         );
         self.messages += 1;
         self.unflushed_since.get_or_insert_with(Instant::now);
         if let Some(view) = &mut self.view {
-            view.offer(header.channel_id, ns, data);
+            view.offer(header.channel_id, header.log_time, data);
         }
         Ok(())
     }
@@ -385,6 +405,21 @@ impl FileWriter {
                 let truth = crate::report::nearest_truth(&self.truth, a.estimate);
                 self.proto(|c| &mut c.targets, ns, wall, &t::target(ns, &a, truth))?;
                 self.proto(|c| &mut c.tf, ns, wall, &t::target_transform(ns, &a))
+            }
+            Entry::Imu(wall, samples) => {
+                // Taken out while it is written on, then put back.
+                let mut channel = self
+                    .channels
+                    .imu
+                    .take()
+                    .ok_or("IMU samples for a recording set up without /imu")?;
+                let written = samples.iter().try_for_each(|(ns, s)| {
+                    let data =
+                        serde_json::to_vec(&t::ImuMessage::of(s)).map_err(|e| e.to_string())?;
+                    self.emit(next_header(&mut channel, *ns, wall), &data)
+                });
+                self.channels.imu = Some(channel);
+                written
             }
             Entry::Flush => self.flush(),
             Entry::Finish(_) => unreachable!("handled by run"),
