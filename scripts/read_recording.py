@@ -7,7 +7,10 @@ the schema written into the file (protobuf channels) or as JSON (JSON channels),
 which must give the same message: the file's schemas are Foxglove's own. PNG images are decoded by
 their magic and IHDR (width, height). Prints one JSON object on stdout: per topic the count, the
 decode failures and whether log times are monotonic; the image pairs; the distinct `/targets`
-entity ids with their outcome, sphere centres and the error to the true centre (where known); the metadata and attachments; with --digests, each message in file
+entity ids with their outcome, sphere centres and the error to the true centre (where known); the
+`/imu` samples (each checked against the harvester.Imu schema's fields: three finite numbers for the
+accelerometer and the gyroscope, an integer MCU time) with their rate on the messages' log times and
+on the MCU's clock; the metadata and attachments; with --digests, each message in file
 order (as written, not sorted by time: the monotonic check means something) as [topic, log time, SHA-1 of its data, publish time (wall ns), sequence], for the durability test.
 Exit 1 (one line on stderr) if the file cannot be read.
 
@@ -17,6 +20,7 @@ Usage: read_recording.py FILE [--digests]
 import hashlib
 import importlib
 import json
+import math
 import struct
 import sys
 
@@ -41,6 +45,31 @@ def wheel_class(schema_name):
     return getattr(module, name)
 
 
+def check_imu(m):
+    """One /imu message: the fields of harvester.Imu with their types, or ValueError."""
+    for key in ("accel_m_s2", "gyro_rad_s"):
+        v = m[key]
+        if len(v) != 3 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v):
+            raise ValueError(f"{key} {v!r}: not three finite numbers")
+    if not isinstance(m["mcu_ns"], int) or m["mcu_ns"] < 0:
+        raise ValueError(f"mcu_ns {m['mcu_ns']!r}")
+    if not isinstance(m["temperature_c"], (int, float)):
+        raise ValueError(f"temperature_c {m['temperature_c']!r}")
+    mag = m["magnetic_t"]
+    if mag is not None and len(mag) != 3:
+        raise ValueError(f"magnetic_t {mag!r}")
+    if m["frame_sync"] is not None and not isinstance(m["frame_sync"], int):
+        raise ValueError(f"frame_sync {m['frame_sync']!r}")
+    return m["mcu_ns"]
+
+
+def rate(times_ns):
+    """Samples per second from the first to the last of `times_ns`."""
+    if len(times_ns) < 2 or times_ns[-1] <= times_ns[0]:
+        return 0.0
+    return (len(times_ns) - 1) / ((times_ns[-1] - times_ns[0]) * 1e-9)
+
+
 def png_size(data):
     if data[:8] != b"\x89PNG\r\n\x1a\n" or data[12:16] != b"IHDR":
         raise ValueError("not a PNG")
@@ -57,6 +86,7 @@ def main():
     entities = {}
     images = {"/camera/left/image": [], "/camera/right/image": []}
     digests = []
+    imu_log, imu_mcu = [], []
     try:
         with open(path, "rb") as f:
             reader = make_reader(
@@ -88,6 +118,9 @@ def main():
                         again = wheel_class(schema.name).FromString(message.data)
                         if again.SerializeToString() != decoded.SerializeToString():
                             raise ValueError("the wheel's class decodes it differently")
+                    if channel.topic == "/imu":
+                        imu_mcu.append(check_imu(decoded))
+                        imu_log.append(message.log_time)
                     if channel.topic in images:
                         if decoded.format != "png":
                             raise ValueError(f"format {decoded.format}")
@@ -124,6 +157,11 @@ def main():
         "image_pairs": sum(1 for a, b in zip(left, right) if a[0] == b[0]),
         "image_sizes": sorted({s for _, s in left + right}),
         "target_entities": entities,
+        "imu": {
+            "messages": len(imu_log),
+            "rate_hz": rate(imu_log),
+            "rate_mcu_hz": rate(imu_mcu),
+        },
         "attachments": attachments,
         "metadata": metadata,
     }

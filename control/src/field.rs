@@ -284,7 +284,14 @@ struct Imu {
 /// the run is recorded, written to `/imu`.
 struct ImuRun {
     stop: Arc<AtomicBool>,
-    thread: std::thread::JoinHandle<ImuReport>,
+    /// Taken by [`ImuRun::finish`]; a run that fails before it leaves the thread to stop alone.
+    thread: Option<std::thread::JoinHandle<ImuReport>>,
+}
+
+impl Drop for ImuRun {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
 }
 
 impl ImuRun {
@@ -295,6 +302,11 @@ impl ImuRun {
         recorder: Option<Recorder>,
         clock: &SystemClock,
     ) -> Result<Self, FieldError> {
+        // What came between the camera's opening and now predates the runner's clock, which the
+        // recording cannot stamp: the IMU is reported from here on.
+        imu.stream
+            .drain()
+            .map_err(|e| FieldError::File(e.to_string()))?;
         let offset_s = monotonic_s() - clock.now();
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
@@ -304,14 +316,18 @@ impl ImuRun {
                 .spawn(move || read_imu(&imu, recorder.as_ref(), offset_s, &stop))
                 .map_err(|e| FieldError::File(format!("IMU thread: {e}")))?
         };
-        Ok(Self { stop, thread })
+        Ok(Self {
+            stop,
+            thread: Some(thread),
+        })
     }
 
-    fn finish(self) -> Result<ImuReport, FieldError> {
+    fn finish(mut self) -> Result<ImuReport, FieldError> {
         self.stop.store(true, Ordering::Relaxed);
         self.thread
-            .join()
-            .map_err(|_| FieldError::File("the IMU thread panicked".into()))
+            .take()
+            .and_then(|t| t.join().ok())
+            .ok_or_else(|| FieldError::File("the IMU thread panicked".into()))
     }
 }
 
@@ -656,6 +672,10 @@ impl Job<'_> {
             .enable_all()
             .build()
             .map_err(|e| FieldError::File(format!("async runtime: {e}")))?;
+        // From before the bring-up: the IMU's queue holds seconds, not a slow homing.
+        let imu = imu
+            .map(|i| ImuRun::start(i, recording.as_ref().map(Recording::recorder), &clock))
+            .transpose()?;
         runtime.block_on(runner::bring_up(&mut arm, &clock, period))?;
 
         catch_stop_signals(&runtime)?;
@@ -670,9 +690,6 @@ impl Job<'_> {
             recorder: recording.as_ref().map(Recording::recorder),
         };
         let started = clock.now();
-        let imu = imu
-            .map(|i| ImuRun::start(i, recording.as_ref().map(Recording::recorder), &clock))
-            .transpose()?;
         let mut capture = Background::new(
             runtime.handle().clone(),
             camera,

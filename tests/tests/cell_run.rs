@@ -3,7 +3,9 @@
 //! judges every motion against the cell's own envelope; its verdict and the harvester's report are
 //! what these tests check: every crop harvested, damaged links, an e-stop, a lost camera, a killed
 //! host, an operator's SIGINT, a keep-out box across an approach, and a hand-eye file 20 mm off that
-//! the second look from the standoff reports.
+//! the second look from the standoff reports. With `--zed2` the cell's rig is one emulated ZED 2
+//! instead of the GigE pair (the harvester under the emulator's LD_PRELOAD shim, through the real
+//! V4L2 and hidraw driver): it must pick as the GigE pair does, its IMU read through the run.
 //!
 //! The cell runs motion 4x faster than real time (`--time-scale 4`) to keep the tests short; the
 //! emulated cameras ray-trace each pair, so a capture takes about a second.
@@ -49,7 +51,14 @@ struct Cell {
     dir: PathBuf,
     link: PathBuf,
     cameras: [String; 2],
+    /// The emulated ZED 2's root, for a cell with one in place of the GigE pair.
+    zed2: Option<PathBuf>,
     ready: Instant,
+}
+
+/// The emulated ZED 2's factory calibration (serial 8452341), shipped with the tests.
+fn zed2_conf() -> PathBuf {
+    repo().join("tests/data/calib/SN8452341.conf")
 }
 
 impl Drop for Cell {
@@ -61,6 +70,21 @@ impl Drop for Cell {
 
 impl Cell {
     fn start(name: &str, crop: &str, extra: &[&str], envelope: Option<&str>) -> Self {
+        Self::start_with(name, crop, extra, envelope, false)
+    }
+
+    /// A cell whose rig is one emulated ZED 2.
+    fn start_zed2(name: &str, crop: &str, extra: &[&str]) -> Self {
+        Self::start_with(name, crop, extra, None, true)
+    }
+
+    fn start_with(
+        name: &str,
+        crop: &str,
+        extra: &[&str],
+        envelope: Option<&str>,
+        zed2: bool,
+    ) -> Self {
         let dir =
             std::env::temp_dir().join(format!("harvester-cell-run-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
@@ -74,10 +98,23 @@ impl Cell {
         let base =
             std::fs::read_to_string(repo().join("control/examples/cell_envelope.toml")).unwrap();
         std::fs::write(&env_file, envelope.map_or(base, str::to_string)).unwrap();
+        let zed2 = zed2.then(|| dir.join("zed2"));
+        let rig = match &zed2 {
+            Some(root) => vec![
+                "--zed2".to_string(),
+                root.display().to_string(),
+                "--zed2-conf".to_string(),
+                zed2_conf().display().to_string(),
+            ],
+            None => vec![
+                "--cameras".to_string(),
+                format!("{},{}", cameras[0], cameras[1]),
+            ],
+        };
         let mut child = Command::new(stub::built("firmware_stub"))
             .arg("cell")
             .args(["--arm-pty", link.to_str().unwrap()])
-            .args(["--cameras", &format!("{},{}", cameras[0], cameras[1])])
+            .args(rig)
             .args(["--crop", crop, "--targets", "12", "--seed", "7"])
             .args(["--time-scale", "4"])
             .args(["--truth", dir.join("truth.json").to_str().unwrap()])
@@ -103,6 +140,7 @@ impl Cell {
             dir,
             link,
             cameras,
+            zed2,
             ready,
         }
     }
@@ -129,14 +167,34 @@ impl Cell {
             .replace("/tmp/harvester-cell-arm", self.link.to_str().unwrap())
             .replace("\"127.0.0.2\"", &format!("{:?}", self.cameras[0]))
             .replace("\"127.0.0.3\"", &format!("{:?}", self.cameras[1]));
+        let text = match &self.zed2 {
+            Some(root) => {
+                let a = text.find("camera = { kind = \"gige-stereo\"").unwrap();
+                let b = a + text[a..].find('\n').unwrap();
+                let zed = format!(
+                    "camera = {{ kind = \"zed2\", device = {:?}, mode = \"hd720@30\", \
+                     calibration_dir = {:?}, sysfs = {:?} }}",
+                    root.join("dev/video0").display().to_string(),
+                    zed2_conf().parent().unwrap().display().to_string(),
+                    root.join("sys").display().to_string(),
+                );
+                format!("{}{zed}{}", &text[..a], &text[b..])
+            }
+            None => text,
+        };
         let file = self.dir.join("cell.toml");
         std::fs::write(&file, edit(text)).unwrap();
         file
     }
 
     fn harvester(&self, crop: &str, config: &Path) -> Child {
-        Command::new(harvester_binary())
-            .args(["run", "--config", config.to_str().unwrap(), "--crop", crop])
+        let mut c = Command::new(harvester_binary());
+        if let Some(root) = &self.zed2 {
+            // The shim must be in the process from its start: the emulated nodes are reached only
+            // through it.
+            c.envs(firmware_stub::zed2::environment(root));
+        }
+        c.args(["run", "--config", config.to_str().unwrap(), "--crop", crop])
             .args(["--report", self.dir.join("report.json").to_str().unwrap()])
             .args(["--record", self.dir.join("run.mcap").to_str().unwrap()])
             .args(["--truth", self.dir.join("truth.json").to_str().unwrap()])
@@ -562,4 +620,70 @@ fn a_hand_eye_file_20_mm_off_is_reported_by_the_second_look_on_every_target_and_
     assert_eq!(report["remeasure"]["discrepancies"], seen.len());
     assert_eq!(report["ended"], "done");
     safe(&verdict, &report);
+}
+
+/// The ZED 2's IMU rate.
+const IMU_HZ: f64 = 400.0;
+
+#[test]
+fn a_zed2_in_place_of_the_gige_pair_picks_as_well_and_its_imu_is_read_and_recorded_at_400_hz() {
+    let _one = ONE_CELL.lock().unwrap_or_else(|p| p.into_inner());
+    // The same row, seed and crop with the GigE pair: what the ZED 2 is held to.
+    let gige = Cell::start("zed2-gige", "tomato", &[], None);
+    let (_, gige_report) = gige.run("tomato");
+    let gige_verdict = gige.verdict();
+    safe(&gige_verdict, &gige_report);
+    assert!(gige_report["imu"].is_null(), "the GigE pair has no IMU");
+
+    let cell = Cell::start_zed2("zed2", "tomato", &[]);
+    let (out, report) = cell.run("tomato");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let py = recording::python_read(&cell.dir.join("run.mcap"), false);
+    let verdict = cell.verdict();
+    let imu = &report["imu"];
+    eprintln!(
+        "zed2: picked {} of {} ({:.2} s a target), gige: picked {} of {}; unsafe {}; imu {imu}; \
+         /imu in the recording {}",
+        report["picked"],
+        report["targets"],
+        report["cycle_s_per_target"].as_f64().unwrap_or(f64::NAN),
+        gige_report["picked"],
+        gige_report["targets"],
+        verdict["unsafe_motions"]["count"],
+        py["imu"]
+    );
+    assert_eq!(report["ended"], "done", "{report}");
+    assert_eq!(
+        n(&report["picked"]),
+        n(&gige_report["picked"]),
+        "the ZED 2 picks as many as the GigE pair: {report}"
+    );
+    safe(&verdict, &report);
+    recording::assert_decodes(&py);
+    recording::assert_one_pair_a_capture(&py);
+    // The IMU through the whole run, at the MCU's rate on both clocks, nothing missed.
+    let f = |k: &str| imu[k].as_f64().unwrap_or_else(|| panic!("{k}: {imu}"));
+    for clock in ["rate_mcu_hz", "rate_host_hz"] {
+        assert!((f(clock) - IMU_HZ).abs() <= 0.02 * IMU_HZ, "{clock}: {imu}");
+    }
+    assert_eq!(n(&imu["missed"]), 0, "{imu}");
+    assert_eq!(n(&imu["overflowed"]), 0, "{imu}");
+    assert!(imu["ended"].is_null(), "{imu}");
+    let seconds = report["seconds"].as_f64().unwrap();
+    assert!(
+        f("samples") >= 0.9 * IMU_HZ * seconds,
+        "{imu} over {seconds} s"
+    );
+    // Every sample counted is on /imu, decoded by the Python reader, at the same rate on its
+    // recorded stamps and on the MCU's clock.
+    let rec = &py["imu"];
+    assert_eq!(n(&rec["messages"]), n(&imu["samples"]), "{rec}");
+    for clock in ["rate_hz", "rate_mcu_hz"] {
+        let r = rec[clock].as_f64().unwrap();
+        assert!((r - IMU_HZ).abs() <= 0.02 * IMU_HZ, "{clock}: {rec}");
+    }
 }

@@ -1,5 +1,6 @@
 //! The cell's stereo head: two emulated GigE cameras, left and right of one ZED 2 HD rig, that see
-//! the virtual row from where the rig really is at each trigger.
+//! the virtual row from where the rig really is at each trigger; or that rig as one emulated ZED 2
+//! (`--zed2`, [`LiveSensor`]), whose frames are exposed from where the rig is at each frame's start.
 //!
 //! A ZED 2 exposes both sensors together on one clock; the host triggers its two cameras at once
 //! (`drivers::camera::gige::GigeStereo`). So the two triggers of one pair, arriving within
@@ -21,7 +22,10 @@ use crate::gige::scene::{Scene, Side};
 use crate::render::{StereoRender, StereoRenderer};
 use crate::rig::{Mount, camera_in_base};
 use crate::world::World;
+use crate::zed2::device::LiveSensor;
 use drivers::arm::Arm;
+use drivers::camera::files::ZedResolution;
+use image::RgbImage;
 use nalgebra::Isometry3;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
@@ -113,17 +117,7 @@ impl Head {
             l.taken[index(side)] = true;
             return Arc::clone(&l.shot);
         }
-        let mut arm = self.arm.clone();
-        let flange = arm
-            .state()
-            .expect("the virtual arm's state cannot fail")
-            .flange;
-        let shot = Arc::new(Shot {
-            camera_in_base: camera_in_base(&self.mount, &flange),
-            world: self.world.lock().unwrap_or_else(|p| p.into_inner()).clone(),
-            seed: self.shots.fetch_add(1, Ordering::Relaxed),
-            render: OnceLock::new(),
-        });
+        let shot = Arc::new(self.sample());
         let mut taken = [false; 2];
         taken[index(side)] = true;
         *latest = Some(Latest {
@@ -132,6 +126,48 @@ impl Head {
             taken,
         });
         shot
+    }
+}
+
+impl Head {
+    /// An exposure now: where the rig is and what the world holds at this moment.
+    fn sample(&self) -> Shot {
+        let mut arm = self.arm.clone();
+        let flange = arm
+            .state()
+            .expect("the virtual arm's state cannot fail")
+            .flange;
+        Shot {
+            camera_in_base: camera_in_base(&self.mount, &flange),
+            world: self.world.lock().unwrap_or_else(|p| p.into_inner()).clone(),
+            seed: self.shots.fetch_add(1, Ordering::Relaxed),
+            render: OnceLock::new(),
+        }
+    }
+
+    /// Renders `shot` on the render pool.
+    fn develop<'a>(&self, shot: &'a Shot) -> &'a StereoRender {
+        shot.render.get_or_init(|| {
+            self.pool.install(|| {
+                self.renderer
+                    .render(&shot.world, &shot.camera_in_base, shot.seed)
+            })
+        })
+    }
+}
+
+/// The head as one ZED 2's pair of sensors (`firmware_stub cell --zed2`): both eyes exposed
+/// together when the emulated camera starts a frame, from where the rig is then.
+impl LiveSensor for Head {
+    fn resolution(&self) -> ZedResolution {
+        ZedResolution::Hd
+    }
+
+    fn expose(&self) -> (RgbImage, RgbImage) {
+        let shot = self.sample();
+        self.develop(&shot);
+        let r = shot.render.into_inner().expect("developed just now");
+        (r.left, r.right)
     }
 }
 
@@ -155,12 +191,7 @@ impl LiveView for Eye {
         let shot = self.head.shot(self.side, Instant::now());
         let (head, side) = (Arc::clone(&self.head), self.side);
         Exposure::new(move || {
-            let r = shot.render.get_or_init(|| {
-                head.pool.install(|| {
-                    head.renderer
-                        .render(&shot.world, &shot.camera_in_base, shot.seed)
-                })
-            });
+            let r = head.develop(&shot);
             let img = match side {
                 Side::Left => &r.left,
                 Side::Right => &r.right,

@@ -3,7 +3,10 @@
 //! - the arm controller firmware of `firmware_stub arm` on a pty (`--arm-pty LINK`), its motion on
 //!   wall time (`--time-scale K` faster), with the link's impairments and fault schedule;
 //! - two emulated GigE Vision cameras (`--cameras LEFT,RIGHT`), the ZED 2 HD rig's two eyes, which
-//!   on each trigger render the virtual row from where the rig is at that moment ([`head`]);
+//!   on each trigger render the virtual row from where the rig is at that moment ([`head`]); or, with
+//!   `--zed2 ROOT`, that rig as one emulated ZED 2 ([`crate::zed2`]: its nodes under ROOT, reached
+//!   through the shim), free-running in the mode the host asks at hd720, each frame exposed from
+//!   where the rig is at its start and sent once rendered, its sensor MCU streaming IMU reports;
 //! - the crop row with its ground truth (`--truth`), and the tool on the arm's flange, driven over
 //!   the arm's link, which takes a target only when the TCP is really at it ([`tool`]: the world's
 //!   rule, handed to the firmware as its tool effect);
@@ -13,7 +16,8 @@
 //! Everything shares one arm ([`crate::arm::VirtualArm`]): the firmware moves it, the cameras and
 //! the referee read it. `--seed` seeds the row, the render noise, the link's and the cameras'
 //! damage. Readiness: one line a link on stdout, flushed, once all of them are up:
-//! `arm: /dev/pts/N -> LINK`, `camera left: ADDR`, `camera right: ADDR`.
+//! `arm: /dev/pts/N -> LINK`, `camera left: ADDR`, `camera right: ADDR` (with `--zed2`:
+//! `camera zed2: VIDEO_NODE serial N`, `imu zed2: HIDRAW_NODE`).
 
 pub mod envelope;
 pub mod head;
@@ -32,9 +36,12 @@ use crate::gige::{Camera, GigeCameraArgs};
 use crate::render::{RenderOptions, StereoRenderer};
 use crate::rig::Mount;
 use crate::world::{Light, RowConfig, World};
-use anyhow::{Context, anyhow};
+use crate::zed2::device::{Product, Scene};
+use crate::zed2::{Emulator, Zed2Args};
+use anyhow::{Context, anyhow, bail};
 use drivers::arm::{ArmModel, MotionStatus};
 use drivers::camera::StereoCalibration;
+use drivers::camera::files::{ZedResolution, zed};
 use drivers::camera::gige::parse_address;
 use drivers::clock::Clock;
 use drivers::crop::Crop;
@@ -70,8 +77,21 @@ pub struct CellArgs {
     pub arm_pty: PathBuf,
     /// The left and right cameras' GVCP addresses, IPV4[:PORT],IPV4[:PORT] (port 3956 unless
     /// given), e.g. 127.0.0.2,127.0.0.3 or 127.0.0.1:40001,127.0.0.1:40002.
-    #[arg(long, value_name = "LEFT,RIGHT", value_parser = parse_cameras)]
-    pub cameras: (SocketAddrV4, SocketAddrV4),
+    #[arg(long, value_name = "LEFT,RIGHT", value_parser = parse_cameras, required_unless_present = "zed2")]
+    pub cameras: Option<(SocketAddrV4, SocketAddrV4)>,
+    /// Instead of the GigE pair: the rig as one emulated ZED 2, its nodes, sysfs tree and shim
+    /// under ROOT (`firmware_stub zed2 --root`'s layout).
+    #[arg(
+        long,
+        value_name = "ROOT",
+        conflicts_with = "cameras",
+        requires = "zed2_conf"
+    )]
+    pub zed2: Option<PathBuf>,
+    /// The emulated ZED 2's factory calibration, `SN<serial>.conf`: the rig the cell renders
+    /// through, and the serial the unit reports.
+    #[arg(long, value_name = "FILE")]
+    pub zed2_conf: Option<PathBuf>,
     /// The camera mount's translation, mm: camera -> flange, or camera -> base with
     /// --eye-to-hand [default: 0 100 -100 on the flange (control/default.toml's true_mount),
     /// 80 0 460 fixed].
@@ -127,7 +147,8 @@ pub struct CellArgs {
     /// Latch the e-stop this many seconds after start.
     #[arg(long, value_name = "S", value_parser = seconds)]
     pub estop_at: Option<f64>,
-    /// The cameras stop answering GVCP and stop streaming this many seconds after start.
+    /// The cameras stop answering GVCP and stop streaming (the ZED 2 is unplugged) this many
+    /// seconds after start.
     #[arg(long, value_name = "S", value_parser = seconds)]
     pub camera_loss_at: Option<f64>,
     /// Pull the arm's cable this many seconds after start, for DOWN seconds (default 1): S[:DOWN].
@@ -210,10 +231,15 @@ impl CellArgs {
     }
 
     /// One camera's options: the ZED 2 HD eye's sensor, RGB8 at power-up.
-    fn camera(&self, side: Side, (w, h): (u32, u32)) -> GigeCameraArgs {
+    fn camera(
+        &self,
+        (left, right): (SocketAddrV4, SocketAddrV4),
+        side: Side,
+        (w, h): (u32, u32),
+    ) -> GigeCameraArgs {
         let (addr, name, n) = match side {
-            Side::Left => (self.cameras.0, "Left", 1),
-            Side::Right => (self.cameras.1, "Right", 2),
+            Side::Left => (left, "Left", 1),
+            Side::Right => (right, "Right", 2),
         };
         GigeCameraArgs {
             addr: *addr.ip(),
@@ -235,6 +261,40 @@ impl CellArgs {
     }
 }
 
+/// `--zed2-conf`: the serial its name gives, and its HD rig.
+fn zed2_conf(path: &Path) -> anyhow::Result<(u32, StereoCalibration)> {
+    let serial = path
+        .file_name()
+        .and_then(|n| n.to_str())
+        .and_then(|n| n.strip_prefix("SN")?.strip_suffix(".conf")?.parse().ok())
+        .with_context(|| {
+            format!(
+                "--zed2-conf {}: a factory calibration is named SN<serial>.conf",
+                path.display()
+            )
+        })?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("--zed2-conf {}", path.display()))?;
+    let rig = zed::parse(path, &text, ZedResolution::Hd)?;
+    Ok((serial, rig))
+}
+
+/// The cell's camera: the GigE pair or the ZED 2.
+enum Eyes {
+    Gige(Arc<[Camera; 2]>),
+    Zed2 { emulator: Emulator, serial: u32 },
+}
+
+impl Eyes {
+    /// The camera lost: the GigE pair stops answering, the ZED 2 is unplugged.
+    fn lose(&self) {
+        match self {
+            Eyes::Gige(cameras) => cameras.iter().for_each(Camera::lose),
+            Eyes::Zed2 { emulator, .. } => emulator.unplug(),
+        }
+    }
+}
+
 /// Locks a mutex whose holder may have panicked (the data is still consistent for our uses).
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
@@ -246,7 +306,7 @@ pub struct Cell {
     /// `arm: /dev/pts/N -> LINK`.
     arm_line: String,
     link: PathBuf,
-    cameras: Arc<[Camera; 2]>,
+    eyes: Arc<Eyes>,
     referee: Arc<Mutex<Referee>>,
     /// Stops the arm controller and the camera-loss schedule.
     stop: Arc<AtomicBool>,
@@ -285,7 +345,13 @@ impl Cell {
             write_json(path, &doc).with_context(|| format!("--truth {}", path.display()))?;
         }
         let world = Arc::new(Mutex::new(world));
-        let rig = StereoCalibration::zed2_hd();
+        let zed2 = match (&args.zed2, &args.zed2_conf) {
+            (Some(root), Some(conf)) => Some((root, zed2_conf(conf)?)),
+            _ => None,
+        };
+        let rig = zed2
+            .as_ref()
+            .map_or_else(StereoCalibration::zed2_hd, |(_, (_, rig))| rig.clone());
         let sensor = (rig.left.width, rig.left.height);
         let options = RenderOptions {
             supersample: args.supersample,
@@ -304,15 +370,37 @@ impl Cell {
         let referee = Arc::new(Mutex::new(Referee::new(model, envelope, camera)));
 
         let head = head::Head::new(renderer, Arc::clone(&world), arm.clone(), mount, sensor)?;
-        let cameras = Arc::new([
-            Camera::start(&args.camera(Side::Left, sensor), Some(head.eye(Side::Left)))
+        let eyes = Arc::new(match (zed2, args.cameras) {
+            (Some((root, (serial, _))), _) => {
+                let unit = Zed2Args {
+                    root: root.clone(),
+                    serial,
+                    product: Product::Zed2,
+                    firmware: "1523".into(),
+                    conf: args.zed2_conf.clone(),
+                    crop: args.crop,
+                    seed: args.seed,
+                    skip_every: 0,
+                    imu_report_bytes: None,
+                };
+                let emulator = Emulator::start(&unit, Scene::Live(head))
+                    .with_context(|| format!("--zed2 {}", root.display()))?;
+                Eyes::Zed2 { emulator, serial }
+            }
+            (None, Some(addrs)) => Eyes::Gige(Arc::new([
+                Camera::start(
+                    &args.camera(addrs, Side::Left, sensor),
+                    Some(head.eye(Side::Left)),
+                )
                 .context("camera left")?,
-            Camera::start(
-                &args.camera(Side::Right, sensor),
-                Some(head.eye(Side::Right)),
-            )
-            .context("camera right")?,
-        ]);
+                Camera::start(
+                    &args.camera(addrs, Side::Right, sensor),
+                    Some(head.eye(Side::Right)),
+                )
+                .context("camera right")?,
+            ])),
+            (None, None) => bail!("--cameras LEFT,RIGHT or --zed2 ROOT"),
+        });
         let tool = tool::RefereedTool::new(
             WorldTool::new(Arc::clone(&world), capture_tolerance(args.crop)),
             Arc::clone(&world),
@@ -351,7 +439,7 @@ impl Cell {
         };
         let schedule = match args.camera_loss_at {
             Some(at) => {
-                let (stop, cameras) = (Arc::clone(&stop), Arc::clone(&cameras));
+                let (stop, eyes) = (Arc::clone(&stop), Arc::clone(&eyes));
                 let at = start + Duration::from_secs_f64(at);
                 Some(
                     std::thread::Builder::new()
@@ -359,7 +447,7 @@ impl Cell {
                         .spawn(move || {
                             if sleep_until(at, &stop) {
                                 eprintln!("cameras lost");
-                                cameras.iter().for_each(Camera::lose);
+                                eyes.lose();
                             }
                         })?,
                 )
@@ -370,7 +458,7 @@ impl Cell {
             start,
             arm_line,
             link: args.arm_pty.clone(),
-            cameras,
+            eyes,
             referee,
             stop,
             stop_referee,
@@ -382,11 +470,20 @@ impl Cell {
 
     /// The readiness lines, one a link.
     pub fn links(&self) -> [String; 3] {
-        [
-            self.arm_line.clone(),
-            format!("camera left: {}", self.cameras[0].address()),
-            format!("camera right: {}", self.cameras[1].address()),
-        ]
+        let [first, second] = match &*self.eyes {
+            Eyes::Gige(cameras) => [
+                format!("camera left: {}", cameras[0].address()),
+                format!("camera right: {}", cameras[1].address()),
+            ],
+            Eyes::Zed2 { emulator, serial } => [
+                format!(
+                    "camera zed2: {} serial {serial}",
+                    emulator.nodes.video.display()
+                ),
+                format!("imu zed2: {}", emulator.nodes.hidraw.display()),
+            ],
+        };
+        [self.arm_line.clone(), first, second]
     }
 
     /// Wall seconds since the cell started.

@@ -93,13 +93,35 @@ impl Product {
     }
 }
 
-/// What the emulated sensors look at and through which calibration.
-pub struct Scene {
-    pub crop: Crop,
-    pub seed: u64,
-    /// Per resolution; `None`: the default rig scaled ([`frames::scaled_rig`]).
-    pub calibration:
-        Option<Box<dyn Fn(ZedResolution) -> anyhow::Result<StereoCalibration> + Send + Sync>>,
+/// What the emulated sensors look at.
+pub enum Scene {
+    /// A still row seen from where `firmware_stub render` looks, rendered once per resolution.
+    Still {
+        crop: Crop,
+        seed: u64,
+        /// Per resolution; `None`: the default rig scaled ([`frames::scaled_rig`]).
+        calibration:
+            Option<Box<dyn Fn(ZedResolution) -> anyhow::Result<StereoCalibration> + Send + Sync>>,
+    },
+    /// A world that changes (the emulated cell's rig on the arm), exposed anew for every frame.
+    Live(Arc<dyn LiveSensor>),
+}
+
+/// Both sensors of a camera whose view changes: each frame is exposed at its start and rendered
+/// before it is sent, however long that takes (the frame periods meanwhile are lost, as a sensor
+/// whose readout is slower than its rate loses them), so a frame never shows the world from
+/// before its timestamp.
+pub trait LiveSensor: Send + Sync {
+    /// The one resolution it renders; a stream at another fails at STREAMON (EIO).
+    fn resolution(&self) -> ZedResolution;
+    /// What the left and right sensors see now.
+    fn expose(&self) -> (RgbImage, RgbImage);
+}
+
+/// What a stream thread develops its frames from.
+enum Source {
+    Still(Arc<(RgbImage, RgbImage)>),
+    Live(Arc<dyn LiveSensor>),
 }
 
 /// A handle's control-event subscriptions and pending events (V4L2 UAPI VIDIOC_SUBSCRIBE_EVENT,
@@ -775,7 +797,7 @@ impl Device {
             s.mode
         };
         // Rendering takes a while: outside the device's lock, so that other handles are answered.
-        self.render(mode.resolution).map_err(|_| Errno::EIO)?;
+        self.source(mode.resolution).map_err(|_| Errno::EIO)?;
         let mut s = self.lock();
         let q = s
             .queue
@@ -796,18 +818,35 @@ impl Device {
         Ok(())
     }
 
-    fn render(&self, res: ZedResolution) -> anyhow::Result<Arc<(RgbImage, RgbImage)>> {
+    /// The frames' source at `res`: the still row's render (made once), or the live sensor.
+    fn source(&self, res: ZedResolution) -> anyhow::Result<Source> {
+        let (crop, seed, calibration) = match &self.scene {
+            Scene::Live(sensor) => {
+                anyhow::ensure!(
+                    sensor.resolution() == res,
+                    "the live sensor renders {}, not {}",
+                    sensor.resolution().tag(),
+                    res.tag()
+                );
+                return Ok(Source::Live(Arc::clone(sensor)));
+            }
+            Scene::Still {
+                crop,
+                seed,
+                calibration,
+            } => (*crop, *seed, calibration),
+        };
         let mut renders = self.renders.lock().unwrap_or_else(|p| p.into_inner());
         if let Some(r) = renders.get(&res) {
-            return Ok(r.clone());
+            return Ok(Source::Still(r.clone()));
         }
-        let rig = match &self.scene.calibration {
+        let rig = match calibration {
             Some(f) => f(res)?,
             None => frames::scaled_rig(res),
         };
-        let r = Arc::new(frames::render(self.scene.crop, self.scene.seed, rig)?);
+        let r = Arc::new(frames::render(crop, seed, rig)?);
         renders.insert(res, r.clone());
-        Ok(r)
+        Ok(Source::Still(r))
     }
 
     /// The sensor: one frame every frame period from STREAMON on. A frame finds the oldest queued
@@ -815,7 +854,7 @@ impl Device {
     /// frame sequence counts it, as V4L2 asks (VIDIOC_DQBUF `sequence`: gaps are lost frames).
     fn stream(self: Arc<Self>, generation: u64, mode: Mode) {
         let period = Duration::from_secs_f64(1.0 / f64::from(mode.fps));
-        let Ok(render) = self.render(mode.resolution) else {
+        let Ok(source) = self.source(mode.resolution) else {
             return;
         };
         let eye_width = mode.resolution.size().0 as usize;
@@ -826,23 +865,41 @@ impl Device {
             }
             // The frame starts: its timestamp, and the MCU's frame-sync mark.
             let started = self.mcu.frame_started();
-            let cached = {
-                let s = self.lock();
-                let key = (mode.resolution, s.controls.version);
-                match &s.frame {
-                    Some((k, f)) if *k == key => Ok(f.clone()),
-                    _ => Err((key, s.controls.look())),
+            // Developing (and a live render) takes a while: outside the device's lock, so that the
+            // other handles and threads are answered meanwhile (v4l2-compliance's blocking-wait
+            // test wants STREAMOFF from one thread within 250 ms while another waits in DQBUF).
+            let base = match &source {
+                Source::Still(render) => {
+                    let cached = {
+                        let s = self.lock();
+                        let key = (mode.resolution, s.controls.version);
+                        match &s.frame {
+                            Some((k, f)) if *k == key => Ok(f.clone()),
+                            _ => Err((key, s.controls.look())),
+                        }
+                    };
+                    Some(match cached {
+                        Ok(f) => f,
+                        Err((key, look)) => {
+                            let f = Arc::new(frames::develop(&render.0, &render.1, &look));
+                            self.lock().frame = Some((key, f.clone()));
+                            f
+                        }
+                    })
                 }
-            };
-            let base = match cached {
-                Ok(f) => f,
-                // Developing a frame takes a while: outside the device's lock, so that the other
-                // handles and threads are answered meanwhile (v4l2-compliance's blocking-wait test
-                // wants STREAMOFF from one thread within 250 ms while another waits in DQBUF).
-                Err((key, look)) => {
-                    let f = Arc::new(frames::develop(&render.0, &render.1, &look));
-                    self.lock().frame = Some((key, f.clone()));
-                    f
+                Source::Live(sensor) => {
+                    // A frame no buffer waits for is lost anyway: not rendered.
+                    let look = {
+                        let s = self.lock();
+                        let waiting = s.queue.as_ref().is_some_and(|q| {
+                            q.streaming && q.generation == generation && !q.queued.is_empty()
+                        });
+                        waiting.then(|| s.controls.look())
+                    };
+                    look.map(|look| {
+                        let (left, right) = sensor.expose();
+                        Arc::new(frames::develop(&left, &right, &look))
+                    })
                 }
             };
             let mut s = self.lock();
@@ -854,8 +911,8 @@ impl Device {
                 return;
             };
             let seq = q.sequence;
-            let lost = self.skip_every > 0 && seq % self.skip_every == self.skip_every - 1;
-            if !lost {
+            let skipped = self.skip_every > 0 && seq % self.skip_every == self.skip_every - 1;
+            if let Some(base) = base.filter(|_| !skipped) {
                 q.deliver(&base, seq, super::buffers::timeval_of(started), |f| {
                     frames::stamp(f, eye_width, seq)
                 });
@@ -1118,5 +1175,160 @@ fn ctrl_type(d: &controls::Desc) -> (u32, u32) {
             sys::v4l2_ctrl_type_V4L2_CTRL_TYPE_CTRL_CLASS,
             sys::V4L2_CTRL_FLAG_READ_ONLY | sys::V4L2_CTRL_FLAG_WRITE_ONLY,
         ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use drivers::camera::zed2::sensors::monotonic_s;
+    use nix::sys::socket::{AddressFamily, SockFlag, SockType, socketpair};
+
+    /// A device at VGA@30 (the smallest frame, so that a frame is quick to develop).
+    fn device(scene: Scene) -> Arc<Device> {
+        let mcu = Arc::new(Mcu::new(Product::Zed2, 0x1523, None));
+        Arc::new(Device::new(Product::Zed2, [0; 6], scene, 0, mcu))
+    }
+
+    /// One request on `h` with `v` as its argument, answered in place.
+    fn ioctl<T: Copy>(dev: &Arc<Device>, h: &mut Handle, cmd: vidioc::_IOC_TYPE, v: &mut T) {
+        let mut arg = vec![0u8; size_of::<T>()];
+        put(&mut arg, v);
+        dev.ioctl(h, cmd as u32, &mut arg)
+            .unwrap_or_else(|e| panic!("ioctl {cmd:#x}: {e}"));
+        *v = get(&arg).unwrap();
+    }
+
+    /// A client: a handle (the application's end of its descriptor kept with it) with `n`
+    /// buffers queued and the stream on, at VGA@30.
+    struct Client {
+        h: Handle,
+        _app: OwnedFd,
+    }
+
+    fn buffer(index: u32) -> sys::v4l2_buffer {
+        // SAFETY: all-zero is a valid v4l2_buffer.
+        let mut b: sys::v4l2_buffer = unsafe { std::mem::zeroed() };
+        b.type_ = CAPTURE;
+        b.memory = MMAP;
+        b.index = index;
+        b
+    }
+
+    fn stream(dev: &Arc<Device>, id: u64, n: u32) -> Client {
+        let (app, ours) = socketpair(
+            AddressFamily::Unix,
+            SockType::SeqPacket,
+            None,
+            SockFlag::SOCK_CLOEXEC,
+        )
+        .unwrap();
+        let mut h = dev.open(id, Arc::new(ours));
+        // SAFETY: all-zero is a valid v4l2_format.
+        let mut f: sys::v4l2_format = unsafe { std::mem::zeroed() };
+        f.type_ = CAPTURE;
+        let (w, hgt) = ZedResolution::Vga.size();
+        f.fmt.pix.width = 2 * w;
+        f.fmt.pix.height = hgt;
+        f.fmt.pix.pixelformat = YUYV;
+        ioctl(dev, &mut h, vidioc::VIDIOC_S_FMT, &mut f);
+        // SAFETY: all-zero is a valid v4l2_requestbuffers.
+        let mut r: sys::v4l2_requestbuffers = unsafe { std::mem::zeroed() };
+        r.type_ = CAPTURE;
+        r.memory = MMAP;
+        r.count = n;
+        ioctl(dev, &mut h, vidioc::VIDIOC_REQBUFS, &mut r);
+        for i in 0..n {
+            ioctl(dev, &mut h, vidioc::VIDIOC_QBUF, &mut buffer(i));
+        }
+        let mut t = CAPTURE;
+        ioctl(dev, &mut h, vidioc::VIDIOC_STREAMON, &mut t);
+        Client { h, _app: app }
+    }
+
+    /// The next filled buffer, waiting for it; queued again at once. Its timestamp (s).
+    fn next(dev: &Arc<Device>, c: &mut Client) -> f64 {
+        loop {
+            let mut b = buffer(0);
+            let mut arg = vec![0u8; size_of::<sys::v4l2_buffer>()];
+            put(&mut arg, &b);
+            match dev.ioctl(&mut c.h, vidioc::VIDIOC_DQBUF as u32, &mut arg) {
+                Ok(()) => {
+                    b = get(&arg).unwrap();
+                    let stamp = b.timestamp.tv_sec as f64 + b.timestamp.tv_usec as f64 * 1e-6;
+                    ioctl(dev, &mut c.h, vidioc::VIDIOC_QBUF, &mut buffer(b.index));
+                    return stamp;
+                }
+                Err(Errno::EAGAIN) => std::thread::sleep(Duration::from_millis(2)),
+                Err(e) => panic!("DQBUF: {e}"),
+            }
+        }
+    }
+
+    /// A live sensor that notes when each exposure starts and renders black at VGA.
+    #[derive(Default)]
+    struct Noting {
+        exposed: Mutex<Vec<f64>>,
+    }
+
+    impl LiveSensor for Noting {
+        fn resolution(&self) -> ZedResolution {
+            ZedResolution::Vga
+        }
+
+        fn expose(&self) -> (RgbImage, RgbImage) {
+            self.exposed.lock().unwrap().push(monotonic_s());
+            // Slower than the frame rate, as the cell's renders are.
+            std::thread::sleep(Duration::from_millis(80));
+            let (w, h) = ZedResolution::Vga.size();
+            (RgbImage::new(w, h), RgbImage::new(w, h))
+        }
+    }
+
+    #[test]
+    fn a_live_frame_is_exposed_after_its_stamp_and_only_for_a_buffer_that_waits() {
+        let sensor = Arc::new(Noting::default());
+        let dev = device(Scene::Live(sensor.clone()));
+        // One buffer: each exposure is delivered before the next one can start.
+        let mut c = stream(&dev, 1, 1);
+        let stamps: Vec<f64> = (0..5).map(|_| next(&dev, &mut c)).collect();
+        // The fifth frame's buffer is queued again: at most one more exposure began since.
+        let exposed = sensor.exposed.lock().unwrap().clone();
+        assert!(
+            exposed.len() == 5 || exposed.len() == 6,
+            "{} exposures for 5 frames",
+            exposed.len()
+        );
+        for (k, (stamp, at)) in stamps.iter().zip(&exposed).enumerate() {
+            assert!(at >= stamp, "frame {k}: exposed at {at}, stamped {stamp}");
+        }
+        // The live sensor renders one resolution: a stream at another fails at STREAMON.
+        dev.close(&c.h);
+        let (_app, ours) = socketpair(
+            AddressFamily::Unix,
+            SockType::SeqPacket,
+            None,
+            SockFlag::SOCK_CLOEXEC,
+        )
+        .unwrap();
+        let mut h = dev.open(2, Arc::new(ours));
+        // SAFETY: all-zero is a valid v4l2_format.
+        let mut f: sys::v4l2_format = unsafe { std::mem::zeroed() };
+        f.type_ = CAPTURE;
+        f.fmt.pix.width = 2560;
+        f.fmt.pix.height = 720;
+        f.fmt.pix.pixelformat = YUYV;
+        ioctl(&dev, &mut h, vidioc::VIDIOC_S_FMT, &mut f);
+        // SAFETY: all-zero is a valid v4l2_requestbuffers.
+        let mut r: sys::v4l2_requestbuffers = unsafe { std::mem::zeroed() };
+        r.type_ = CAPTURE;
+        r.memory = MMAP;
+        r.count = 1;
+        ioctl(&dev, &mut h, vidioc::VIDIOC_REQBUFS, &mut r);
+        let mut arg = CAPTURE.to_ne_bytes().to_vec();
+        assert_eq!(
+            dev.ioctl(&mut h, vidioc::VIDIOC_STREAMON as u32, &mut arg),
+            Err(Errno::EIO)
+        );
     }
 }

@@ -34,12 +34,13 @@ use device::{Device, Product, Scene};
 use drivers::camera::files::{ZedResolution, zed};
 use nix::errno::Errno;
 use nix::sys::socket::{
-    AddressFamily, Backlog, SockFlag, SockType, UnixAddr, accept, bind, listen, socket, socketpair,
+    AddressFamily, Backlog, Shutdown, SockFlag, SockType, UnixAddr, accept, bind, listen, shutdown,
+    socket, socketpair,
 };
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, Weak};
 use wire::Request;
 
 /// The shim, compiled by the build script.
@@ -89,14 +90,6 @@ pub fn environment(root: &Path) -> [(&'static str, PathBuf); 4] {
 
 /// Serves until killed.
 pub fn run(args: Zed2Args) -> anyhow::Result<()> {
-    if args.firmware.len() != 4 || !args.firmware.chars().all(|c| c.is_ascii_hexdigit()) {
-        bail!(
-            "--firmware {:?}: 4 hexadecimal digits (bcdDevice)",
-            args.firmware
-        );
-    }
-    let unique_id = drivers::camera::zed2::xu::unique_id(args.serial)
-        .map_err(|e| anyhow::anyhow!("--serial {}: {}", args.serial, e.0))?;
     let calibration = match &args.conf {
         None => None,
         Some(path) => {
@@ -110,41 +103,124 @@ pub fn run(args: Zed2Args) -> anyhow::Result<()> {
             Some(f)
         }
     };
-    std::fs::create_dir_all(&args.root).with_context(|| args.root.display().to_string())?;
-    let env = environment(&args.root);
-    std::fs::write(&env[0].1, PRELOAD).with_context(|| env[0].1.display().to_string())?;
-    let nodes = sysfs::write_tree(&args.root, args.product, args.serial, &args.firmware)?;
-    let sock_path = &env[1].1;
-    let _ = std::fs::remove_file(sock_path);
-    let listener = socket(
-        AddressFamily::Unix,
-        SockType::SeqPacket,
-        SockFlag::SOCK_CLOEXEC,
-        None,
-    )?;
-    bind(listener.as_raw_fd(), &UnixAddr::new(sock_path.as_path())?)
-        .with_context(|| sock_path.display().to_string())?;
-    listen(&listener, Backlog::new(64)?)?;
-    let firmware = u16::from_str_radix(&args.firmware, 16)?;
-    let mcu = Arc::new(mcu::Mcu::new(args.product, firmware, args.imu_report_bytes));
-    let device = Arc::new(Device::new(
-        args.product,
-        unique_id,
-        Scene {
-            crop: args.crop,
-            seed: args.seed,
-            calibration,
-        },
-        args.skip_every,
-        mcu.clone(),
-    ));
-    println!("video: {}", nodes.video.display());
-    println!("hidraw: {}", nodes.hidraw.display());
+    let scene = Scene::Still {
+        crop: args.crop,
+        seed: args.seed,
+        calibration,
+    };
+    let emulator = Emulator::start(&args, scene)?;
+    println!("video: {}", emulator.nodes.video.display());
+    println!("hidraw: {}", emulator.nodes.hidraw.display());
     println!("sysfs: {}", args.root.join("sys").display());
-    for (k, v) in &env {
+    for (k, v) in &environment(&args.root) {
         println!("env: {k}={}", v.display());
     }
     println!("serial: {}", args.serial);
+    emulator
+        .serving
+        .join()
+        .map_err(|_| anyhow::anyhow!("the server thread panicked"))?
+}
+
+/// The connections of the open file handles, so that they can all be cut at once.
+#[derive(Default)]
+struct Plug {
+    unplugged: AtomicBool,
+    connections: Mutex<Vec<Weak<OwnedFd>>>,
+}
+
+impl Plug {
+    /// Keeps `conn` to be cut by [`Plug::pull`]; false once the camera is unplugged.
+    fn keep(&self, conn: &Arc<OwnedFd>) -> bool {
+        let mut c = self.connections.lock().unwrap_or_else(|p| p.into_inner());
+        c.retain(|w| w.strong_count() > 0);
+        c.push(Arc::downgrade(conn));
+        !self.unplugged.load(Ordering::SeqCst)
+    }
+
+    /// Cuts every connection: each handle's server thread sees its end and closes the handle
+    /// (its buffers, its stream, the MCU's report stream), and the shim answers every call on the
+    /// node with ENODEV, as the kernel does for a removed USB device.
+    fn pull(&self) {
+        self.unplugged.store(true, Ordering::SeqCst);
+        let c = self.connections.lock().unwrap_or_else(|p| p.into_inner());
+        for conn in c.iter().filter_map(Weak::upgrade) {
+            let _ = shutdown(conn.as_raw_fd(), Shutdown::Both);
+        }
+    }
+}
+
+/// An emulated ZED 2 served by a thread of its own: its nodes and sysfs entries under the root
+/// (reached through the shim, [`environment`]) and its device in this process.
+pub struct Emulator {
+    pub nodes: sysfs::Nodes,
+    plug: Arc<Plug>,
+    serving: std::thread::JoinHandle<anyhow::Result<()>>,
+}
+
+impl Emulator {
+    /// Writes the shim and the sysfs tree under `args.root`, and serves the unit `args` describes
+    /// (serial, product, firmware, faults), its sensors looking at `scene`.
+    pub fn start(args: &Zed2Args, scene: Scene) -> anyhow::Result<Self> {
+        if args.firmware.len() != 4 || !args.firmware.chars().all(|c| c.is_ascii_hexdigit()) {
+            bail!(
+                "--firmware {:?}: 4 hexadecimal digits (bcdDevice)",
+                args.firmware
+            );
+        }
+        let unique_id = drivers::camera::zed2::xu::unique_id(args.serial)
+            .map_err(|e| anyhow::anyhow!("--serial {}: {}", args.serial, e.0))?;
+        std::fs::create_dir_all(&args.root).with_context(|| args.root.display().to_string())?;
+        let env = environment(&args.root);
+        std::fs::write(&env[0].1, PRELOAD).with_context(|| env[0].1.display().to_string())?;
+        let nodes = sysfs::write_tree(&args.root, args.product, args.serial, &args.firmware)?;
+        let sock_path = &env[1].1;
+        let _ = std::fs::remove_file(sock_path);
+        let listener = socket(
+            AddressFamily::Unix,
+            SockType::SeqPacket,
+            SockFlag::SOCK_CLOEXEC,
+            None,
+        )?;
+        bind(listener.as_raw_fd(), &UnixAddr::new(sock_path.as_path())?)
+            .with_context(|| sock_path.display().to_string())?;
+        listen(&listener, Backlog::new(64)?)?;
+        let firmware = u16::from_str_radix(&args.firmware, 16)?;
+        let mcu = Arc::new(mcu::Mcu::new(args.product, firmware, args.imu_report_bytes));
+        let device = Arc::new(Device::new(
+            args.product,
+            unique_id,
+            scene,
+            args.skip_every,
+            mcu.clone(),
+        ));
+        let plug = Arc::new(Plug::default());
+        let serving = {
+            let plug = Arc::clone(&plug);
+            std::thread::Builder::new()
+                .name("zed2-accept".into())
+                .spawn(move || accept_loop(&listener, &device, &mcu, &plug))?
+        };
+        Ok(Self {
+            nodes,
+            plug,
+            serving,
+        })
+    }
+
+    /// The camera unplugged: every open handle is cut and no node opens again.
+    pub fn unplug(&self) {
+        self.plug.pull();
+    }
+}
+
+/// Takes the shim's connections, one thread a file handle.
+fn accept_loop(
+    listener: &OwnedFd,
+    device: &Arc<Device>,
+    mcu: &Arc<mcu::Mcu>,
+    plug: &Arc<Plug>,
+) -> anyhow::Result<()> {
     let ids = AtomicU64::new(1);
     loop {
         let fd = match accept(listener.as_raw_fd()) {
@@ -153,32 +229,36 @@ pub fn run(args: Zed2Args) -> anyhow::Result<()> {
             Err(e) => return Err(e).context("accept"),
         };
         // SAFETY: accept returned a new descriptor that nothing else owns.
-        let conn = unsafe { OwnedFd::from_raw_fd(fd) };
+        let conn = Arc::new(unsafe { OwnedFd::from_raw_fd(fd) });
+        if !plug.keep(&conn) {
+            // An unplugged camera has no nodes: the connection closes unanswered.
+            continue;
+        }
         let device = device.clone();
         let mcu = mcu.clone();
         let id = ids.fetch_add(1, Ordering::Relaxed);
         std::thread::Builder::new()
             .name(format!("zed2-fh{id}"))
-            .spawn(move || serve(&device, &mcu, conn, id))?;
+            .spawn(move || serve(&device, &mcu, &conn, id))?;
     }
 }
 
 /// One open file handle: OPEN first, then ioctls (and mmaps of the video node) until the
 /// application closes it.
-fn serve(device: &Arc<Device>, mcu: &Arc<mcu::Mcu>, conn: OwnedFd, id: u64) {
+fn serve(device: &Arc<Device>, mcu: &Arc<mcu::Mcu>, conn: &OwnedFd, id: u64) {
     let mut buf = vec![0u8; wire::MAX_MSG];
-    let Ok(n) = wire::recv(&conn, &mut buf) else {
+    let Ok(n) = wire::recv(conn, &mut buf) else {
         return;
     };
     let Ok(Request::Open { name, .. }) = wire::parse(&buf[..n]) else {
-        let _ = wire::reply(&conn, Err(Errno::EINVAL), &[], None);
+        let _ = wire::reply(conn, Err(Errno::EINVAL), &[], None);
         return;
     };
     let hidraw = match name {
         "video0" => false,
         "hidraw0" => true,
         _ => {
-            let _ = wire::reply(&conn, Err(Errno::ENOENT), &[], None);
+            let _ = wire::reply(conn, Err(Errno::ENOENT), &[], None);
             return;
         }
     };
@@ -188,23 +268,23 @@ fn serve(device: &Arc<Device>, mcu: &Arc<mcu::Mcu>, conn: OwnedFd, id: u64) {
         None,
         SockFlag::SOCK_CLOEXEC,
     ) else {
-        let _ = wire::reply(&conn, Err(Errno::EMFILE), &[], None);
+        let _ = wire::reply(conn, Err(Errno::EMFILE), &[], None);
         return;
     };
     if hidraw {
-        if wire::reply(&conn, Ok(()), &[], Some(&app)).is_ok() {
+        if wire::reply(conn, Ok(()), &[], Some(&app)).is_ok() {
             drop(app);
-            serve_hidraw(mcu, &conn, ours, &mut buf);
+            serve_hidraw(mcu, conn, ours, &mut buf);
         }
         return;
     }
     let mut handle = device.open(id, Arc::new(ours));
-    if wire::reply(&conn, Ok(()), &[], Some(&app)).is_err() {
+    if wire::reply(conn, Ok(()), &[], Some(&app)).is_err() {
         device.close(&handle);
         return;
     }
     drop(app);
-    while let Ok(n) = wire::recv(&conn, &mut buf) {
+    while let Ok(n) = wire::recv(conn, &mut buf) {
         if n == 0 {
             break;
         }
@@ -213,17 +293,17 @@ fn serve(device: &Arc<Device>, mcu: &Arc<mcu::Mcu>, conn: OwnedFd, id: u64) {
                 let arg = &mut buf[wire::HEADER..n];
                 let r = device.ioctl(&mut handle, cmd, arg);
                 let arg = &buf[wire::HEADER..n];
-                wire::reply(&conn, r, arg, None)
+                wire::reply(conn, r, arg, None)
             }
             Ok(Request::Events) => {
                 let n = device.events_pending(&handle);
-                wire::reply(&conn, Ok(()), &n.to_le_bytes(), None)
+                wire::reply(conn, Ok(()), &n.to_le_bytes(), None)
             }
             Ok(Request::Mmap { offset, len }) => match device.buffer_fd(&handle, offset, len) {
-                Ok(fd) => wire::reply(&conn, Ok(()), &[], Some(&fd)),
-                Err(e) => wire::reply(&conn, Err(e), &[], None),
+                Ok(fd) => wire::reply(conn, Ok(()), &[], Some(&fd)),
+                Err(e) => wire::reply(conn, Err(e), &[], None),
             },
-            _ => wire::reply(&conn, Err(Errno::EINVAL), &[], None),
+            _ => wire::reply(conn, Err(Errno::EINVAL), &[], None),
         };
         if sent.is_err() {
             break;

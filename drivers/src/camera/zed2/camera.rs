@@ -435,7 +435,16 @@ impl StereoCamera for Zed2Camera {
         &self.calibration
     }
 
+    /// The first pair exposed after the call. The camera runs free and its queued buffers hold
+    /// frames exposed earlier (while the arm was still moving, when a runner asks for a pair
+    /// once it has settled); those are passed over, by their start-of-exposure stamps.
     fn next_pair(&mut self) -> Result<StereoFrame, CameraError> {
-        self.next_frame().map(|f| f.pair)
+        let asked = monotonic_now();
+        loop {
+            let f = self.next_frame()?;
+            if f.pair.left_stamp_s >= asked {
+                return Ok(f.pair);
+            }
+        }
     }
 }
