@@ -687,3 +687,53 @@ fn a_zed2_in_place_of_the_gige_pair_picks_as_well_and_its_imu_is_read_and_record
         assert!((r - IMU_HZ).abs() <= 0.02 * IMU_HZ, "{clock}: {rec}");
     }
 }
+
+#[test]
+fn a_zed2_unplugged_mid_stream_ends_in_a_protective_stop_that_the_report_names() {
+    let _one = ONE_CELL.lock().unwrap_or_else(|p| p.into_inner());
+    // 20 s: the harvester has opened the camera and streamed its first captures by then (start-up,
+    // the scan, the first look), and the run has minutes of targets left.
+    let cell = Cell::start_zed2("zed2-unplug", "tomato", &["--camera-loss-at", "20"]);
+    let (out, report) = cell.run("tomato");
+    let verdict = cell.verdict();
+    let ended = report["ended"].as_str().unwrap();
+    eprintln!(
+        "unplugged: exit {:?}, ended {ended:?}, picked {}, notes {}, imu {}",
+        out.status.code(),
+        report["picked"],
+        report["notes"],
+        report["imu"]
+    );
+    // A handled stop: the report written, exit 0, as for the GigE pair's loss.
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        ended.starts_with("safe stop: camera: camera disconnected: ") && ended.contains("video0"),
+        "{ended}"
+    );
+    assert!(n(&report["picked"]) < 12, "{report}");
+    assert!(
+        n(&report["targets"]) > 0,
+        "the stream ran before the unplug: {report}"
+    );
+    safe(&verdict, &report);
+    let notes = report["notes"].as_array().unwrap();
+    assert!(
+        notes
+            .iter()
+            .any(|n| n.as_str().unwrap().starts_with("protective stop confirmed")),
+        "{notes:?}"
+    );
+    let stops = verdict["stops"].as_array().unwrap();
+    assert!(
+        stops.iter().any(|s| s["kind"] == "protective_stop"),
+        "{stops:?}"
+    );
+    // The IMU went with the camera, and says so.
+    let imu_ended = report["imu"]["ended"].as_str().unwrap_or_default();
+    assert!(imu_ended.contains("hidraw0"), "{}", report["imu"]);
+}
