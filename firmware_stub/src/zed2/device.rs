@@ -1190,6 +1190,14 @@ mod tests {
         Arc::new(Device::new(Product::Zed2, [0; 6], scene, 0, mcu))
     }
 
+    fn still() -> Scene {
+        Scene::Still {
+            crop: Crop::Tomato,
+            seed: 7,
+            calibration: None,
+        }
+    }
+
     /// One request on `h` with `v` as its argument, answered in place.
     fn ioctl<T: Copy>(dev: &Arc<Device>, h: &mut Handle, cmd: vidioc::_IOC_TYPE, v: &mut T) {
         let mut arg = vec![0u8; size_of::<T>()];
@@ -1263,6 +1271,35 @@ mod tests {
                 Err(e) => panic!("DQBUF: {e}"),
             }
         }
+    }
+
+    /// The regression of 9c027cb: a client that closes and a second that streams within one
+    /// frame period of its last frame. The first client's stream thread is still asleep for its
+    /// next frame then; before the fix the second queue started at the same generation and that
+    /// thread took it as its own, so two threads delivered into it (60 frames a second at 30).
+    /// Counted on the frames' own stamps: one thread's frames over one second number at most
+    /// 30 + 2 however late its wake-ups (each is scheduled a period after the last), two
+    /// threads' about 60.
+    #[test]
+    fn a_second_client_right_after_a_first_gets_one_stream_at_the_rate() {
+        let dev = device(still());
+        let mut first = stream(&dev, 1, 4);
+        next(&dev, &mut first);
+        dev.close(&first.h);
+        let mut second = stream(&dev, 2, 4);
+        let t0 = next(&dev, &mut second);
+        let mut frames = 1;
+        loop {
+            let t = next(&dev, &mut second);
+            if t >= t0 + 1.0 {
+                break;
+            }
+            frames += 1;
+        }
+        println!("the second client: {frames} frames in one second at 30 fps");
+        assert!(frames <= 32, "{frames} frames in one second at 30 fps");
+        // Not a stream that stalled instead.
+        assert!(frames >= 2, "{frames} frames in one second at 30 fps");
     }
 
     /// A live sensor that notes when each exposure starts and renders black at VGA.
