@@ -116,6 +116,30 @@ fn grab_accounts_for_every_frame_the_camera_sent() {
     );
 }
 
+#[test]
+fn a_pair_taken_as_the_runner_takes_it_was_exposed_after_it_was_asked_for() {
+    let cam = zed2::start(&[]);
+    // Half a second between asks at 30 fps: the grab's 8 buffers are full of frames from before
+    // each ask (after the first, which starts the stream), and a pair must be none of them.
+    let (ok, out, err) = grab(
+        &cam,
+        &["--mode", "vga@30", "--frames", "3", "--every", "0.5"],
+    );
+    assert!(ok, "{err}");
+    let r: serde_json::Value = serde_json::from_str(&out).unwrap();
+    println!("vga@30, a pair every 0.5 s: {r}");
+    let after = r["exposed_after_ask_s"].as_array().unwrap();
+    assert_eq!(after.len(), 3, "{r}");
+    for (k, a) in after.iter().enumerate() {
+        let a = a.as_f64().unwrap();
+        assert!(
+            a >= 0.0,
+            "pair {k} was exposed {:.3} s before it was asked for",
+            -a
+        );
+    }
+}
+
 /// The sequence number the emulator stamps into row 0 of an eye (32 blocks of 8 pixels).
 fn stamp(img: &image::RgbImage) -> u32 {
     (0..32).fold(0, |acc, bit| {

@@ -9,12 +9,13 @@
 //! late and incomplete ones, the serial and the factory calibration it loaded).
 
 use anyhow::{Context, bail};
+use drivers::camera::StereoCamera;
 use drivers::camera::gige::pixel::PixelFormat;
 use drivers::camera::gige::{self, GigeCamera};
 use drivers::camera::zed2::controls::Setting;
 use drivers::camera::zed2::discovery::{self, Roots};
 use drivers::camera::zed2::mode::Mode;
-use drivers::camera::zed2::sensors::{ImuStream, ImuTally};
+use drivers::camera::zed2::sensors::{ImuStream, ImuTally, monotonic_s};
 use drivers::camera::zed2::{Calibration, Select, Zed2Camera, Zed2Config};
 use std::io::Write;
 use std::net::SocketAddr;
@@ -90,6 +91,11 @@ pub struct ZedGrabArgs {
     /// Grab for this long, counted from the first frame, instead of --frames, seconds.
     #[arg(long)]
     pub seconds: Option<f64>,
+    /// Take --frames pairs one every this many seconds as `harvester run` does (each the first
+    /// frame exposed after it is asked for, the camera running free in between), instead of the
+    /// stream; reports how long after each ask its frame was exposed.
+    #[arg(long, value_name = "S", conflicts_with_all = ["seconds", "imu", "imu_out", "out"])]
+    pub every: Option<f64>,
     /// A folder holding SN<serial>.conf (searched before /usr/local/zed/settings); repeatable.
     #[arg(long)]
     pub calibration_dir: Vec<PathBuf>,
@@ -355,6 +361,9 @@ fn grab_zed(a: &GrabArgs) -> anyhow::Result<serde_json::Value> {
     for (setting, value) in settings {
         cam.set(setting, value)?;
     }
+    if let Some(every) = z.every {
+        return grab_zed_every(&mut cam, every, a.frames);
+    }
     let mut imu = if z.imu || z.imu_out.is_some() {
         Some(ImuRecorder::open(&cam, z.imu_out.as_deref())?)
     } else {
@@ -440,6 +449,37 @@ fn grab_zed(a: &GrabArgs) -> anyhow::Result<serde_json::Value> {
         "fps": if seconds > 0.0 { stats.frames.saturating_sub(1) as f64 / seconds } else { 0.0 },
         "cpu_seconds": cpu_seconds()?,
         "imu": imu,
+    }))
+}
+
+/// `camera grab --zed --every S`: `frames` pairs as the runner takes them, one every `every` s.
+fn grab_zed_every(
+    cam: &mut Zed2Camera,
+    every: f64,
+    frames: usize,
+) -> anyhow::Result<serde_json::Value> {
+    if !(every.is_finite() && every > 0.0 && every <= 60.0) {
+        bail!("--every {every}: more than 0, at most 60 seconds");
+    }
+    let node = cam.found().video.display().to_string();
+    let mut after = Vec::with_capacity(frames);
+    for _ in 0..frames {
+        std::thread::sleep(Duration::from_secs_f64(every));
+        let asked = monotonic_s();
+        let pair = cam
+            .next_pair()
+            .with_context(|| format!("grab from {node}"))?;
+        after.push(pair.left_stamp_s - asked);
+    }
+    let min = after.iter().copied().fold(f64::INFINITY, f64::min);
+    Ok(serde_json::json!({
+        "device": node,
+        "serial": cam.serial(),
+        "mode": cam.mode().name(),
+        "every_s": every,
+        "pairs": after.len(),
+        "exposed_after_ask_s": after,
+        "min_exposed_after_ask_s": min,
     }))
 }
 
@@ -591,6 +631,7 @@ mod tests {
                 serial: None,
                 mode: "hd720@30".into(),
                 seconds: None,
+                every: None,
                 calibration_dir: Vec::new(),
                 calibration: None,
                 settings: Vec::new(),
