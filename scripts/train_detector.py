@@ -14,7 +14,9 @@ CPU (or the first GPU when torch sees one) with everything that would reach the 
 best weights on the val split, and exports them to ONNX (opset 17, fixed input of --export-hw, no NMS
 inside: the v8/v11 layout [1, 4 + nc, N] that perception::detect decodes). --hours bounds the training
 time instead of --epochs (ultralytics re-plans the epochs after the first one); the summary records the
-epochs that ran. `readme` writes the model card from the summary and `harvester bench detect --json`.
+epochs that ran. --init goes on from the weights of an ONNX export instead (`checkpoint_from_onnx`:
+the shipped model's .pt is not kept), e.g. to teach the shipped model the shifted row. `readme` writes the
+model card from the summary and `harvester bench detect --json`.
 """
 
 import argparse
@@ -29,6 +31,69 @@ from pathlib import Path
 os.environ.setdefault("YOLO_OFFLINE", "1")
 
 
+def checkpoint_from_onnx(onnx_path, nc, out):
+    """Writes an ultralytics checkpoint of yolo11n (nc classes) carrying the weights of an ONNX export
+    of one, so that training can go on from a shipped model whose .pt was not kept.
+
+    The export folds each batch norm into its convolution (W' = W g / s, b' = beta - g m / s); the
+    checkpoint takes W' as the convolution and a batch norm that passes x + b' through (gain 1, mean
+    0, variance 1 - eps, bias b'), which computes the same function. Convolutions are paired with
+    the modules by the names the exporter gives them ("/model.6/m.0/m/m.0/cv1/conv/Conv" is
+    model.6.m.0.m.0.cv1.conv), and the outputs of the two are compared on a random input.
+    """
+    import numpy as np
+    import onnx
+    import onnxruntime
+    import torch
+    from onnx import numpy_helper
+    from ultralytics import YOLO
+
+    graph = onnx.load(onnx_path).graph
+    weights = {i.name: numpy_helper.to_array(i).copy() for i in graph.initializer}
+    import ultralytics
+
+    cfg = Path(out).with_name("yolo11n-init.yaml")  # the name tells ultralytics the scale
+    base = Path(ultralytics.__file__).parent / "cfg/models/11/yolo11.yaml"
+    cfg.write_text(base.read_text().replace("nc: 80", f"nc: {nc}"))
+    yolo = YOLO(str(cfg))
+    net = yolo.model
+    modules = dict(net.named_modules())
+    bn_of = {id(m.conv): m.bn for m in modules.values() if hasattr(m, "conv") and hasattr(m, "bn")}
+    convs = [n for n in graph.node if n.op_type == "Conv"]
+    if len(convs) != sum(isinstance(m, torch.nn.Conv2d) for m in modules.values()):
+        sys.exit(f"{onnx_path}: {len(convs)} convolutions, not those of yolo11n with {nc} classes")
+    with torch.no_grad():
+        for node in convs:
+            segs = node.name.strip("/").split("/")[:-1]
+            path = [segs[0]] + [
+                s.rsplit(".", 1)[1] if "." in s and s.rsplit(".", 1)[0] == prev else s
+                for prev, s in zip(segs, segs[1:])
+            ]
+            conv = modules.get(".".join(path))
+            w = weights[node.input[1]]
+            if conv is None or tuple(conv.weight.shape) != w.shape:
+                sys.exit(f"{onnx_path}: {node.name} has no counterpart in yolo11n")
+            conv.weight.copy_(torch.from_numpy(w))
+            bias = torch.from_numpy(weights[node.input[2]]) if len(node.input) > 2 else None
+            bn = bn_of.get(id(conv))
+            if bn is not None:
+                bn.weight.fill_(1.0)
+                bn.running_mean.zero_()
+                bn.running_var.fill_(1.0 - bn.eps)
+                bn.bias.copy_(bias)
+            elif bias is not None:
+                conv.bias.copy_(bias)
+    net.eval()
+    session = onnxruntime.InferenceSession(onnx_path)
+    inp = session.get_inputs()[0]
+    x = torch.rand(*inp.shape)
+    diff = np.abs(net(x)[0].detach().numpy() - session.run(None, {inp.name: x.numpy()})[0]).max()
+    if diff > 1e-2:
+        sys.exit(f"{onnx_path}: the checkpoint differs from the export by {diff}")
+    yolo.save(out)
+    return out
+
+
 def train(a):
     import torch
     from ultralytics import YOLO, __version__, settings
@@ -36,7 +101,12 @@ def train(a):
     settings.update({"sync": False})
     torch.set_num_threads(a.threads)
     device = "0" if torch.cuda.is_available() else "cpu"
-    model = YOLO("yolo11n.yaml")
+    if a.init:
+        nc = len(yaml_names(a.data))
+        Path(a.runs).mkdir(parents=True, exist_ok=True)
+        model = YOLO(checkpoint_from_onnx(a.init, nc, str(Path(a.runs) / "init.pt")))
+    else:
+        model = YOLO("yolo11n.yaml")
     t0 = time.time()
     model.train(
         data=a.data,
@@ -47,10 +117,11 @@ def train(a):
         workers=0,
         device=device,
         cache="ram",
-        pretrained=False,
+        pretrained=bool(a.init),
         amp=False,
         plots=False,
         close_mosaic=a.close_mosaic,
+        warmup_epochs=a.warmup_epochs,
         seed=0,
         deterministic=True,
         project=a.runs,
@@ -59,9 +130,22 @@ def train(a):
         patience=1000,
         verbose=False,
     )
-    train_s = time.time() - t0
     trainer = model.trainer
-    best = Path(trainer.best)
+    finish(a, Path(trainer.best), time.time() - t0, trainer.epoch + 1, trainer.epochs, device)
+
+
+def yaml_names(data):
+    """The class names of a data.yaml as `firmware_stub dataset` writes it (no yaml parser needed)."""
+    lines = Path(data).read_text().splitlines()
+    start = lines.index("names:") + 1
+    return [l.split(":", 1)[1].strip() for l in lines[start:] if l.startswith("  ")]
+
+
+def finish(a, best, train_s, epochs_run, epochs_planned, device):
+    """Validates the best weights, exports them to ONNX and writes the summary."""
+    import torch
+    from ultralytics import YOLO, __version__
+
     model = YOLO(str(best))
     m = model.val(data=a.data, imgsz=a.imgsz, batch=a.batch, device=device, plots=False, verbose=False)
     names = [model.names[i] for i in range(len(model.names))]
@@ -80,8 +164,10 @@ def train(a):
         "data": a.data,
         "imgsz": a.imgsz,
         "batch": a.batch,
-        "epochs_run": trainer.epoch + 1,
-        "epochs_planned": trainer.epochs,
+        "init": a.init,
+        "warmup_epochs": a.warmup_epochs,
+        "epochs_run": epochs_run,
+        "epochs_planned": epochs_planned,
         "hours_limit": a.hours,
         "train_seconds": round(train_s),
         "best": str(best),
@@ -108,12 +194,25 @@ def readme(a):
         "## virtual_row.onnx",
         "",
         "The detector of the virtual crop row: YOLO11n (ultralytics' `yolo11n.yaml`, scale n, 4 classes",
-        "`tomato`, `sugarcane`, `goji`, `camellia`), trained from random initialisation (no pretrained",
-        "weights) on renders of `firmware_stub dataset`, exported to ONNX (opset 17, input",
+        "`tomato`, `sugarcane`, `goji`, `camellia`), "
+        + (
+            f"trained on from the weights of the previous model (`{Path(s['init']).name}`, itself trained "
+            "from random initialisation on this repository's renders; `train_detector.py`'s "
+            "`checkpoint_from_onnx`; no pretrained weights from elsewhere)"
+            if s.get("init")
+            else "trained from random initialisation (no pretrained weights)"
+        )
+        + " on renders of `firmware_stub dataset`, exported to ONNX (opset 17, input",
         f"`images` [1, 3, {s['export_hw'][0]}, {s['export_hw'][1]}], output [1, 8, N], no NMS inside: the v8/v11 layout",
         f"`perception::detect` reads). A 1280x720 frame letterboxes to it at gain {gain:.3f}.",
         "",
-        "Remake it with `bash scripts/train_detector.sh` (variables and defaults at its top).",
+        "Remake it with `bash scripts/train_detector.sh` (variables and defaults at its top)"
+        + (
+            f"; this one went on from the model before it, as `INIT=models/virtual_row.onnx HOURS= "
+            f"EPOCHS={s['epochs_run']} CLOSE_MOSAIC=1 WARMUP={s['warmup_epochs']} bash scripts/train_detector.sh` does."
+            if s.get("init")
+            else "."
+        ),
         "",
         "| | |",
         "|---|---|",
@@ -121,6 +220,7 @@ def readme(a):
         f"| validation images | {env.get('VAL_IMAGES', '?')}, scene seeds {env.get('VAL_SEED', '?')}-{int(env.get('VAL_SEED', 0)) + int(env.get('VAL_IMAGES', 1)) - 1} |",
         "| held-out (bench) | scene seeds below 100000 (`firmware_stub::dataset::TRAINING_SEEDS`); `harvester bench detect` refuses others |",
         f"| training | imgsz {s['imgsz']}, batch {s['batch']}, {s['epochs_run']} epochs"
+        + (f" (warm-up {s['warmup_epochs']})" if s.get("init") else "")
         + (f" (time limit {s['hours_limit']} h)" if s.get("hours_limit") else "")
         + f", {s['train_seconds'] / 60:.0f} min on {s['device']} ({s['threads']} threads), seed 0, deterministic |",
         f"| software | ultralytics {s['ultralytics']}, torch {s['torch']} |",
@@ -141,13 +241,14 @@ def readme(a):
             f"Held-out renders of the {bench.get('domain', 'nominal')} row at 1280x720 (`{bench.get('command', 'harvester bench detect --json')}`,"
             " our detector through ONNX Runtime, conf 0.25 for precision and recall):",
             "",
-            "| crop | images | targets | mAP50 | mAP50-95 | precision | recall |",
-            "|---|---|---|---|---|---|---|",
+            "| crop | images | targets | mAP50 | mAP50-95 | precision | recall | mask IoU |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for crop, c in bench["crops"].items():
+            mask = f(c["mask_iou"]) if c.get("mask_iou") is not None else "-"
             lines.append(
                 f"| {crop} | {c['images']} | {c['targets']} | {f(c['map50'])} | {f(c['map50_95'])} | "
-                f"{f(c['precision'])} | {f(c['recall'])} |"
+                f"{f(c['precision'])} | {f(c['recall'])} | {mask} |"
             )
     Path(a.out).write_text("\n".join(lines) + "\n")
 
@@ -164,6 +265,8 @@ def main():
     t.add_argument("--close-mosaic", type=int, default=3)
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--export-hw", type=int, nargs=2, default=[256, 416])
+    t.add_argument("--init", help="an ONNX export of yolo11n to go on training from (checkpoint_from_onnx)")
+    t.add_argument("--warmup-epochs", type=float, default=3.0)
     t.add_argument("--runs", required=True)
     t.add_argument("--summary", required=True)
     r = sub.add_parser("readme")

@@ -4,10 +4,13 @@
 # pretrained weights, nothing downloaded: scripts/train_detector.py), exports it to ONNX, copies it to
 # models/, scores it on held-out renders with `harvester bench detect` and writes models/README.md.
 #
-#     bash scripts/train_detector.sh                       # the shipped model's settings
+#     bash scripts/train_detector.sh                       # from random initialisation, both domains
 #     IMAGES=4000 HOURS= EPOCHS=60 bash scripts/train_detector.sh   # longer, e.g. on a GPU machine
 #     STEP=finish bash scripts/train_detector.sh           # only export's follow-up: copy, bench, README
-#     DOMAINS="nominal shifted" bash scripts/train_detector.sh     # images split evenly between domains
+#     DOMAINS=nominal bash scripts/train_detector.sh       # the nominal row only (the images split evenly
+#                                                          # between the domains by default)
+#     INIT=models/virtual_row.onnx HOURS= EPOCHS=3 CLOSE_MOSAIC=1 WARMUP=0.3 \
+#         bash scripts/train_detector.sh     # the shipped model: on from the one before it (no .pt is kept)
 #
 # Needs a Python with `pip install ultralytics onnx onnxslim` (PYTHON, default /work/venvs/yolo/bin/python
 # if there, else python3) and ONNX Runtime for the bench (scripts/get_onnxruntime.sh). Seeds: training
@@ -18,7 +21,7 @@ cd "$(dirname "$0")/.."
 ROOT="$PWD"
 
 IMAGES="${IMAGES:-1600}"         # training images, the four crops in turn
-DOMAINS="${DOMAINS:-nominal}"    # the virtual row's domains (firmware_stub::world), sharing IMAGES
+DOMAINS="${DOMAINS:-nominal shifted}"    # the virtual row's domains (firmware_stub::world), sharing IMAGES
 VAL_IMAGES="${VAL_IMAGES:-80}"
 TRAIN_SEED="${TRAIN_SEED:-100000}"
 VAL_SEED="${VAL_SEED:-200000}"
@@ -30,6 +33,9 @@ EXPORT_W="${EXPORT_W:-416}"
 EPOCHS="${EPOCHS:-30}"
 HOURS="${HOURS-0.95}"            # a time limit overrides EPOCHS; empty to train EPOCHS
 THREADS="${THREADS:-2}"
+CLOSE_MOSAIC="${CLOSE_MOSAIC:-3}"   # last epochs without mosaics
+WARMUP="${WARMUP:-3}"            # warm-up epochs
+INIT="${INIT:-}"                 # an ONNX export of yolo11n to go on from (train_detector.py checkpoint_from_onnx)
 BENCH_IMAGES="${BENCH_IMAGES:-25}"   # held-out images a crop
 WORK="${WORK:-/tmp/harvester-train}"
 STEP="${STEP:-all}"
@@ -57,8 +63,11 @@ if [ "$STEP" = all ]; then
     done
     time_limit=()
     if [ -n "$HOURS" ]; then time_limit=(--hours "$HOURS"); fi
+    init=()
+    if [ -n "$INIT" ]; then init=(--init "$(realpath "$INIT")"); fi
     nice -n 10 "$PYTHON" scripts/train_detector.py train --data "$WORK/data/data.yaml" --imgsz "$IMGSZ" \
-        --epochs "$EPOCHS" "${time_limit[@]}" --threads "$THREADS" --export-hw "$EXPORT_H" "$EXPORT_W" \
+        --epochs "$EPOCHS" "${time_limit[@]}" "${init[@]}" --close-mosaic "$CLOSE_MOSAIC" \
+        --warmup-epochs "$WARMUP" --threads "$THREADS" --export-hw "$EXPORT_H" "$EXPORT_W" \
         --runs "$WORK/runs" --summary "$WORK/summary.json"
 fi
 
