@@ -61,11 +61,11 @@ fn the_shipped_detector_finds_every_crop_on_held_out_renders() {
         let mask_iou = c["mask_iou"].as_f64().unwrap();
         eprintln!("{crop}: {masks} masks, mean IoU {mask_iou:.3}");
         assert!(
-            masks >= n * 9 / 10 && masks <= n,
+            (n * 9 / 10..=n).contains(&masks),
             "{crop}: {masks} masks of {n} targets"
         );
         assert!(
-            mask_iou >= 0.7 && mask_iou <= 1.0,
+            (0.7..=1.0).contains(&mask_iou),
             "{crop}: mask IoU {mask_iou}"
         );
         let ms = &c["ms_per_frame"];
