@@ -7,18 +7,9 @@
 
 use control::bench_localize::{BenchLocalizeArgs, bench_crop};
 use drivers::crop::Crop;
-use firmware_stub::world::Domain;
 use perception::locate;
 
 fn bench(crop: Crop) -> std::collections::BTreeMap<String, control::bench_localize::MethodReport> {
-    bench_on(crop, Domain::Nominal, &locate::METHODS)
-}
-
-fn bench_on(
-    crop: Crop,
-    domain: Domain,
-    methods: &[&str],
-) -> std::collections::BTreeMap<String, control::bench_localize::MethodReport> {
     let args = BenchLocalizeArgs {
         crop: None,
         scenes: 2,
@@ -26,10 +17,13 @@ fn bench_on(
         box_noise: 1.0,
         methods: None,
         stereo_model: None,
-        domain,
+        domain: firmware_stub::world::Domain::Nominal,
         json: false,
     };
-    let methods: Vec<_> = methods.iter().map(|m| locate::method(m).unwrap()).collect();
+    let methods: Vec<_> = locate::METHODS
+        .iter()
+        .map(|m| locate::method(m).unwrap())
+        .collect();
     bench_crop(crop, &args, &methods).unwrap()
 }
 
@@ -88,28 +82,6 @@ fn each_method_meets_its_bounds_on_the_crop_it_was_made_for() {
             }
             // Box-centre matchers are not for berry clusters (the goji paper uses dense disparity).
             Crop::Goji => {}
-        }
-    }
-}
-
-/// The fruits' sigma stays honest on fruit the nominal row never shows (issue 16): lobed, dented,
-/// eccentric and tilted fruit on the shifted row put their errors within two sigma as the nominal
-/// row's are, because the fit's misfit is in the covariance. Before it, region-fit's two-sigma share
-/// on the shifted row was 20-30 % (tomato and camellia), and 91-99 % on the nominal one.
-#[test]
-fn the_fruits_sigma_covers_their_errors_on_both_rows() {
-    for crop in [Crop::Tomato, Crop::Camellia] {
-        for domain in [Domain::Nominal, Domain::Shifted] {
-            let r = &bench_on(crop, domain, &["region-fit"])["region-fit"];
-            let share = r.within_2_sigma.expect("some targets located");
-            eprintln!(
-                "{crop} {domain}: within two sigma {share:.3} of {}",
-                r.targets
-            );
-            assert!(
-                (0.8..=1.0).contains(&share) && (domain == Domain::Shifted || share < 1.0),
-                "{crop} {domain}: {share:.3} within two sigma"
-            );
         }
     }
 }

@@ -4,11 +4,11 @@
 
 use crate::box_segment::{BoxRegion, box_region};
 use crate::components::{Region, convex_hull};
-use crate::ellipsoid_fit::{EllipsoidFit, Outline, ShapePrior, fit_ellipsoid};
+use crate::ellipsoid_fit::{Outline, ShapePrior, fit_ellipsoid};
 use crate::envelope::envelope_centre;
 use crate::rectify::Rectification;
 use crate::segment::{gap_closing_px, target_regions};
-use crate::sphere_fit::{RadiusPrior, SphereFit, Start, fit_circle, fit_cylinder, fit_sphere};
+use crate::sphere_fit::{RadiusPrior, Start, fit_circle, fit_cylinder, fit_sphere};
 use crate::target::{QualityFlag, Target3d};
 use crate::zncc::{Gray, MatchParams, match_pixel};
 use drivers::crop::Crop;
@@ -64,9 +64,9 @@ pub struct RegionStereo {
     /// Disparity uncertainty of one match assumed for the covariance floor, pixels.
     pub sigma_disparity_px: f64,
     /// The same for a fruit's ellipsoid fit, whose silhouette fixes the shape that the depths alone
-    /// leave open: 0.03 px put about 95 % of the nominal row's errors within two sigma with the
-    /// fit's own covariance (tomato and camellia, seeds 1-40 and 101-120); with the fit's misfit
-    /// ([`with_misfit`]) it counts for 0.3 of that.
+    /// leave open. With the fit's own covariance it is set, with the model error of
+    /// [`crate::locate::region`], to put about 95 % of the errors within two sigma (tomato and
+    /// camellia, seeds 1-40 and 101-120).
     pub fruit_sigma_disparity_px: f64,
     /// Quantile of implied centre depths for cluster envelopes ([`crate::envelope`]).
     pub envelope_quantile: f64,
@@ -85,7 +85,7 @@ impl Default for RegionStereo {
             min_area: 80,
             min_points: 30,
             sigma_disparity_px: 0.15,
-            fruit_sigma_disparity_px: 0.009,
+            fruit_sigma_disparity_px: 0.03,
             envelope_quantile: 0.06,
         }
     }
@@ -131,48 +131,6 @@ const FRUIT_SHAPE: ShapePrior = ShapePrior {
     relative_sd: 0.029,
     points_per_sample: 10.0,
 };
-
-/// The spread of semi-axes that fruit of both domains show (relative sd 0.1, where 0.029 is the
-/// prior that fits best, [`FRUIT_SHAPE`]): the second fit of [`with_misfit`], which asks how much
-/// the centre depends on the shape assumed.
-const FRUIT_SHAPE_SPREAD: ShapePrior = ShapePrior {
-    relative_sd: 0.1,
-    ..FRUIT_SHAPE
-};
-
-/// A fruit's centre moves by this many times its shift between the fits under [`FRUIT_SHAPE`] and
-/// [`FRUIT_SHAPE_SPREAD`] (one sd, in every direction), and by [`SURFACE_K`] times the fit's
-/// residual RMS beyond the matching noise [`SURFACE_NOISE_M`]; the fit's own covariance and floor
-/// then count for [`STATISTICAL_SCALE`] of their sd.
-const SHAPE_K: f64 = 2.5;
-const SURFACE_K: f64 = 8.0;
-const SURFACE_NOISE_M: f64 = 0.35e-3;
-const STATISTICAL_SCALE: f64 = 0.3;
-
-/// The tight fit `e` with its model's misfit in its covariance (issue 16: a sigma that stays
-/// honest on fruit the renderer never made), `spread` the centre fitted under the wider shape prior
-/// (or the sphere's where that fit failed).
-///
-/// The fit's own covariance sees only the points' scatter about the ellipsoid it chose; what it
-/// cannot see is whether the fruit is that ellipsoid. Two measurements of that, per target: the
-/// shape term (an eccentric or tilted fruit, whose depth semi-axis the cap leaves open, moves the
-/// centre when the prior is loosened; a near-spherical one does not) and the surface term (lobes,
-/// dents and specular spots leave residuals above the matching noise, which the trimming does not
-/// all remove). Chosen on the tuning seeds 101-110 of both domains (region-fit, tomato and
-/// camellia, `harvester bench localize --scenes 10 --seed 101`), by the two-sigma share: before,
-/// nominal 0.908 / 0.992 and shifted 0.200 / 0.225 (tomato / camellia); with the shift alone along
-/// its own direction (k 1-3.5) shifted reached 0.60-0.92 while nominal rose to 0.98-1.0; with both
-/// terms isotropic and the statistical part at 0.3 (and no fixed model error,
-/// [`crate::locate::region`]), nominal 0.933 / 0.925 and shifted 0.942 / 0.933. Scored seeds 1-10
-/// (not tuned on): nominal 0.933 / 0.933, shifted 0.917 / 0.915.
-fn with_misfit(e: EllipsoidFit, spread: &Point3<f64>) -> SphereFit {
-    let shape = SHAPE_K * (spread - e.centre).norm();
-    let surface = SURFACE_K * (e.rms - SURFACE_NOISE_M).max(0.0);
-    let mut fit = SphereFit::from(e);
-    fit.covariance = fit.covariance * STATISTICAL_SCALE.powi(2)
-        + Matrix3::identity() * (shape * shape + surface * surface);
-    fit
-}
 
 /// Error of the outline's pixels, for the rays' miss distance (0.3 and 1.0 px gave mean errors of
 /// 0.32 and 0.28 mm against 0.28 mm at 0.5 px, tomato seeds 101-120).
@@ -340,15 +298,7 @@ impl RegionStereo {
                 ) {
                     Some(e) => {
                         floor_px = self.fruit_sigma_disparity_px;
-                        let spread = fit_ellipsoid(
-                            &rp.points,
-                            outline.as_ref(),
-                            &sphere,
-                            self.min_points,
-                            Some(FRUIT_SHAPE_SPREAD),
-                        )
-                        .map_or(sphere.centre, |w| w.centre);
-                        with_misfit(e, &spread)
+                        e.into()
                     }
                     None => sphere,
                 }

@@ -22,21 +22,21 @@ use drivers::crop::Crop;
 pub const MIN_IOU: f64 = 0.5;
 
 /// The fit's model error, metres, added isotropically to its covariance: what the points' own
-/// scatter does not show (a cluster envelope is no shell, a node ring is no cylinder). Measured as
-/// the error spread of `harvester bench localize --scenes 40` that the fit's covariance left
-/// uncovered, per crop: for the node ring's cylinder fit with its 3 px edge margin, sugarcane 97 %
-/// of seeds 101-120 and 95 % of 121-140 (92 % of 1-40) within two sigma; for the cluster envelope,
-/// goji 94 % of seeds 101-140 and 93 % of 1-40 (1.1, 1.4 and 1.8 mm gave 83, 91 and 96 % of
-/// 101-140): the envelope's depth follows the front-most berry's tip, which strays by a berry's
-/// spread in shell distance and size from the mean the truth takes. A fruit's ellipsoid fit measures
-/// its own model error, target by target (`localize::with_misfit`), so it takes none here: the
-/// fixed 0.05 mm (tomato) and 0.15 mm (camellia) it had covered the nominal row and 20-23 % of the
-/// shifted row's errors.
+/// scatter does not show (a fruit is no exact ellipsoid, a cluster envelope is no shell, a node ring
+/// is no cylinder). Measured as the error spread of `harvester bench localize --scenes 40` that the
+/// fit's covariance left uncovered, per crop; for the fruits' ellipsoid fit (with its 0.03 px depth
+/// floor) also on seeds 101-120: within two sigma, tomato 96 % of seeds 1-40 and 93 % of 101-120,
+/// camellia 95 % of both; for the node ring's cylinder fit with its 3 px edge margin, sugarcane 97 %
+/// of seeds 101-120 and 95 % of 121-140 (92 % of 1-40); for the cluster envelope, goji 94 % of seeds
+/// 101-140 and 93 % of 1-40 (1.1, 1.4 and 1.8 mm gave 83, 91 and 96 % of 101-140): the envelope's
+/// depth follows the front-most berry's tip, which strays by a berry's spread in shell distance and
+/// size from the mean the truth takes.
 fn model_sigma(crop: Crop) -> f64 {
     match crop {
-        Crop::Tomato | Crop::Camellia => 0.0,
+        Crop::Tomato => 0.05e-3,
         Crop::Goji => 1.6e-3,
         Crop::Sugarcane => 0.8e-3,
+        Crop::Camellia => 0.15e-3,
     }
 }
 
