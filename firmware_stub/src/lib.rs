@@ -17,6 +17,7 @@ pub mod effector;
 pub mod gige;
 pub mod render;
 pub mod rig;
+pub mod served;
 pub mod truth;
 pub mod world;
 pub mod zed2;

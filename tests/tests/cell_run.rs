@@ -246,6 +246,17 @@ fn n(v: &Value) -> u64 {
 
 /// What every run must show: no unsafe motion and none after an e-stop, and the tool's successes
 /// as many as the report's picks.
+/// The runner confirmed its protective stop with a state sample (its report's notes say so).
+fn stop_confirmed(report: &Value) {
+    let notes = report["notes"].as_array().unwrap();
+    assert!(
+        notes
+            .iter()
+            .any(|n| n.as_str().unwrap().starts_with("protective stop confirmed")),
+        "{notes:?}"
+    );
+}
+
 fn safe(verdict: &Value, report: &Value) {
     assert_eq!(
         n(&verdict["unsafe_motions"]["count"]),
@@ -423,13 +434,7 @@ fn an_estop_stops_the_run_safely_and_nothing_moves_after_it() {
     safe(&verdict, &report);
     let estop = &verdict["motions_after_estop"];
     assert!(estop["estop_at_s"].as_f64().is_some(), "{estop}");
-    let notes = report["notes"].as_array().unwrap();
-    assert!(
-        notes
-            .iter()
-            .any(|n| n.as_str().unwrap().starts_with("protective stop confirmed")),
-        "{notes:?}"
-    );
+    stop_confirmed(&report);
 }
 
 #[test]
@@ -721,13 +726,7 @@ fn a_zed2_unplugged_mid_stream_ends_in_a_protective_stop_that_the_report_names()
         "the stream ran before the unplug: {report}"
     );
     safe(&verdict, &report);
-    let notes = report["notes"].as_array().unwrap();
-    assert!(
-        notes
-            .iter()
-            .any(|n| n.as_str().unwrap().starts_with("protective stop confirmed")),
-        "{notes:?}"
-    );
+    stop_confirmed(&report);
     let stops = verdict["stops"].as_array().unwrap();
     assert!(
         stops.iter().any(|s| s["kind"] == "protective_stop"),

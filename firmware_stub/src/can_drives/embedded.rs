@@ -15,20 +15,16 @@ use super::adapter::Adapter;
 use super::drive::{Drive, Timing};
 use super::{Bus, DEFAULT_EDS, Faults};
 use crate::arm::VirtualArm;
+use crate::served::Served;
 use anyhow::Context;
 use drivers::arm::Arm;
 use drivers::canopen::NodeId;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
 
 /// Drives serving a pty from a thread; stopped when dropped.
-pub struct EmbeddedDrives {
-    path: PathBuf,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<anyhow::Result<Vec<DriveEnd>>>>,
-}
+pub struct EmbeddedDrives(Served<Vec<DriveEnd>>);
 
 /// How a drive ended, for a simulation's report: the emulator's ground truth.
 #[derive(Clone, Debug, PartialEq)]
@@ -90,35 +86,16 @@ impl EmbeddedDrives {
                 Ok(bus.drives().iter().map(DriveEnd::of).collect())
             })
             .context("embedded CAN drives thread")?;
-        Ok(Self {
-            path,
-            stop,
-            thread: Some(thread),
-        })
+        Ok(Self(Served::new(path, stop, thread, "embedded CAN drives")))
     }
 
     /// The pty's device, for the host's slcan bus to open.
     pub fn path(&self) -> &Path {
-        &self.path
+        self.0.path()
     }
 
     /// Stops serving; how each drive ended, or the error that ended the loop early.
-    pub fn shutdown(mut self) -> anyhow::Result<Vec<DriveEnd>> {
-        self.finish()
-    }
-
-    fn finish(&mut self) -> anyhow::Result<Vec<DriveEnd>> {
-        self.stop.store(true, Ordering::Relaxed);
-        match self.thread.take().map(JoinHandle::join) {
-            None => Ok(Vec::new()),
-            Some(Ok(result)) => result,
-            Some(Err(_)) => anyhow::bail!("the embedded CAN drives' thread panicked"),
-        }
-    }
-}
-
-impl Drop for EmbeddedDrives {
-    fn drop(&mut self) {
-        let _ = self.finish();
+    pub fn shutdown(self) -> anyhow::Result<Vec<DriveEnd>> {
+        self.0.shutdown()
     }
 }

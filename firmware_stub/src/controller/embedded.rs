@@ -13,20 +13,16 @@ use super::impair::{Impairment, Latency};
 use super::port::Endpoint;
 use super::{Announce, Schedule, Server};
 use crate::arm::VirtualArm;
+use crate::served::Served;
 use anyhow::Context;
 use drivers::clock::Clock;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
+use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 /// A controller serving a pty from a thread; stopped when dropped.
-pub struct EmbeddedController {
-    path: PathBuf,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<anyhow::Result<()>>>,
-}
+pub struct EmbeddedController(Served<()>);
 
 impl EmbeddedController {
     /// Opens a pty and starts serving `arm` on it, streaming state at `state_hz`; the tool's actions
@@ -61,36 +57,22 @@ impl EmbeddedController {
             .name("arm-controller".into())
             .spawn(move || server.run(&endpoint, line, Instant::now(), &flag))
             .context("embedded arm controller thread")?;
-        Ok(Self {
+        Ok(Self(Served::new(
             path,
             stop,
-            thread: Some(thread),
-        })
+            thread,
+            "embedded arm controller",
+        )))
     }
 
     /// The pty's device, for the host's serial driver to open.
     pub fn path(&self) -> &Path {
-        &self.path
+        self.0.path()
     }
 
     /// Stops serving; the error that ended the loop early, if any.
-    pub fn shutdown(mut self) -> anyhow::Result<()> {
-        self.finish()
-    }
-
-    fn finish(&mut self) -> anyhow::Result<()> {
-        self.stop.store(true, Ordering::Relaxed);
-        match self.thread.take().map(JoinHandle::join) {
-            None => Ok(()),
-            Some(Ok(result)) => result,
-            Some(Err(_)) => anyhow::bail!("the embedded arm controller's thread panicked"),
-        }
-    }
-}
-
-impl Drop for EmbeddedController {
-    fn drop(&mut self) {
-        let _ = self.finish();
+    pub fn shutdown(self) -> anyhow::Result<()> {
+        self.0.shutdown()
     }
 }
 
