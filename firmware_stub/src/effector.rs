@@ -93,14 +93,14 @@ impl ToolEffect for WorldTool {
 
 /// The tool as a device of its own, for an arm whose link does not carry tool messages (the
 /// simulator's CAN drives): each action takes the controller firmware's time on the simulated
-/// clock and acts on the world at the virtual arm's TCP when it is commanded, as the firmware's
-/// tool does.
+/// clock, acts on the world at the virtual arm's TCP as it ends, and is cut short by a stop of the
+/// arm while it runs, as the firmware's tool is.
 pub struct ClockedTool {
     effect: WorldTool,
     arm: VirtualArm,
     clock: Arc<dyn Clock>,
-    /// The action in progress or last ended: when it ends, and why it failed if it did.
-    last: Option<(ToolAction, f64, Option<String>)>,
+    /// The action in progress or last ended: when it ends, and once it has, what it did.
+    last: Option<(ToolAction, f64, Option<Result<(), String>>)>,
 }
 
 impl ClockedTool {
@@ -116,28 +116,32 @@ impl ClockedTool {
 
 impl EndEffector for ClockedTool {
     fn command(&mut self, action: ToolAction) -> Result<(), ToolError> {
-        let now = self.clock.now();
-        if let Some((busy, until, _)) = self.last
-            && now < until
-        {
+        if let Ok(ToolStatus::Busy(busy)) = self.status() {
             return Err(ToolError::Busy(busy));
         }
-        let tcp = self
-            .arm
-            .state()
-            .map_err(|e| ToolError::Disconnected(e.to_string()))?
-            .tcp;
-        let failed = self.effect.act(action, &tcp).err();
-        self.last = Some((action, now + tool_duration(action), failed));
+        self.last = Some((action, self.clock.now() + tool_duration(action), None));
         Ok(())
     }
 
     fn status(&mut self) -> Result<ToolStatus, ToolError> {
-        Ok(match &self.last {
-            None => ToolStatus::Idle,
-            Some((a, until, _)) if self.clock.now() < *until => ToolStatus::Busy(*a),
-            Some((a, _, None)) => ToolStatus::Done(*a),
-            Some((a, _, Some(why))) => ToolStatus::Failed(*a, why.clone()),
+        let Some((action, until, ended)) = &mut self.last else {
+            return Ok(ToolStatus::Idle);
+        };
+        if ended.is_none() {
+            let s = self
+                .arm
+                .state()
+                .map_err(|e| ToolError::Disconnected(e.to_string()))?;
+            if s.estop || s.protective_stop || s.fault.is_some() {
+                *ended = Some(Err("cut short by a stop of the arm".into()));
+            } else if self.clock.now() >= *until {
+                *ended = Some(self.effect.act(*action, &s.tcp));
+            }
+        }
+        Ok(match ended {
+            None => ToolStatus::Busy(*action),
+            Some(Ok(())) => ToolStatus::Done(*action),
+            Some(Err(why)) => ToolStatus::Failed(*action, why.clone()),
         })
     }
 }

@@ -4,8 +4,9 @@
 //! outside the joint limits or the workspace); this layer adds what a real controller adds around it:
 //! boot disabled and not homed, answer each sequence number once (a retransmission gets the cached
 //! answer, never a second application), the heartbeat watchdog, and a tool that takes time, with
-//! the interlocks of motion (no action with the drives disabled, halted or e-stopped) and its effect
-//! on the world given as a [`ToolEffect`].
+//! the interlocks of motion (no action with the drives disabled, halted or e-stopped), a stop during
+//! an action cutting it short, and its effect on the world, given as a [`ToolEffect`], applied as the
+//! action ends.
 
 use crate::arm::VirtualArm;
 use drivers::arm::protocol::{
@@ -57,8 +58,6 @@ pub struct Firmware {
     recent: VecDeque<(u16, CtrlMsg)>,
     tool: ToolState,
     tool_done_at: f64,
-    /// Whether the action in progress took nothing (known at once, reported when it ends).
-    tool_failed: bool,
     effect: Option<Box<dyn ToolEffect>>,
     probe_on: bool,
     /// When the last valid frame arrived (wall time: the watchdog watches the link, not the motion).
@@ -79,7 +78,6 @@ impl Firmware {
             recent: VecDeque::new(),
             tool: ToolState::Idle,
             tool_done_at: 0.0,
-            tool_failed: false,
             effect: None,
             probe_on: false,
             last_heard: None,
@@ -232,10 +230,6 @@ impl Firmware {
                 return Err(ArmError::rejected(RejectCode::Busy, "tool busy"));
             }
             ToolCommand::Action(a) => {
-                self.tool_failed = match self.effect.as_mut() {
-                    Some(effect) => effect.act(a, &s.tcp).is_err(),
-                    None => false,
-                };
                 self.tool = ToolState::Busy(a);
                 self.tool_done_at = self.clock.now() + tool_duration(a);
             }
@@ -277,14 +271,24 @@ impl Firmware {
                 MotionStatus::Idle | MotionStatus::Moving => {}
             }
         }
-        if let ToolState::Busy(a) = self.tool
-            && self.clock.now() >= self.tool_done_at
-        {
-            self.tool = if self.tool_failed {
-                ToolState::Failed(a)
-            } else {
-                ToolState::Done(a)
-            };
+        if let ToolState::Busy(a) = self.tool {
+            // Read again: the watchdog may have stopped the arm a moment ago.
+            let s = self.state();
+            if s.estop || s.protective_stop || s.fault != 0 {
+                // A stop cuts the tool's power mid-action: the jaws never closed, nothing was taken.
+                self.tool = ToolState::Failed(a);
+            } else if self.clock.now() >= self.tool_done_at {
+                // The action takes effect as it ends, with the TCP where it is then, so that a stop
+                // during it leaves the world as it was.
+                let took = match self.effect.as_mut() {
+                    Some(effect) => effect.act(a, &s.tcp),
+                    None => Ok(()),
+                };
+                self.tool = match took {
+                    Ok(()) => ToolState::Done(a),
+                    Err(_) => ToolState::Failed(a),
+                };
+            }
         }
     }
 
@@ -509,13 +513,38 @@ mod tests {
         let grasp = HostMsg::Tool(ToolCommand::Action(ToolAction::Grasp));
         assert_eq!(send(&mut fw, 2, grasp, t), Some(CtrlMsg::Ack));
         let z = fw.state().tcp.translation.z;
-        assert_eq!(*asked.lock().unwrap(), vec![z]);
         clock.advance(0.5);
         fw.tick(t);
         assert_eq!(fw.state().tool, ToolState::Busy(ToolAction::Grasp));
+        assert!(
+            asked.lock().unwrap().is_empty(),
+            "nothing done before the end"
+        );
         clock.advance(0.2);
         fw.tick(t);
         assert_eq!(fw.state().tool, ToolState::Failed(ToolAction::Grasp));
+        assert_eq!(*asked.lock().unwrap(), vec![z]);
+    }
+
+    /// An e-stop while the jaws close cuts the action: it ends failed and the world is untouched,
+    /// so that what the host reports (no pick) is what happened.
+    #[test]
+    fn an_estop_during_an_action_cuts_it_and_takes_nothing() {
+        let (fw, clock) = firmware();
+        let asked = std::sync::Arc::default();
+        let mut fw = fw.with_tool_effect(Box::new(Picky(std::sync::Arc::clone(&asked))));
+        let t = Instant::now();
+        send(&mut fw, 1, HostMsg::Enable, t);
+        let grasp = HostMsg::Tool(ToolCommand::Action(ToolAction::Grasp));
+        assert_eq!(send(&mut fw, 2, grasp, t), Some(CtrlMsg::Ack));
+        clock.advance(0.3);
+        fw.estop();
+        fw.tick(t);
+        assert_eq!(fw.state().tool, ToolState::Failed(ToolAction::Grasp));
+        clock.advance(0.5);
+        fw.tick(t);
+        assert_eq!(fw.state().tool, ToolState::Failed(ToolAction::Grasp));
+        assert!(asked.lock().unwrap().is_empty(), "the effect never ran");
     }
 
     #[test]
