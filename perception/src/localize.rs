@@ -529,6 +529,25 @@ impl SceneLocalizer for RegionStereo {
     }
 
     fn localize(&self, pair: &RectifiedPair<'_>, crop: Crop) -> Vec<Target3d> {
+        let (left, right) =
+            rayon::join(|| Gray::from_rgb(pair.left), || Gray::from_rgb(pair.right));
+        self.localize_near(pair, (&left, &right), crop, None)
+    }
+}
+
+impl RegionStereo {
+    /// The targets of `crop` in the pair, from the colour regions that reach into one of `boxes`
+    /// (x1, y1, x2, y2, left image pixels), or from every region with `None`; `gray` is the pair in
+    /// grey. Every piece of a box's target lies in its box, so what the boxes pass over is matched
+    /// and fitted for nothing: on the shifted row, whose soil, bark and dry leaves pass the fruit's
+    /// colour rules, three regions in four (415 fits for 120 Camellia boxes, seeds 101-110).
+    pub fn localize_near(
+        &self,
+        pair: &RectifiedPair<'_>,
+        (left, right): (&Gray, &Gray),
+        crop: Crop,
+        boxes: Option<&[[f64; 4]]>,
+    ) -> Vec<Target3d> {
         let rect = pair.rectification;
         let surface = Surface::of(crop);
         // Pieces far smaller than a target are kept until merging decides whether they belong to one.
@@ -536,12 +555,18 @@ impl SceneLocalizer for RegionStereo {
         let margin = self.margin(surface);
         let eroded = seg.mask.erode(margin);
         let inner = |x, y| eroded.get(x, y);
-        let (left, right) =
-            rayon::join(|| Gray::from_rgb(pair.left), || Gray::from_rgb(pair.right));
+        let wanted = |r: &&Region| {
+            let [x0, y0, x1, y1] = r.bbox.map(f64::from);
+            boxes.is_none_or(|bs| {
+                bs.iter()
+                    .any(|b| x0 < b[2] && x1 + 1.0 > b[0] && y0 < b[3] && y1 + 1.0 > b[1])
+            })
+        };
         let parts: Vec<RegionPoints> = seg
             .regions
             .par_iter()
-            .filter_map(|r| self.region_points(r, &inner, &left, &right, rect))
+            .filter(wanted)
+            .filter_map(|r| self.region_points(r, &inner, left, right, rect))
             .collect();
         // One target seen as several regions (a leaf across it, berries apart): pieces whose
         // surfaces lie closer than their radii together, or than 1.6 times the typical radius of

@@ -8,7 +8,7 @@
 //! matches on a leaf edge, a highlight or a berry behind the cluster. An optional radius prior (from
 //! the silhouette) steadies fits whose points cover too little of the surface to fix the radius.
 
-use nalgebra::{DMatrix, DVector, Matrix3, Point3, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, Point3, SVector, Vector2, Vector3};
 
 #[derive(Clone, Debug)]
 pub struct SphereFit {
@@ -41,8 +41,8 @@ pub struct Start {
 /// Smallest robust sigma used for trimming: below this, residuals are noise of the matcher.
 const MIN_SIGMA_M: f64 = 0.0004;
 
-struct Ball {
-    centre: DVector<f64>,
+struct Ball<const D: usize> {
+    centre: SVector<f64, D>,
     radius: f64,
     inliers: Vec<usize>,
     rms: f64,
@@ -50,56 +50,78 @@ struct Ball {
     covariance: DMatrix<f64>,
 }
 
-fn algebraic(points: &[DVector<f64>], idx: &[usize]) -> Option<(DVector<f64>, f64)> {
-    let d = points[0].len();
-    let mut ata = DMatrix::zeros(d + 1, d + 1);
-    let mut atb = DVector::zeros(d + 1);
+/// `m += v vᵀ` over the first `n` entries of `v`, summed element by element (no temporaries: this
+/// runs once a point and iteration).
+fn add_outer(m: &mut DMatrix<f64>, v: &[f64; 4], n: usize) {
+    for a in 0..n {
+        for b in 0..n {
+            m[(a, b)] += v[a] * v[b];
+        }
+    }
+}
+
+fn algebraic<const D: usize>(
+    points: &[SVector<f64, D>],
+    idx: &[usize],
+) -> Option<(SVector<f64, D>, f64)> {
+    let mut ata = DMatrix::zeros(D + 1, D + 1);
+    let mut atb = DVector::zeros(D + 1);
     for &i in idx {
         let p = &points[i];
-        let mut row = DVector::from_element(d + 1, 1.0);
-        row.rows_mut(0, d).copy_from(&(p * 2.0));
-        ata += &row * row.transpose();
-        atb += &row * p.norm_squared();
+        let mut row = [1.0; 4];
+        for k in 0..D {
+            row[k] = p[k] * 2.0;
+        }
+        add_outer(&mut ata, &row, D + 1);
+        let n2 = p.norm_squared();
+        for k in 0..=D {
+            atb[k] += row[k] * n2;
+        }
     }
     let s = ata.lu().solve(&atb)?;
-    let c = s.rows(0, d).into_owned();
-    let r2 = s[d] + c.norm_squared();
+    let c = SVector::<f64, D>::from_fn(|k, _| s[k]);
+    let r2 = s[D] + c.norm_squared();
     (r2 > 0.0).then(|| (c, r2.sqrt()))
 }
 
 /// Gauss-Newton on the geometric distance; returns centre, radius and the normal matrix.
-fn geometric(
-    points: &[DVector<f64>],
+fn geometric<const D: usize>(
+    points: &[SVector<f64, D>],
     idx: &[usize],
-    mut c: DVector<f64>,
+    mut c: SVector<f64, D>,
     mut r: f64,
     prior: Option<RadiusPrior>,
-) -> (DVector<f64>, f64, DMatrix<f64>) {
-    let d = c.len();
-    let mut jtj = DMatrix::zeros(d + 1, d + 1);
+) -> (SVector<f64, D>, f64, DMatrix<f64>) {
+    let mut jtj = DMatrix::zeros(D + 1, D + 1);
     for _ in 0..15 {
-        jtj = DMatrix::zeros(d + 1, d + 1);
-        let mut jtr = DVector::zeros(d + 1);
-        let mut j = DVector::from_element(d + 1, -1.0);
+        jtj = DMatrix::zeros(D + 1, D + 1);
+        let mut jtr = DVector::zeros(D + 1);
+        let mut j = [-1.0; 4];
         for &i in idx {
-            let diff = &points[i] - &c;
+            let diff = points[i] - c;
             let n = diff.norm();
             if n < 1e-12 {
                 continue;
             }
-            j.rows_mut(0, d).copy_from(&(-&diff / n));
-            jtj += &j * j.transpose();
-            jtr += &j * (n - r);
+            for k in 0..D {
+                j[k] = -diff[k] / n;
+            }
+            add_outer(&mut jtj, &j, D + 1);
+            for k in 0..=D {
+                jtr[k] += j[k] * (n - r);
+            }
         }
         if let Some(p) = prior {
-            jtj[(d, d)] += p.weight;
-            jtr[d] += p.weight * (r - p.radius);
+            jtj[(D, D)] += p.weight;
+            jtr[D] += p.weight * (r - p.radius);
         }
         let Some(step) = jtj.clone().lu().solve(&(-jtr)) else {
             break;
         };
-        c += step.rows(0, d);
-        r += step[d];
+        for k in 0..D {
+            c[k] += step[k];
+        }
+        r += step[D];
         if step.norm() < 1e-9 {
             break;
         }
@@ -107,19 +129,19 @@ fn geometric(
     (c, r, jtj)
 }
 
-fn fit_ball(
-    points: &[DVector<f64>],
+/// A ball in `D` dimensions (3: a sphere, 2: a circle), `D` at most 3.
+fn fit_ball<const D: usize>(
+    points: &[SVector<f64, D>],
     min_points: usize,
     prior: Option<RadiusPrior>,
-    start: Option<(DVector<f64>, f64)>,
-) -> Option<Ball> {
-    let d = points.first()?.len();
-    let min_points = min_points.max(d + 2);
+    start: Option<(SVector<f64, D>, f64)>,
+) -> Option<Ball<D>> {
+    let min_points = min_points.max(D + 2);
     let all: Vec<usize> = (0..points.len()).collect();
     if all.len() < min_points {
         return None;
     }
-    let residual = |c: &DVector<f64>, r: f64, i: usize| ((&points[i] - c).norm() - r).abs();
+    let residual = |c: &SVector<f64, D>, r: f64, i: usize| ((points[i] - c).norm() - r).abs();
     let (mut c, mut r, mut idx) = match start {
         // A start knows the size: points further off its sphere than its radius lie on something
         // else (a leaf in front, the background behind). A first Gauss-Newton step that takes them
@@ -141,7 +163,7 @@ fn fit_ball(
     if idx.len() < min_points {
         return None;
     }
-    let mut normal = DMatrix::zeros(d + 1, d + 1);
+    let mut normal = DMatrix::zeros(D + 1, D + 1);
     for _ in 0..4 {
         (c, r, normal) = geometric(points, &idx, c, r, prior);
         let mut res: Vec<f64> = idx.iter().map(|&i| residual(&c, r, i)).collect();
@@ -159,11 +181,11 @@ fn fit_ball(
         idx = kept;
     }
     let ss: f64 = idx.iter().map(|&i| residual(&c, r, i).powi(2)).sum();
-    let var = ss / (idx.len() as f64 - (d + 1) as f64).max(1.0);
+    let var = ss / (idx.len() as f64 - (D + 1) as f64).max(1.0);
     let covariance = normal
         .try_inverse()
-        .map(|inv| inv.view((0, 0), (d, d)) * var)
-        .unwrap_or_else(|| DMatrix::from_element(d, d, f64::INFINITY));
+        .map(|inv| inv.view((0, 0), (D, D)) * var)
+        .unwrap_or_else(|| DMatrix::from_element(D, D, f64::INFINITY));
     Some(Ball {
         centre: c,
         radius: r,
@@ -180,16 +202,8 @@ pub fn fit_sphere(
     prior: Option<RadiusPrior>,
     start: Option<Start>,
 ) -> Option<SphereFit> {
-    let pts: Vec<DVector<f64>> = points
-        .iter()
-        .map(|p| DVector::from_column_slice(p.coords.as_slice()))
-        .collect();
-    let start = start.map(|s| {
-        (
-            DVector::from_column_slice(s.centre.coords.as_slice()),
-            s.radius,
-        )
-    });
+    let pts: Vec<Vector3<f64>> = points.iter().map(|p| p.coords).collect();
+    let start = start.map(|s| (s.centre.coords, s.radius));
     let b = fit_ball(&pts, min_points, prior, start)?;
     Some(SphereFit {
         centre: Point3::new(b.centre[0], b.centre[1], b.centre[2]),
@@ -203,10 +217,7 @@ pub fn fit_sphere(
 /// Fits a circle to 2D points (an image outline): centre and radius; `None` with fewer than
 /// `min_points` left after trimming.
 pub fn fit_circle(points: &[(f64, f64)], min_points: usize) -> Option<((f64, f64), f64)> {
-    let pts: Vec<DVector<f64>> = points
-        .iter()
-        .map(|&(x, y)| DVector::from_vec(vec![x, y]))
-        .collect();
+    let pts: Vec<Vector2<f64>> = points.iter().map(|&(x, y)| Vector2::new(x, y)).collect();
     let b = fit_ball(&pts, min_points, None, None)?;
     Some(((b.centre[0], b.centre[1]), b.radius))
 }
@@ -227,13 +238,13 @@ pub fn fit_cylinder(
         .try_normalize(1e-9)
         .unwrap_or_else(Vector3::x);
     let w = axis.cross(&u);
-    let flat: Vec<DVector<f64>> = points
+    let flat: Vec<Vector2<f64>> = points
         .iter()
-        .map(|p| DVector::from_vec(vec![p.coords.dot(&u), p.coords.dot(&w)]))
+        .map(|p| Vector2::new(p.coords.dot(&u), p.coords.dot(&w)))
         .collect();
     let start = start.map(|s| {
         let c = s.centre.coords;
-        (DVector::from_vec(vec![c.dot(&u), c.dot(&w)]), s.radius)
+        (Vector2::new(c.dot(&u), c.dot(&w)), s.radius)
     });
     let b = fit_ball(&flat, min_points, prior, start)?;
     let heights: Vec<f64> = b

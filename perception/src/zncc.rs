@@ -102,28 +102,33 @@ pub fn match_pixel(
     if d_hi - d_lo < 2 {
         return None;
     }
-    let mut scores = Vec::with_capacity((d_hi - d_lo + 1) as usize);
-    for d in d_lo..=d_hi {
-        let xr = (x as i64 - d) as usize;
-        let (mut s, mut s2, mut sl) = (0.0f32, 0.0f32, 0.0f32);
-        let mut k = 0;
-        for yy in y - h..=y + h {
-            let row = &right.data[yy * right.width + xr - h..=yy * right.width + xr + h];
-            for &r in row {
-                s += r;
-                s2 += r * r;
-                sl += r * lw[k];
-                k += 1;
-            }
-        }
-        let rvar = s2 - s * s / n;
-        let score = if rvar > 1e-6 {
-            sl / (lvar * rvar).sqrt()
-        } else {
-            -1.0
-        };
-        scores.push(score);
+    let nd = (d_hi - d_lo + 1) as usize;
+    // The right windows' sums, their squares' and their products with the left window, one slot a
+    // disparity, slot j at x - d_hi + j.
+    let mut sums = vec![0.0f32; 3 * nd];
+    let at = ((x as i64 - d_hi) as usize, y);
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        unsafe { window_sums_avx2(&lw, right, at, h, &mut sums) };
+    } else {
+        window_sums(&lw, right, at, h, &mut sums);
     }
+    #[cfg(not(target_arch = "x86_64"))]
+    window_sums(&lw, right, at, h, &mut sums);
+    let (s, rest) = sums.split_at(nd);
+    let (s2, sl) = rest.split_at(nd);
+    let scores: Vec<f32> = (0..nd)
+        .map(|i| {
+            let j = nd - 1 - i;
+            let rvar = s2[j] - s[j] * s[j] / n;
+            if rvar > 1e-6 {
+                sl[j] / (lvar * rvar).sqrt()
+            } else {
+                -1.0
+            }
+        })
+        .collect();
     let (i, &best) = scores
         .iter()
         .enumerate()
@@ -152,6 +157,48 @@ pub fn match_pixel(
         score: best,
         curvature: -denom,
     })
+}
+
+/// For each right window centred on row `y` at `x0 + j` (j over the slots of `sums`, a third each):
+/// the sum of its pixels, of their squares and of their products with `lw` (the left window less
+/// its mean, row-major). Each slot sums its window in row-major order, one window pixel after
+/// another, so the sums are the same whatever the vector width; the loop over slots is the one that
+/// vectorises, the right pixels of neighbouring slots lying side by side in the row.
+#[inline(always)]
+fn window_sums(lw: &[f32], right: &Gray, (x0, y): (usize, usize), h: usize, sums: &mut [f32]) {
+    let nd = sums.len() / 3;
+    let (s, rest) = sums.split_at_mut(nd);
+    let (s2, sl) = rest.split_at_mut(nd);
+    let side = 2 * h + 1;
+    for (ky, yy) in (y - h..=y + h).enumerate() {
+        for kx in 0..side {
+            let l = lw[ky * side + kx];
+            let start = yy * right.width + x0 + kx - h;
+            let row = &right.data[start..start + nd];
+            for j in 0..nd {
+                let r = row[j];
+                s[j] += r;
+                s2[j] += r * r;
+                sl[j] += r * l;
+            }
+        }
+    }
+}
+
+/// [`window_sums`] compiled for AVX2: eight slots at a time, the same sums.
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn window_sums_avx2(
+    lw: &[f32],
+    right: &Gray,
+    at: (usize, usize),
+    h: usize,
+    sums: &mut [f32],
+) {
+    window_sums(lw, right, at, h, sums)
 }
 
 #[cfg(test)]
@@ -208,5 +255,25 @@ mod tests {
         assert!(match_pixel(&flat, &flat, 25, 10, 0, 10, &MatchParams::default()).is_none());
         let (l, r) = pair(30.0);
         assert!(match_pixel(&l, &r, 60, 20, 0, 20, &MatchParams::default()).is_none());
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_sums_are_the_scalar_sums_bit_for_bit() {
+        if !std::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        let (l, r) = pair(11.7);
+        let lw: Vec<f32> = (0..49).map(|k| l.data[k * 7 % 300] - 120.0).collect();
+        for nd in [1, 7, 8, 9, 31, 60] {
+            let (mut a, mut b) = (vec![0.0f32; 3 * nd], vec![0.0f32; 3 * nd]);
+            window_sums(&lw, &r, (5, 20), 3, &mut a);
+            // SAFETY: AVX2 checked above.
+            unsafe { window_sums_avx2(&lw, &r, (5, 20), 3, &mut b) };
+            assert!(
+                a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()),
+                "{nd}"
+            );
+        }
     }
 }

@@ -13,7 +13,7 @@
 
 use super::{Detections, Localizer, LocateError};
 use crate::detect::coco::iou;
-use crate::localize::{RectifiedPair, RegionStereo, SceneLocalizer};
+use crate::localize::{RectifiedPair, RegionStereo};
 use crate::target::Target3d;
 use crate::zncc::Gray;
 use drivers::crop::Crop;
@@ -56,10 +56,20 @@ impl Localizer for RegionFit {
         pair: &RectifiedPair<'_>,
         dets: &Detections<'_>,
     ) -> Vec<Result<Target3d, LocateError>> {
+        let (left, right) =
+            rayon::join(|| Gray::from_rgb(pair.left), || Gray::from_rgb(pair.right));
+        let gray = (&left, &right);
         let mut found: Vec<(Crop, Vec<Target3d>)> = Vec::new();
         for d in dets.left {
             if !found.iter().any(|(c, _)| *c == d.class) {
-                found.push((d.class, self.region.localize(pair, d.class)));
+                let boxes: Vec<[f64; 4]> = dets
+                    .left
+                    .iter()
+                    .filter(|e| e.class == d.class)
+                    .map(|e| [e.bbox.x1, e.bbox.y1, e.bbox.x2, e.bbox.y2])
+                    .collect();
+                let targets = self.region.localize_near(pair, gray, d.class, Some(&boxes));
+                found.push((d.class, targets));
             }
         }
         // One to one, the largest overlaps first, so that a box between two fruit does not take its
@@ -103,15 +113,12 @@ impl Localizer for RegionFit {
         // must fill the box as a rule region must. Boxes the rule served keep its region: where both
         // were tried, the box model's was the worse on the nominal row (a touching neighbour of the
         // same colour joins it; a goji cluster's gaps split it).
-        let gray = std::sync::OnceLock::new();
         for (j, d) in dets.left.iter().enumerate() {
             if out[j].is_ok() {
                 continue;
             }
             let b = [d.bbox.x1, d.bbox.y1, d.bbox.x2, d.bbox.y2];
-            let (left, right) =
-                gray.get_or_init(|| (Gray::from_rgb(pair.left), Gray::from_rgb(pair.right)));
-            let Some(mut t) = self.region.localize_box(pair, (left, right), d.class, b) else {
+            let Some(mut t) = self.region.localize_box(pair, gray, d.class, b) else {
                 continue;
             };
             let tb = t.bbox.map(f64::from);
