@@ -100,27 +100,48 @@ impl Mask {
         let (w, h) = (self.width as usize, self.height as usize);
         let r = r as usize;
         let full = 2 * r + 1;
-        let pass = |src: &[bool], len: usize, stride: usize, lines: usize, line_stride: usize| {
-            let mut out = vec![false; src.len()];
-            for line in 0..lines {
-                let base = line * line_stride;
-                let at = |i: usize| src[base + i * stride];
-                let mut count = (0..=r.min(len - 1)).filter(|&i| at(i)).count();
-                for i in 0..len {
-                    let set = if grow { count > 0 } else { count == full };
-                    out[base + i * stride] = set;
-                    if i + r + 1 < len && at(i + r + 1) {
-                        count += 1;
-                    }
-                    if i >= r && at(i - r) {
-                        count -= 1;
-                    }
+        let set = |count: usize| if grow { count > 0 } else { count == full };
+        // Along each row, a running count of the set pixels in the window.
+        let mut rows = vec![false; self.data.len()];
+        for (src, out) in self.data.chunks_exact(w).zip(rows.chunks_exact_mut(w)) {
+            let mut count = src[..=r.min(w - 1)].iter().filter(|&&v| v).count();
+            for i in 0..w {
+                out[i] = set(count);
+                if i + r + 1 < w && src[i + r + 1] {
+                    count += 1;
+                }
+                if i >= r && src[i - r] {
+                    count -= 1;
                 }
             }
-            out
-        };
-        let rows = pass(&self.data, w, 1, h, w);
-        let both = pass(&rows, h, w, w, 1);
+        }
+        // Down the columns, all at once: one count a column, swept row by row, so that the image
+        // is read along its rows.
+        let mut both = vec![false; self.data.len()];
+        let mut count = vec![0usize; w];
+        for row in rows.chunks_exact(w).take(r.min(h - 1) + 1) {
+            for (c, &v) in count.iter_mut().zip(row) {
+                *c += usize::from(v);
+            }
+        }
+        for y in 0..h {
+            for (o, &c) in both[y * w..(y + 1) * w].iter_mut().zip(&count) {
+                *o = set(c);
+            }
+            if y + r + 1 < h {
+                for (c, &v) in count
+                    .iter_mut()
+                    .zip(&rows[(y + r + 1) * w..(y + r + 2) * w])
+                {
+                    *c += usize::from(v);
+                }
+            }
+            if y >= r {
+                for (c, &v) in count.iter_mut().zip(&rows[(y - r) * w..(y - r + 1) * w]) {
+                    *c -= usize::from(v);
+                }
+            }
+        }
         Mask {
             width: self.width,
             height: self.height,
@@ -211,6 +232,44 @@ mod tests {
         assert_eq!(e.data.iter().filter(|v| **v).count(), 36);
         let d = m.dilate(2);
         assert_eq!(d.data.iter().filter(|v| **v).count(), 196);
+    }
+
+    /// The separable running counts give what the square element gives pixel by pixel, at the
+    /// image's edges too (outside unset), on a speckled mask of odd size.
+    #[test]
+    fn morphology_is_the_square_element_pixel_by_pixel() {
+        let (w, h) = (23u32, 17u32);
+        let mut m = Mask::new(w, h);
+        let mut state = 12345u32;
+        for v in m.data.iter_mut() {
+            state = state.wrapping_mul(1_103_515_245).wrapping_add(12345);
+            *v = !(state >> 16).is_multiple_of(3);
+        }
+        for r in [1u32, 2, 5, 12] {
+            for grow in [true, false] {
+                let got = m.morph(r, grow);
+                for y in 0..h as i64 {
+                    for x in 0..w as i64 {
+                        let r = r as i64;
+                        let mut n = 0;
+                        for yy in y - r..=y + r {
+                            for xx in x - r..=x + r {
+                                let inside =
+                                    (0..w as i64).contains(&xx) && (0..h as i64).contains(&yy);
+                                n += usize::from(inside && m.get(xx as u32, yy as u32));
+                            }
+                        }
+                        let full = ((2 * r + 1) * (2 * r + 1)) as usize;
+                        let want = if grow { n > 0 } else { n == full };
+                        assert_eq!(
+                            got.get(x as u32, y as u32),
+                            want,
+                            "r {r} grow {grow} at {x},{y}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -178,6 +178,14 @@ const MERGE_TYPICAL_RADII: f64 = 1.6;
 /// Largest disagreement of the left-to-right and right-to-left disparities of a kept match, pixels.
 const LR_TOLERANCE_PX: f64 = 1.0;
 
+/// How far the fine search reaches beyond the disparities of a region's coarse matches, pixels. A
+/// tomato's cap spans about 13 px of disparity at 0.5 m where the 80 mm band spans 55, and every
+/// fine match and its left-right check searched the whole band: narrowed, the match costs 2.5
+/// times less. The coarse sample (48 pixels spread over the region) reaches close to the surface's
+/// nearest and furthest parts; 4 px on either side changed region-fit's figures on the tuning seeds
+/// 101-110 by (nominal tomato) mean 0.325 -> 0.333 mm, p95 0.803 -> 0.791 mm.
+const BAND_MARGIN_PX: i64 = 4;
+
 /// Surface points of one region and what the fit needs to report.
 struct RegionPoints {
     points: Vec<Point3<f64>>,
@@ -217,7 +225,9 @@ impl RegionStereo {
         if candidates.is_empty() {
             return None;
         }
-        // Coarse: a full-range search on a sparse subset; its median fixes the band for the rest.
+        // Coarse: a full-range search on a sparse subset; its median fixes the band for the rest,
+        // and the coarse matches within that band narrow it to the disparities the region's surface
+        // shows, less [`BAND_MARGIN_PX`] on either side.
         let stride = (candidates.len() / 48).max(1);
         let mut coarse: Vec<f64> = candidates
             .iter()
@@ -243,6 +253,18 @@ impl RegionStereo {
         // A target 80 mm deep spans about this many pixels of disparity at d0.
         let band = (d0 * d0 * 0.08 / (rect.f * rect.baseline)).max(6.0).ceil() as i64;
         let (lo, hi) = (d0 as i64 - band, d0 as i64 + band);
+        let inside: Vec<f64> = coarse
+            .iter()
+            .copied()
+            .filter(|&d| (lo as f64..=hi as f64).contains(&d))
+            .collect();
+        let (lo, hi) = match (inside.first(), inside.last()) {
+            (Some(&a), Some(&b)) => (
+                (a.floor() as i64 - BAND_MARGIN_PX).max(lo),
+                (b.ceil() as i64 + BAND_MARGIN_PX).min(hi),
+            ),
+            _ => (lo, hi),
+        };
         let points: Vec<Point3<f64>> = candidates
             .iter()
             .filter_map(|&(x, y)| {
@@ -536,17 +558,16 @@ impl SceneLocalizer for RegionStereo {
 }
 
 impl RegionStereo {
-    /// The targets of `crop` in the pair, from the colour regions that reach into one of `boxes`
-    /// (x1, y1, x2, y2, left image pixels), or from every region with `None`; `gray` is the pair in
-    /// grey. Every piece of a box's target lies in its box, so what the boxes pass over is matched
-    /// and fitted for nothing: on the shifted row, whose soil, bark and dry leaves pass the fruit's
-    /// colour rules, three regions in four (415 fits for 120 Camellia boxes, seeds 101-110).
+    /// The targets of `crop` in the pair, from the colour regions whose box (x0, y0, x1, y1,
+    /// inclusive, left image) `wanted` passes, or from every region with `None`; `gray` is the pair
+    /// in grey. A caller that wants only some targets (those in a detector's boxes) saves the
+    /// matching and fitting of the rest.
     pub fn localize_near(
         &self,
         pair: &RectifiedPair<'_>,
         (left, right): (&Gray, &Gray),
         crop: Crop,
-        boxes: Option<&[[f64; 4]]>,
+        wanted: Option<&(dyn Fn([u32; 4]) -> bool + Sync)>,
     ) -> Vec<Target3d> {
         let rect = pair.rectification;
         let surface = Surface::of(crop);
@@ -555,17 +576,10 @@ impl RegionStereo {
         let margin = self.margin(surface);
         let eroded = seg.mask.erode(margin);
         let inner = |x, y| eroded.get(x, y);
-        let wanted = |r: &&Region| {
-            let [x0, y0, x1, y1] = r.bbox.map(f64::from);
-            boxes.is_none_or(|bs| {
-                bs.iter()
-                    .any(|b| x0 < b[2] && x1 + 1.0 > b[0] && y0 < b[3] && y1 + 1.0 > b[1])
-            })
-        };
         let parts: Vec<RegionPoints> = seg
             .regions
             .par_iter()
-            .filter(wanted)
+            .filter(|r| wanted.is_none_or(|w| w(r.bbox)))
             .filter_map(|r| self.region_points(r, &inner, left, right, rect))
             .collect();
         // One target seen as several regions (a leaf across it, berries apart): pieces whose

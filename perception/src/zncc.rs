@@ -26,10 +26,6 @@ impl Gray {
             data,
         }
     }
-
-    fn at(&self, x: usize, y: usize) -> f32 {
-        self.data[y * self.width + x]
-    }
 }
 
 /// A match of one left pixel.
@@ -83,19 +79,8 @@ pub fn match_pixel(
     if y < h || y + h >= left.height || x < h || x + h >= left.width {
         return None;
     }
-    let n = ((2 * h + 1) * (2 * h + 1)) as f32;
-    let mut lw = Vec::with_capacity(n as usize);
-    for yy in y - h..=y + h {
-        for xx in x - h..=x + h {
-            lw.push(left.at(xx, yy));
-        }
-    }
-    let lmean = lw.iter().sum::<f32>() / n;
-    lw.iter_mut().for_each(|v| *v -= lmean);
-    let lvar = lw.iter().map(|v| v * v).sum::<f32>();
-    if (lvar / n).sqrt() < p.min_texture {
-        return None;
-    }
+    let side = 2 * h + 1;
+    let n = (side * side) as f32;
     // Right windows whose x stays inside the image.
     let d_lo = d_min.max(x as i64 + h as i64 + 1 - left.width as i64);
     let d_hi = d_max.min(x as i64 - h as i64);
@@ -103,32 +88,64 @@ pub fn match_pixel(
         return None;
     }
     let nd = (d_hi - d_lo + 1) as usize;
-    // The right windows' sums, their squares' and their products with the left window, one slot a
-    // disparity, slot j at x - d_hi + j.
-    let mut sums = vec![0.0f32; 3 * nd];
-    let at = ((x as i64 - d_hi) as usize, y);
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked just above).
-        unsafe { window_sums_avx2(&lw, right, at, h, &mut sums) };
+    // Slot j holds the right window at x0 + j; the slots are padded to whole AVX2 vectors where
+    // the row has the pixels, so that no slot goes the scalar way.
+    let x0 = (x as i64 - d_hi) as usize;
+    let padded = nd.next_multiple_of(8);
+    let slots = if x0 + padded - 1 + h < right.width {
+        padded
     } else {
-        window_sums(&lw, right, at, h, &mut sums);
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    window_sums(&lw, right, at, h, &mut sums);
-    let (s, rest) = sums.split_at(nd);
-    let (s2, sl) = rest.split_at(nd);
-    let scores: Vec<f32> = (0..nd)
-        .map(|i| {
-            let j = nd - 1 - i;
+        nd
+    };
+    SCRATCH.with_borrow_mut(|scratch| {
+        scratch.clear();
+        scratch.resize(side * side + 3 * slots, 0.0);
+        let (lw, sums) = scratch.split_at_mut(side * side);
+        for (k, yy) in (y - h..=y + h).enumerate() {
+            lw[k * side..(k + 1) * side]
+                .copy_from_slice(&left.data[yy * left.width + x - h..=yy * left.width + x + h]);
+        }
+        let lmean = lw.iter().sum::<f32>() / n;
+        lw.iter_mut().for_each(|v| *v -= lmean);
+        let lvar = lw.iter().map(|v| v * v).sum::<f32>();
+        if (lvar / n).sqrt() < p.min_texture {
+            return None;
+        }
+        // The right windows' sums, their squares' and their products with the left window.
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            unsafe { window_sums_avx2(lw, right, (x0, y), h, sums) };
+        } else {
+            window_sums(lw, right, (x0, y), h, sums);
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        window_sums(lw, right, (x0, y), h, sums);
+        let (s, rest) = sums.split_at_mut(slots);
+        let (s2, sl) = rest.split_at_mut(slots);
+        // Scores by disparity, d_lo + i at slot nd - 1 - i, written over the sums.
+        for j in 0..nd {
             let rvar = s2[j] - s[j] * s[j] / n;
-            if rvar > 1e-6 {
+            sl[j] = if rvar > 1e-6 {
                 sl[j] / (lvar * rvar).sqrt()
             } else {
                 -1.0
-            }
-        })
-        .collect();
+            };
+        }
+        sl[..nd].reverse();
+        peak(&sl[..nd], d_lo, p)
+    })
+}
+
+thread_local! {
+    /// [`match_pixel`]'s working memory (the left window, the sums), kept between calls: it runs
+    /// some thousand times a target.
+    static SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// The match at the best of `scores` (disparities from `d_lo`), if it is a strong, unique, inner
+/// maximum, refined by a parabola.
+fn peak(scores: &[f32], d_lo: i64, p: &MatchParams) -> Option<Match> {
     let (i, &best) = scores
         .iter()
         .enumerate()

@@ -40,6 +40,22 @@ fn model_sigma(crop: Crop) -> f64 {
     }
 }
 
+/// Whether a colour region with box `r` (x0, y0, x1, y1, inclusive) can be part of a target that
+/// one of `boxes` (x1, y1, x2, y2) takes: it reaches into the box, and its own box is not so large
+/// that the target's, which holds it, misses [`MIN_IOU`] with that box (the overlap of two boxes is
+/// at most the smaller one's area). What fails both is ground or foliage of the fruit's colour
+/// (three regions in four on the shifted row: 415 fits for 120 Camellia boxes, seeds 101-110),
+/// matched and fitted for nothing, and when pooled with a fruit's pieces it would spoil their
+/// target's box.
+fn could_be_in_a_box([x0, y0, x1, y1]: [u32; 4], boxes: &[[f64; 4]]) -> bool {
+    let [x0, y0, x1, y1] = [x0, y0, x1 + 1, y1 + 1].map(f64::from);
+    let area = (x1 - x0) * (y1 - y0);
+    boxes.iter().any(|b| {
+        let inside = x0 < b[2] && x1 > b[0] && y0 < b[3] && y1 > b[1];
+        inside && MIN_IOU * area <= (b[2] - b[0]) * (b[3] - b[1])
+    })
+}
+
 /// Region stereo gated by the detections.
 #[derive(Clone, Debug, Default)]
 pub struct RegionFit {
@@ -68,7 +84,10 @@ impl Localizer for RegionFit {
                     .filter(|e| e.class == d.class)
                     .map(|e| [e.bbox.x1, e.bbox.y1, e.bbox.x2, e.bbox.y2])
                     .collect();
-                let targets = self.region.localize_near(pair, gray, d.class, Some(&boxes));
+                let wanted = |r: [u32; 4]| could_be_in_a_box(r, &boxes);
+                let targets = self
+                    .region
+                    .localize_near(pair, gray, d.class, Some(&wanted));
                 found.push((d.class, targets));
             }
         }
