@@ -99,8 +99,15 @@ pub struct ClockedTool {
     effect: WorldTool,
     arm: VirtualArm,
     clock: Arc<dyn Clock>,
-    /// The action in progress or last ended: when it ends, and once it has, what it did.
-    last: Option<(ToolAction, f64, Option<Result<(), String>>)>,
+    /// The action in progress or last ended.
+    last: Option<Action>,
+}
+
+/// A tool action: when it ends, and once it has, what it did.
+struct Action {
+    action: ToolAction,
+    until: f64,
+    ended: Option<Result<(), String>>,
 }
 
 impl ClockedTool {
@@ -119,12 +126,21 @@ impl EndEffector for ClockedTool {
         if let Ok(ToolStatus::Busy(busy)) = self.status() {
             return Err(ToolError::Busy(busy));
         }
-        self.last = Some((action, self.clock.now() + tool_duration(action), None));
+        self.last = Some(Action {
+            action,
+            until: self.clock.now() + tool_duration(action),
+            ended: None,
+        });
         Ok(())
     }
 
     fn status(&mut self) -> Result<ToolStatus, ToolError> {
-        let Some((action, until, ended)) = &mut self.last else {
+        let Some(Action {
+            action,
+            until,
+            ended,
+        }) = &mut self.last
+        else {
             return Ok(ToolStatus::Idle);
         };
         if ended.is_none() {
