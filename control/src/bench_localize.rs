@@ -57,6 +57,11 @@ pub struct BenchLocalizeArgs {
     /// (`firmware_stub::world`'s module doc).
     #[arg(long, value_enum, default_value_t = Domain::Nominal)]
     pub domain: Domain,
+    /// Run each method this many times on each scene and count the fastest run's time (the
+    /// figures are the first run's; the methods are deterministic): a time per target that a
+    /// shared or throttled machine disturbs less.
+    #[arg(long, default_value_t = 1)]
+    pub repeat: usize,
     /// Print one JSON object keyed by crop, then method.
     #[arg(long)]
     pub json: bool,
@@ -258,7 +263,13 @@ pub fn bench_crop(
         for (m, method) in methods.iter().enumerate() {
             let t0 = Instant::now();
             let results = method.locate(&pair, &dets);
-            seconds[m] += t0.elapsed().as_secs_f64();
+            let mut fastest = t0.elapsed().as_secs_f64();
+            for _ in 1..args.repeat {
+                let t0 = Instant::now();
+                std::hint::black_box(method.locate(&pair, &dets));
+                fastest = fastest.min(t0.elapsed().as_secs_f64());
+            }
+            seconds[m] += fastest;
             for (truth, res) in truths.iter().zip(results) {
                 match res {
                     Ok(target) => {
@@ -318,6 +329,9 @@ pub fn bench_crop(
 pub fn run(args: BenchLocalizeArgs) -> anyhow::Result<()> {
     if args.scenes == 0 {
         bail!("--scenes 0: expected at least one scene");
+    }
+    if args.repeat == 0 {
+        bail!("--repeat 0: expected at least one run");
     }
     if !(args.box_noise.is_finite() && args.box_noise >= 0.0) {
         bail!("--box-noise {}: expected pixels >= 0", args.box_noise);

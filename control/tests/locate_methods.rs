@@ -18,6 +18,7 @@ fn bench(crop: Crop) -> std::collections::BTreeMap<String, control::bench_locali
         methods: None,
         stereo_model: None,
         domain: firmware_stub::world::Domain::Nominal,
+        repeat: 1,
         json: false,
     };
     let methods: Vec<_> = locate::METHODS

@@ -118,27 +118,28 @@ impl Mask {
         // Down the columns, all at once: one count a column, swept row by row, so that the image
         // is read along its rows.
         let mut both = vec![false; self.data.len()];
-        let mut count = vec![0usize; w];
+        // u32 rather than usize: eight counts fill a vector.
+        let mut count = vec![0u32; w];
         for row in rows.chunks_exact(w).take(r.min(h - 1) + 1) {
             for (c, &v) in count.iter_mut().zip(row) {
-                *c += usize::from(v);
+                *c += u32::from(v);
             }
         }
         for y in 0..h {
             for (o, &c) in both[y * w..(y + 1) * w].iter_mut().zip(&count) {
-                *o = set(c);
+                *o = set(c as usize);
             }
             if y + r + 1 < h {
                 for (c, &v) in count
                     .iter_mut()
                     .zip(&rows[(y + r + 1) * w..(y + r + 2) * w])
                 {
-                    *c += usize::from(v);
+                    *c += u32::from(v);
                 }
             }
             if y >= r {
                 for (c, &v) in count.iter_mut().zip(&rows[(y - r) * w..(y - r + 1) * w]) {
-                    *c -= usize::from(v);
+                    *c -= u32::from(v);
                 }
             }
         }

@@ -91,6 +91,29 @@ impl Frame {
         Matrix3::new(x[3], x[4], x[5], x[4], x[6], x[7], x[5], x[7], x[8]) * s
     }
 
+    /// Sampson distance of `p` (`m` the conic of `x`), without the gradient: what trimming needs.
+    fn distance(&self, x: &Params, m: &Matrix3<f64>, p: &Point3<f64>) -> Option<f64> {
+        let c = Vector3::new(x[0], x[1], x[2]);
+        let d = self.rot * (p.coords - c);
+        let w = m * d;
+        let n = w.norm();
+        (n >= 1e-12).then(|| (d.dot(&w) - 1.0) / (2.0 * n))
+    }
+
+    /// The absolute distance of each of `points` (by index) from the ellipsoid `x`, infinite at its
+    /// centre, the conic formed once.
+    fn distances<'a>(
+        &'a self,
+        x: &'a Params,
+        points: &'a [Point3<f64>],
+    ) -> impl Fn(usize) -> f64 + 'a {
+        let m = self.conic(x);
+        move |i| {
+            self.distance(x, &m, &points[i])
+                .map_or(f64::INFINITY, f64::abs)
+        }
+    }
+
     /// Sampson distance of `p` and its gradient in the parameters.
     fn residual(&self, x: &Params, m: &Matrix3<f64>, p: &Point3<f64>) -> Option<(f64, Params)> {
         let c = Vector3::new(x[0], x[1], x[2]);
@@ -315,16 +338,12 @@ pub fn fit_ellipsoid(
     if idx.len() < min_points {
         return None;
     }
-    let abs_residual = |x: &Params, i: usize| {
-        let m = frame.conic(x);
-        frame
-            .residual(x, &m, &points[i])
-            .map_or(f64::INFINITY, |(e, _)| e.abs())
-    };
     let robust_sigma = |x: &Params, idx: &[usize]| {
-        let mut r: Vec<f64> = idx.iter().map(|&i| abs_residual(x, i)).collect();
-        r.sort_by(f64::total_cmp);
-        (1.4826 * r[r.len() / 2]).max(MIN_SIGMA_M)
+        let abs_residual = frame.distances(x, points);
+        let mut r: Vec<f64> = idx.iter().map(|&i| abs_residual(i)).collect();
+        let mid = r.len() / 2;
+        let (_, median, _) = r.select_nth_unstable_by(mid, f64::total_cmp);
+        (1.4826 * *median).max(MIN_SIGMA_M)
     };
     let (all_rays, ray_sigma) = outline.map_or((&[][..], 1.0), |o| (&o.rays[..], o.sigma));
     let touching = |x: &Params| -> Vec<Vector3<f64>> {
@@ -348,8 +367,9 @@ pub fn fit_ellipsoid(
         };
         (x, normal) = refine(&frame, x, &data)?;
         sigma = robust_sigma(&x, &idx);
+        let abs_residual = frame.distances(&x, points);
         let kept: Vec<usize> = (0..points.len())
-            .filter(|&i| abs_residual(&x, i) < 3.0 * sigma)
+            .filter(|&i| abs_residual(i) < 3.0 * sigma)
             .collect();
         if kept.len() < min_points {
             return None;
@@ -366,7 +386,8 @@ pub fn fit_ellipsoid(
     }
     let mut semi_axes = eigen.eigenvalues.map(|l| frame.r0 / l.sqrt());
     semi_axes.as_mut_slice().sort_by(|a, b| b.total_cmp(a));
-    let ss: f64 = idx.iter().map(|&i| abs_residual(&x, i).powi(2)).sum();
+    let abs_residual = frame.distances(&x, points);
+    let ss: f64 = idx.iter().map(|&i| abs_residual(i).powi(2)).sum();
     // The normal matrix is whitened by sigma; rescale where the residuals scatter more.
     let var = ss / (idx.len() as f64 - 9.0).max(1.0) / (sigma * sigma);
     let covariance = normal

@@ -167,8 +167,9 @@ fn fit_ball<const D: usize>(
     for _ in 0..4 {
         (c, r, normal) = geometric(points, &idx, c, r, prior);
         let mut res: Vec<f64> = idx.iter().map(|&i| residual(&c, r, i)).collect();
-        res.sort_by(f64::total_cmp);
-        let sigma = (1.4826 * res[res.len() / 2]).max(MIN_SIGMA_M);
+        let mid = res.len() / 2;
+        let (_, median, _) = res.select_nth_unstable_by(mid, f64::total_cmp);
+        let sigma = (1.4826 * *median).max(MIN_SIGMA_M);
         let kept: Vec<usize> = (0..points.len())
             .filter(|&i| residual(&c, r, i) < 3.0 * sigma)
             .collect();
