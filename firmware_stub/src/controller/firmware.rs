@@ -503,15 +503,22 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_failed_action_ends_failed_at_its_time_and_the_effect_sees_the_tcp() {
+    /// A firmware with a [`Picky`] tool that has just begun a grasp: it, its clock, where the tool
+    /// was asked to act, and the wall time of the frames.
+    fn grasping() -> (Firmware, SimClock, Arc<std::sync::Mutex<Vec<f64>>>, Instant) {
         let (fw, clock) = firmware();
-        let asked = std::sync::Arc::default();
-        let mut fw = fw.with_tool_effect(Box::new(Picky(std::sync::Arc::clone(&asked))));
+        let asked = Arc::default();
+        let mut fw = fw.with_tool_effect(Box::new(Picky(Arc::clone(&asked))));
         let t = Instant::now();
         send(&mut fw, 1, HostMsg::Enable, t);
         let grasp = HostMsg::Tool(ToolCommand::Action(ToolAction::Grasp));
         assert_eq!(send(&mut fw, 2, grasp, t), Some(CtrlMsg::Ack));
+        (fw, clock, asked, t)
+    }
+
+    #[test]
+    fn a_failed_action_ends_failed_at_its_time_and_the_effect_sees_the_tcp() {
+        let (mut fw, clock, asked, t) = grasping();
         let z = fw.state().tcp.translation.z;
         clock.advance(0.5);
         fw.tick(t);
@@ -530,13 +537,7 @@ mod tests {
     /// so that what the host reports (no pick) is what happened.
     #[test]
     fn an_estop_during_an_action_cuts_it_and_takes_nothing() {
-        let (fw, clock) = firmware();
-        let asked = std::sync::Arc::default();
-        let mut fw = fw.with_tool_effect(Box::new(Picky(std::sync::Arc::clone(&asked))));
-        let t = Instant::now();
-        send(&mut fw, 1, HostMsg::Enable, t);
-        let grasp = HostMsg::Tool(ToolCommand::Action(ToolAction::Grasp));
-        assert_eq!(send(&mut fw, 2, grasp, t), Some(CtrlMsg::Ack));
+        let (mut fw, clock, asked, t) = grasping();
         clock.advance(0.3);
         fw.estop();
         fw.tick(t);
