@@ -180,10 +180,12 @@ const LR_TOLERANCE_PX: f64 = 1.0;
 
 /// How far the fine search reaches beyond the disparities of a region's coarse matches, pixels. A
 /// tomato's cap spans about 13 px of disparity at 0.5 m where the 80 mm band spans 55, and every
-/// fine match and its left-right check searched the whole band: narrowed, the match costs 2.5
-/// times less. The coarse sample (48 pixels spread over the region) reaches close to the surface's
-/// nearest and furthest parts; 4 px on either side changed region-fit's figures on the tuning seeds
-/// 101-110 by (nominal tomato) mean 0.325 -> 0.333 mm, p95 0.803 -> 0.791 mm.
+/// fine match and its left-right check searched the whole band: narrowed, region-fit's time a
+/// nominal tomato went from 18.1 to 11.4 ms on one core (tuning seeds 101-105). The coarse sample
+/// (48 pixels spread over the region) reaches close to the surface's nearest and furthest parts;
+/// 4 px on either side changed region-fit's figures on the tuning seeds 101-110 by (nominal tomato)
+/// mean 0.325 -> 0.333 mm, p95 0.803 -> 0.791 mm, and on the other crops and the shifted row by
+/// less than that or for the better.
 const BAND_MARGIN_PX: i64 = 4;
 
 /// Surface points of one region and what the fit needs to report.
