@@ -93,11 +93,23 @@ impl Frame {
 
     /// Sampson distance of `p` (`m` the conic of `x`), without the gradient: what trimming needs.
     fn distance(&self, x: &Params, m: &Matrix3<f64>, p: &Point3<f64>) -> Option<f64> {
+        let (d, w, n) = self.offset(x, m, p)?;
+        Some((d.dot(&w) - 1.0) / (2.0 * n))
+    }
+
+    /// `p` less the centre of `x` in the frame (d), the conic's gradient there over two (w = M d)
+    /// and its norm; `None` at the centre, where the distance has no direction.
+    fn offset(
+        &self,
+        x: &Params,
+        m: &Matrix3<f64>,
+        p: &Point3<f64>,
+    ) -> Option<(Vector3<f64>, Vector3<f64>, f64)> {
         let c = Vector3::new(x[0], x[1], x[2]);
         let d = self.rot * (p.coords - c);
         let w = m * d;
         let n = w.norm();
-        (n >= 1e-12).then(|| (d.dot(&w) - 1.0) / (2.0 * n))
+        (n >= 1e-12).then_some((d, w, n))
     }
 
     /// The absolute distance of each of `points` (by index) from the ellipsoid `x`, infinite at its
@@ -116,13 +128,7 @@ impl Frame {
 
     /// Sampson distance of `p` and its gradient in the parameters.
     fn residual(&self, x: &Params, m: &Matrix3<f64>, p: &Point3<f64>) -> Option<(f64, Params)> {
-        let c = Vector3::new(x[0], x[1], x[2]);
-        let d = self.rot * (p.coords - c);
-        let w = m * d;
-        let n = w.norm();
-        if n < 1e-12 {
-            return None;
-        }
+        let (d, w, n) = self.offset(x, m, p)?;
         let g = d.dot(&w) - 1.0;
         let e = g / (2.0 * n);
         let s = 1.0 / (self.r0 * self.r0);

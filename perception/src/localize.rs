@@ -553,8 +553,7 @@ impl SceneLocalizer for RegionStereo {
     }
 
     fn localize(&self, pair: &RectifiedPair<'_>, crop: Crop) -> Vec<Target3d> {
-        let (left, right) =
-            rayon::join(|| Gray::from_rgb(pair.left), || Gray::from_rgb(pair.right));
+        let (left, right) = Gray::pair(pair.left, pair.right);
         self.localize_near(pair, (&left, &right), crop, None)
     }
 }

@@ -14,6 +14,11 @@ pub struct Gray {
 }
 
 impl Gray {
+    /// Both images of a stereo pair in grey, converted side by side.
+    pub fn pair(left: &RgbImage, right: &RgbImage) -> (Self, Self) {
+        rayon::join(|| Self::from_rgb(left), || Self::from_rgb(right))
+    }
+
     /// Luma (Rec. 601 weights) of an RGB image.
     pub fn from_rgb(img: &RgbImage) -> Self {
         let data = img

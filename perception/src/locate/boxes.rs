@@ -18,6 +18,10 @@ pub struct BoxPx {
 }
 
 impl BoxPx {
+    /// x1, y1, x2, y2: the layout of COCO's IoU and of the region matcher's boxes.
+    pub fn corners(&self) -> [f64; 4] {
+        [self.x1, self.y1, self.x2, self.y2]
+    }
     pub fn centre(&self) -> (f64, f64) {
         (0.5 * (self.x1 + self.x2), 0.5 * (self.y1 + self.y2))
     }

@@ -72,8 +72,7 @@ impl Localizer for RegionFit {
         pair: &RectifiedPair<'_>,
         dets: &Detections<'_>,
     ) -> Vec<Result<Target3d, LocateError>> {
-        let (left, right) =
-            rayon::join(|| Gray::from_rgb(pair.left), || Gray::from_rgb(pair.right));
+        let (left, right) = Gray::pair(pair.left, pair.right);
         let gray = (&left, &right);
         let mut found: Vec<(Crop, Vec<Target3d>)> = Vec::new();
         for d in dets.left {
@@ -82,7 +81,7 @@ impl Localizer for RegionFit {
                     .left
                     .iter()
                     .filter(|e| e.class == d.class)
-                    .map(|e| [e.bbox.x1, e.bbox.y1, e.bbox.x2, e.bbox.y2])
+                    .map(|e| e.bbox.corners())
                     .collect();
                 let wanted = |r: [u32; 4]| could_be_in_a_box(r, &boxes);
                 let targets = self
@@ -96,7 +95,7 @@ impl Localizer for RegionFit {
         let mut pairs: Vec<(f64, usize, usize, usize)> = Vec::new();
         for (j, d) in dets.left.iter().enumerate() {
             let k = found.iter().position(|(c, _)| *c == d.class).unwrap_or(0);
-            let b = [d.bbox.x1, d.bbox.y1, d.bbox.x2, d.bbox.y2];
+            let b = d.bbox.corners();
             for (i, t) in found[k].1.iter().enumerate() {
                 let tb = t.bbox.map(f64::from);
                 let o = iou(&b, &[tb[0], tb[1], tb[2] + 1.0, tb[3] + 1.0]);
@@ -136,7 +135,7 @@ impl Localizer for RegionFit {
             if out[j].is_ok() {
                 continue;
             }
-            let b = [d.bbox.x1, d.bbox.y1, d.bbox.x2, d.bbox.y2];
+            let b = d.bbox.corners();
             let Some(mut t) = self.region.localize_box(pair, gray, d.class, b) else {
                 continue;
             };
